@@ -1,0 +1,1 @@
+"""Datasets: cameras, the one :class:`Dataset` type, format loaders, synthetic scenes."""
