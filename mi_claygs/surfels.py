@@ -382,7 +382,7 @@ class SurfelSet:
 
     @classmethod
     def on_mesh(cls, mesh: Any, count: int, *, seed: int = 0, scale_factor: float = 1.0,
-                **kwargs: Any) -> "SurfelSet":
+                smooth_normals: bool = True, **kwargs: Any) -> "SurfelSet":
         """``count`` surfels on the surface of a mesh, tangent to it.
 
         Args:
@@ -390,6 +390,9 @@ class SurfelSet:
             count: number of surfels (area-uniform sampling).
             scale_factor: multiplies the default scale sqrt(area / (pi count)),
                 at which the 1-sigma discs cover the surface about once.
+            smooth_normals: orient surfels by the interpolated vertex normals
+                (default) rather than the face normals, so that surfels on a
+                flat face are not exactly coplanar.
             kwargs: forwarded to :meth:`create` (e.g. ``opacities``, ``clay``).
         """
         import trimesh
@@ -404,7 +407,13 @@ class SurfelSet:
         if count < 1:
             raise ValueError(f"SurfelSet.on_mesh(): count must be >= 1, got {count}")
         pts, face = trimesh.sample.sample_surface(mesh, count, seed=seed)
-        normals = mesh.face_normals[face]
+        if smooth_normals:
+            # Interpolated vertex normals: surfels on one flat face must not be
+            # exactly coplanar (the traversal merges hits at equal distance).
+            bary = trimesh.triangles.points_to_barycentric(mesh.triangles[face], pts)
+            normals = np.einsum("nk,nkc->nc", bary, mesh.vertex_normals[mesh.faces[face]])
+        else:
+            normals = mesh.face_normals[face]
         scale = math.sqrt(mesh.area / (math.pi * count)) * scale_factor
         kwargs.setdefault("opacities", 0.9)
         return cls.create(pts, scales=scale, normals=normals, seed=seed, **kwargs)

@@ -1,0 +1,110 @@
+"""Machinery shared by the surfel integrators (``claygs_clay``, ``claygs``).
+
+The integrators derive from Mitsuba's ``RBIntegrator`` (primal pass, then an
+adjoint pass that re-traces the same rays). Mitsuba 3.9.1's
+``RBIntegrator.render_backward``/``render_forward`` multiply AOVs by the
+RGB ray weight, which makes them ``Color3f`` and breaks ``ImageBlock.put``
+for any integrator with AOVs in RGB variants; :func:`integrator_base` fixes
+this by treating AOVs exactly as the primal ``render`` does (unweighted).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import drjit as dr
+import mitsuba as mi
+
+from .traversal import MarchOptions
+
+_BASES: dict[str, type] = {}
+
+
+def read_march_options(props: mi.Properties, plugin: str, *, median: bool = False) -> MarchOptions:
+    """The traversal options shared by every integrator, from its properties."""
+    try:
+        return MarchOptions(
+            max_hits=int(props.get("max_hits", 256)),
+            min_transmittance=float(props.get("min_transmittance", 1e-3)),
+            alpha_max=float(props.get("alpha_max", 0.99)),
+            median=median,
+        )
+    except ValueError as e:
+        raise ValueError(f"{plugin}: {e}") from None
+
+
+def integrator_base() -> type:
+    """The shared integrator base class for the active variant."""
+    variant = mi.variant()
+    if variant not in _BASES:
+        _BASES[variant] = _make_base()
+    return _BASES[variant]
+
+
+def _make_base() -> type:
+    # Mitsuba re-creates this module for each variant; take the current one.
+    common = importlib.import_module("mitsuba.python.ad.integrators.common")
+    RBIntegrator = common.RBIntegrator
+    splat = common.ADIntegrator._splat_to_block
+
+    class SurfelIntegratorBase(RBIntegrator):
+        """RBIntegrator with AOV-correct forward and backward passes."""
+
+        def _setup(self, scene: mi.Scene, sensor: Any, seed: Any, spp: int):
+            if isinstance(sensor, int):
+                sensor = scene.sensors()[sensor]
+            film = sensor.film()
+            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            return film, sampler, spp, ray, weight, pos
+
+        def render_backward(self, scene: mi.Scene, params: Any, grad_in: mi.TensorXf,
+                            sensor: Any = 0, seed: Any = 0, spp: int = 0) -> None:
+            with dr.suspend_grad():
+                film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
+                # Adjoint of splatting + weight division: per-sample δL, δaovs.
+                with dr.resume_grad():
+                    L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                    aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
+                    dr.enable_grad(L, aovs)
+                    block = film.create_block()
+                    block.set_coalesce(block.coalesce() and spp >= 4)
+                    splat(block, film, pos, value=L * weight, weight=1.0, alpha=1.0,
+                          aovs=aovs, wavelengths=ray.wavelengths)
+                    film.put_block(block)
+                    image = film.develop()
+                    dr.set_grad(image, grad_in)
+                    dr.enqueue(dr.ADMode.Backward, image)
+                    dr.traverse(dr.ADMode.Backward)
+                    δL, δaovs = dr.grad(L), [dr.grad(a) for a in aovs]
+                film.clear()
+                _, _, _, state = self.sample(
+                    mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
+                    depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mi.Bool(True))
+                self.sample(mode=dr.ADMode.Backward, scene=scene, sampler=sampler, ray=ray,
+                            depth=mi.UInt32(0), δL=δL, δaovs=δaovs, state_in=state,
+                            active=mi.Bool(True))
+                del state, δL, δaovs, ray, weight, pos, sampler
+                dr.eval()
+
+        def render_forward(self, scene: mi.Scene, params: Any, sensor: Any = 0,
+                           seed: Any = 0, spp: int = 0) -> mi.TensorXf:
+            with dr.suspend_grad():
+                film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
+                _, _, _, state = self.sample(
+                    mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
+                    depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mi.Bool(True))
+                δL, valid, δaovs, _ = self.sample(
+                    mode=dr.ADMode.Forward, scene=scene, sampler=sampler, ray=ray,
+                    depth=mi.UInt32(0), δL=None, δaovs=None, state_in=state,
+                    active=mi.Bool(True))
+                block = film.create_block()
+                block.set_coalesce(block.coalesce() and spp >= 4)
+                splat(block, film, pos, value=δL * weight, weight=1.0,
+                      alpha=dr.select(valid, mi.Float(1), mi.Float(0)),
+                      aovs=list(δaovs), wavelengths=ray.wavelengths)
+                film.put_block(block)
+                return film.develop()
+
+    return SurfelIntegratorBase

@@ -1,0 +1,273 @@
+"""The ``claygs_clay`` integrator: the clay branch and the geometry AOVs."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import drjit as dr
+import mitsuba as mi
+
+from ..shading.sh import sh_eval_rgb
+from ..shape import find_surfels
+from .base import integrator_base, read_march_options
+from .traversal import Hit, MarchResult, march
+
+_DOC = r"""
+Clay and geometry AOVs of surfels (:monosp:`claygs_clay`)
+---------------------------------------------------------
+
+Renders, in one pass over the ``surfels`` shape, the alpha-blended clay image
+(the RGB output) and any of the AOVs below, as extra film channels in the
+order given (like Mitsuba's ``aov`` integrator).
+
+.. pluginparameters::
+
+ * - aovs
+   - |string|
+   - Comma-separated AOV names (Default: ``alpha,depth,normal``):
+
+     * ``clay`` (clay.R/G/B): the blended clay colour (same as RGB);
+     * ``alpha``: accumulated opacity 1 - T;
+     * ``depth``: expected depth sum w_i t_i / alpha (ray distance; 0 where
+       alpha < 1e-4);
+     * ``median_depth``: the 2DGS median depth (0 without hits);
+     * ``normal`` (normal.X/Y/Z): world-space surfel normals facing the
+       camera, alpha-blended (not renormalised);
+     * ``albedo`` (albedo.R/G/B), ``metallic``, ``roughness``: blended
+       principled attributes;
+     * ``color`` (color.R/G/B): the blended 2DGS radiance colour
+       max(0.5 + SH(d), 0);
+     * ``distortion``: the 2DGS depth-distortion sum_ij w_i w_j (m_i - m_j)^2
+       / 2 = alpha M2 - M1^2 over NDC-mapped depths m (see ``near``/``far``).
+ * - max_hits
+   - |int|
+   - Hit budget per ray. (Default: 256)
+ * - min_transmittance
+   - |float|
+   - Early termination threshold. (Default: 1e-3)
+ * - alpha_max
+   - |float|
+   - Clamp of alpha_i. (Default: 0.99)
+ * - near, far
+   - |float|
+   - Planes of the depth mapping m = far/(far-near) (1 - near/t) of the
+     distortion term, as 2DGS. (Default: 0.2, 100)
+
+All outputs are differentiable (PRB-style adjoint, see
+:mod:`mi_claygs.render.traversal`).
+
+.. code-block:: xml
+
+    <integrator type="claygs_clay">
+        <string name="aovs" value="alpha,depth,normal,distortion"/>
+    </integrator>
+"""
+
+#: AOV name -> film channel names.
+AOV_CHANNELS: dict[str, tuple[str, ...]] = {
+    "clay": ("clay.R", "clay.G", "clay.B"),
+    "alpha": ("alpha",),
+    "depth": ("depth",),
+    "median_depth": ("median_depth",),
+    "normal": ("normal.X", "normal.Y", "normal.Z"),
+    "albedo": ("albedo.R", "albedo.G", "albedo.B"),
+    "metallic": ("metallic",),
+    "roughness": ("roughness",),
+    "color": ("color.R", "color.G", "color.B"),
+    "distortion": ("distortion",),
+}
+
+
+def parse_aovs(text: str) -> list[str]:
+    """Parses the ``aovs`` property.
+
+    Raises:
+        ValueError: unknown or repeated names, listing the known ones.
+    """
+    names = [a.strip() for a in text.split(",") if a.strip()]
+    for a in names:
+        if a not in AOV_CHANNELS:
+            raise ValueError(f"claygs_clay: unknown AOV {a!r} in aovs={text!r}; "
+                             f"known AOVs: {', '.join(AOV_CHANNELS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"claygs_clay: aovs={text!r} names an AOV twice")
+    return names
+
+
+def gather_rows(tensor: mi.TensorXf, index: mi.UInt32, width: int, active: mi.Bool) -> list[mi.Float]:
+    """Row ``index`` of a per-surfel tensor flattened to ``width`` floats."""
+    base = index * width
+    return [dr.gather(mi.Float, tensor.array, base + j, active) for j in range(width)]
+
+
+class Features:
+    """Per-hit feature channels, deduplicated by key, shared across outputs.
+
+    Each key maps to a function of a :class:`Hit` returning a list of Floats;
+    :meth:`slice` gives the channels of a key inside the blend.
+    """
+
+    def __init__(self) -> None:
+        self._fns: dict[str, tuple[int, Callable[[Hit], list]]] = {}
+        self._offset: dict[str, int] = {}
+        self.count = 0
+
+    def add(self, key: str, width: int, fn: Callable[[Hit], list]) -> None:
+        if key not in self._fns:
+            self._fns[key] = (width, fn)
+            self._offset[key] = self.count
+            self.count += width
+
+    def __call__(self, hit: Hit) -> list:
+        out: list = []
+        for _, (width, fn) in self._fns.items():
+            vals = fn(hit)
+            out.extend(vals)
+        return out
+
+    def slice(self, blend: list, key: str) -> list:
+        off = self._offset[key]
+        return blend[off:off + self._fns[key][0]]
+
+
+def standard_features(names: list[str], *, near: float, far: float) -> Features:
+    """The feature channels needed by the AOVs ``names`` (clay always included)."""
+    f = Features()
+    f.add("clay", 3, lambda h: gather_rows(h.shape.clay, h.index, 3, h.valid))
+    for name in names:
+        if name in ("alpha", "depth", "distortion"):
+            f.add("one", 1, lambda h: [mi.Float(1.0)])
+        if name == "depth":
+            f.add("t", 1, lambda h: [h.t])
+        if name == "normal":
+            f.add("normal", 3, lambda h: [h.normal.x, h.normal.y, h.normal.z])
+        if name in ("albedo", "clay"):
+            f.add(name, 3, lambda h, n=name: gather_rows(getattr(h.shape, n), h.index, 3, h.valid))
+        if name in ("metallic", "roughness"):
+            f.add(name, 1, lambda h, n=name: gather_rows(getattr(h.shape, n), h.index, 1, h.valid))
+        if name == "color":
+            f.add("color", 3, _radiance)
+        if name == "distortion":
+            scale = far / (far - near)
+            f.add("m", 2, lambda h: _ndc_moments(h.t, near, scale))
+    return f
+
+
+def _ndc_moments(t: mi.Float, near: float, scale: float) -> list:
+    m = scale * (1.0 - near / dr.maximum(t, 1e-6))
+    return [m, m * m]
+
+
+def _radiance(h: Hit) -> list:
+    """The 2DGS colour max(0.5 + SH(d), 0) of the hit surfel."""
+    k = h.shape.sh.shape[1]
+    degree = int(round(math.sqrt(k))) - 1
+    coeffs = gather_rows(h.shape.sh, h.index, 3 * k, h.valid)
+    rgb = sh_eval_rgb(coeffs, degree, h.d.x, h.d.y, h.d.z)
+    return [dr.maximum(c + 0.5, 0.0) for c in rgb]
+
+
+def clay_outputs(features: Features, names: list[str], blend: list,
+                 median_t: mi.Float | None) -> tuple[mi.Color3f, list]:
+    """RGB (clay) and AOV channels from the blend (differentiable in ``blend``)."""
+    clay = features.slice(blend, "clay")
+    aovs: list = []
+    for name in names:
+        if name in ("clay", "albedo", "normal", "color", "metallic", "roughness"):
+            aovs.extend(features.slice(blend, "clay" if name == "clay" else name))
+        elif name == "alpha":
+            aovs.extend(features.slice(blend, "one"))
+        elif name == "depth":
+            (alpha,), (bt,) = features.slice(blend, "one"), features.slice(blend, "t")
+            aovs.append(dr.select(alpha > 1e-4, bt / dr.maximum(alpha, 1e-4), 0.0))
+        elif name == "median_depth":
+            aovs.append(median_t)
+        elif name == "distortion":
+            (alpha,), (m1, m2) = features.slice(blend, "one"), features.slice(blend, "m")
+            aovs.append(alpha * m2 - m1 * m1)
+    return mi.Color3f(*clay), aovs
+
+
+_CLASSES: dict[str, type] = {}
+
+
+def clay_integrator_class() -> type:
+    """The ``claygs_clay`` integrator class for the active variant."""
+    variant = mi.variant()
+    if variant not in _CLASSES:
+        _CLASSES[variant] = _make_class()
+    return _CLASSES[variant]
+
+
+def _make_class() -> type:
+    class ClayIntegrator(integrator_base()):
+        __doc__ = _DOC
+
+        def __init__(self, props: mi.Properties) -> None:
+            super().__init__(props)
+            self.names = parse_aovs(props.get("aovs", "alpha,depth,normal"))
+            self.near = float(props.get("near", 0.2))
+            self.far = float(props.get("far", 100.0))
+            if not 0 < self.near < self.far:
+                raise ValueError(f"claygs_clay: need 0 < near < far, got near={self.near}, far={self.far}")
+            self.options = read_march_options(props, "claygs_clay",
+                                              median="median_depth" in self.names)
+            self.features = standard_features(self.names, near=self.near, far=self.far)
+            self.channels = [c for n in self.names for c in AOV_CHANNELS[n]]
+
+        def aov_names(self) -> list[str]:
+            return list(self.channels)
+
+        def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler,
+                   ray: mi.Ray3f, δL: Any = None, δaovs: Any = None, state_in: Any = None,
+                   active: mi.Bool = True, **kwargs: Any):
+            shape = find_surfels(scene)
+            f, names = self.features, self.names
+            if mode == dr.ADMode.Primal:
+                res = march(mode, scene, shape, ray, mi.Bool(active), f, f.count, options=self.options)
+                L, aovs = clay_outputs(f, names, res.blend, res.median_t)
+                return L, res.transmittance < 1.0, aovs, res
+
+            res: MarchResult = state_in
+            with dr.resume_grad():
+                blend = [mi.Float(dr.detach(b)) for b in res.blend]
+                dr.enable_grad(blend)
+                med = mi.Float(dr.detach(res.median_t)) if res.median_t is not None else None
+                if med is not None:
+                    dr.enable_grad(med)
+                L, aovs = clay_outputs(f, names, blend, med)
+                if mode == dr.ADMode.Backward:
+                    δaovs = list(δaovs) if δaovs is not None else [0.0] * len(aovs)
+                    loss = dr.sum(δL * L) if δL is not None else mi.Float(0.0)
+                    for g, a in zip(δaovs, aovs):
+                        loss += g * a
+                    dr.backward(loss)
+                    grad_blend = [dr.grad(b) for b in blend]
+                    grad_med = dr.grad(med) if med is not None else None
+            if mode == dr.ADMode.Backward:
+                march(mode, scene, shape, ray, mi.Bool(active), f, f.count, options=self.options,
+                      primal=res, grad_blend=grad_blend, grad_median=grad_med)
+                return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(aovs), None
+
+            # Forward mode: tangents of the blend, then through the outputs.
+            d_blend, d_med = march(mode, scene, shape, ray, mi.Bool(active), f, f.count,
+                                   options=self.options, primal=res)
+            with dr.resume_grad():
+                blend = [mi.Float(dr.detach(b)) for b in res.blend]
+                dr.enable_grad(blend)
+                med = mi.Float(dr.detach(res.median_t)) if res.median_t is not None else None
+                if med is not None:
+                    dr.enable_grad(med)
+                    dr.set_grad(med, d_med)
+                L, aovs = clay_outputs(f, names, blend, med)
+                for b, db in zip(blend, d_blend):
+                    dr.set_grad(b, db)
+                outs = dr.forward_to(L, *aovs)
+            δL_out, δaovs_out = outs[0], list(outs[1:])
+            return δL_out, res.transmittance < 1.0, δaovs_out, None
+
+        def to_string(self) -> str:
+            return f"ClayIntegrator[aovs={','.join(self.names)}, options={self.options}]"
+
+    return ClayIntegrator

@@ -1,0 +1,310 @@
+"""Ray-surfel traversal and front-to-back compositing: the one place that marches rays.
+
+Every integrator of the package renders through :func:`march`. A camera ray is
+traced against the ``surfels`` proxy; at each proxy hit the exact 2DGS
+intersection is recomputed (:func:`eval_hit`), the integrator's per-hit
+*features* f_i are blended with weights w_i = alpha_i T_i, and the ray is
+re-launched just past the hit::
+
+    B = sum_i w_i f_i,   w_i = alpha_i prod_{j<i} (1 - alpha_j),
+    alpha_i = min(sigmoid(o_i) G^_i(u, v), alpha_max),
+    G^ = (G - G_k) / (1 - G_k) for u^2 + v^2 < kappa^2, else 0,  G = exp(-(u^2 + v^2)/2).
+
+Re-launching
+    A fixed re-launch offset loses hits on nearly coplanar surfels. We skip the
+    surfel hit last *by identity*: the ray restarts a tiny distance (a few ulp of
+    the coordinates) past the hit, and if it meets the same surfel again the
+    distance grows fourfold until it is past. Two surfels closer than that
+    distance along the ray composite as one: exact duplicates, exactly
+    coplanar surfels (hence :meth:`SurfelSet.on_mesh` uses interpolated
+    normals, and densification must jitter clones), or, rarely, a ray through
+    the line where two surfel planes cross.
+
+Differentiation (PRB style, no AD through the loop)
+    The backward pass re-traces the same hits front to back, knowing the final
+    blend B from the primal pass. With the running partial blend B_<=i and the
+    adjoint dB of B, the derivatives are local to each hit::
+
+        dL/df_i = w_i dB,
+        dL/dalpha_i = T_i <dB, f_i> - <dB, B - B_<=i> / (1 - alpha_i),
+
+    and are pushed into the surfel parameters with ``dr.backward_from``. The
+    forward-mode twin accumulates dB = sum_i w_i df_i + f_i dw_i with
+    dw_i = T_i dalpha_i - w_i sum_{j<i} dalpha_j / (1 - alpha_j).
+
+Median depth (2DGS): the depth of the last hit while the transmittance
+before it is above 0.5; its derivative flows to that hit's depth only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import drjit as dr
+import mitsuba as mi
+
+from ..shape import frame
+
+#: Sentinel for "no surfel hit yet".
+NO_SURFEL = 0xFFFFFFFF
+
+
+@dataclass(frozen=True)
+class MarchOptions:
+    """Knobs of :func:`march`.
+
+    Attributes:
+        max_hits: hit budget per ray; compositing stops after this many surfels.
+        min_transmittance: stop once the transmittance falls below this.
+        alpha_max: upper clamp of alpha_i (keeps 1/(1 - alpha) bounded).
+        eps_rel: first re-launch distance past a hit, relative to the magnitude
+            of the coordinates and the distance (about half an ulp of float32:
+            most re-launches then need one growth step, but hits closer than
+            that along the ray are the only ones merged).
+        max_retries: growth steps of the re-launch distance before a ray gives up.
+        median: also compute the 2DGS median depth.
+    """
+
+    max_hits: int = 256
+    min_transmittance: float = 1e-3
+    alpha_max: float = 0.99
+    eps_rel: float = 3e-8
+    max_retries: int = 12
+    median: bool = False
+
+    def __post_init__(self) -> None:
+        if self.max_hits < 1:
+            raise ValueError(f"MarchOptions: max_hits={self.max_hits} must be >= 1")
+        if not 0.0 <= self.min_transmittance < 1.0:
+            raise ValueError(f"MarchOptions: min_transmittance={self.min_transmittance} must be in [0, 1)")
+        if not 0.0 < self.alpha_max < 1.0:
+            raise ValueError(f"MarchOptions: alpha_max={self.alpha_max} must be in (0, 1)")
+        if not self.eps_rel > 0:
+            raise ValueError(f"MarchOptions: eps_rel={self.eps_rel} must be > 0")
+
+
+class Hit:
+    """The exact intersection of a ray with one surfel (Dr.Jit arrays, one per lane).
+
+    Attributes:
+        index: surfel index (UInt32).
+        t: distance along the (unit) ray direction from the ray origin.
+        p: intersection point.
+        d: ray direction.
+        normal: unit surfel normal flipped to face the ray origin.
+        u, v: local coordinates in units of the scales.
+        gauss: G^ with the smooth cut-off.
+        alpha: min(opacity G^, alpha_max).
+        valid: the ray meets the plane inside the cut-off.
+    """
+
+    __slots__ = ("index", "t", "p", "d", "normal", "u", "v", "gauss", "alpha", "valid", "shape")
+
+    def __init__(self, **kw: Any) -> None:
+        for k, v in kw.items():
+            setattr(self, k, v)
+
+
+def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
+             alpha_max: float, active: mi.Bool) -> Hit:
+    """Exact 2DGS ray-surfel intersection, differentiable in the surfel parameters.
+
+    Args:
+        shape: the ``surfels`` shape.
+        index: surfel index per lane.
+        o, d: ray origin and unit direction per lane.
+        alpha_max: alpha clamp.
+        active: lanes to evaluate.
+    """
+    p = dr.gather(mi.Point3f, shape.centers.array, index, active)
+    tu, tv, n = frame(dr.gather(mi.Vector4f, shape.quaternions.array, index, active))
+    s = dr.exp(dr.gather(mi.Vector2f, shape.log_scales.array, index, active))
+    opacity = dr.rcp(1.0 + dr.exp(-dr.gather(mi.Float, shape.opacity_logits.array, index, active)))
+
+    denom = dr.dot(d, n)
+    ok = active & (dr.abs(denom) > 1e-9)
+    t = dr.dot(p - o, n) / dr.select(ok, denom, 1.0)
+    x = dr.fma(d, t, o)
+    dx = x - p
+    u = dr.dot(dx, tu) / s.x
+    v = dr.dot(dx, tv) / s.y
+    r2 = dr.fma(u, u, v * v)
+    kappa2 = shape.kappa * shape.kappa
+    g_k = dr.exp(-0.5 * kappa2)
+    g = (dr.exp(-0.5 * r2) - g_k) / (1.0 - g_k)
+    ok &= r2 < kappa2
+    g = dr.select(ok, g, 0.0)
+    alpha = dr.minimum(opacity * g, alpha_max)
+    normal = dr.select(denom > 0, -n, n)
+    return Hit(index=index, t=t, p=x, d=d, normal=normal, u=u, v=v, gauss=g,
+               alpha=alpha, valid=ok, shape=shape)
+
+
+FeatureFn = Callable[[Hit], Sequence[Any]]  # per-hit Floats
+
+
+@dataclass
+class MarchResult:
+    """Output of :func:`march`.
+
+    Attributes:
+        blend: the blended features B (list of Float, one per channel).
+        transmittance: final transmittance T (so alpha = 1 - T).
+        hits: number of surfels composited per lane.
+        median_t: median depth (0 where no hit), if requested.
+        median_k: index (0-based, in hit order) of the median hit, if requested.
+    """
+
+    blend: list
+    transmittance: mi.Float
+    hits: mi.UInt32
+    median_t: mi.Float | None = None
+    median_k: mi.UInt32 | None = None
+
+
+def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: mi.Bool,
+          features: FeatureFn, n_features: int, *, options: MarchOptions = MarchOptions(),
+          primal: MarchResult | None = None, grad_blend: Sequence[mi.Float] | None = None,
+          grad_median: mi.Float | None = None) -> MarchResult | list:
+    """Marches rays through the surfels, blending ``features`` front to back.
+
+    Args:
+        mode: ``Primal`` (returns a :class:`MarchResult`), ``Backward``
+            (accumulates parameter gradients from ``grad_blend`` /
+            ``grad_median``; returns nothing useful) or ``Forward`` (returns
+            ``(dB, d_median)``: the blend's and median depth's derivatives from
+            the parameters' gradients).
+        scene: the scene; hits on shapes other than ``shape`` end the ray.
+        shape: the ``surfels`` shape.
+        ray: rays (unit directions). Only origin and direction are used.
+        active: lanes to trace.
+        features: per-hit feature function, returning ``n_features`` Floats;
+            it must be differentiable in the surfel parameters.
+        n_features: number of channels ``features`` returns.
+        options: see :class:`MarchOptions`.
+        primal: the primal pass's result (required in Backward mode, and in
+            Forward mode with the median depth).
+        grad_blend: adjoint of the blend, one Float per channel (Backward).
+        grad_median: adjoint of the median depth (Backward, optional).
+    """
+    is_primal = mode == dr.ADMode.Primal
+    is_backward = mode == dr.ADMode.Backward
+    if is_backward and (primal is None or grad_blend is None):
+        raise ValueError("march(): Backward mode needs the primal result and grad_blend")
+    if mode == dr.ADMode.Forward and options.median and primal is None:
+        raise ValueError("march(): Forward mode with the median depth needs the primal result")
+    o = mi.Point3f(dr.detach(ray.o))
+    d = mi.Vector3f(dr.detach(ray.d))
+    shape_ptr = mi.ShapePtr(shape)
+    scale = dr.max(dr.abs(o)) + 1.0
+    median = options.median
+    zeros = lambda: [mi.Float(0.0) for _ in range(n_features)]  # noqa: E731
+
+    if not is_primal and median:
+        k_med = primal.median_k
+    if is_backward:
+        B_final = [mi.Float(b) for b in primal.blend]
+        dB = [mi.Float(g) for g in grad_blend]
+        d_med = mi.Float(grad_median) if (median and grad_median is not None) else None
+
+    # ------------------------------ loop state ------------------------------
+    state = (
+        mi.Bool(active),            # Lanes still marching
+        mi.Float(0.0),              # t_launch: distance of the current ray segment's origin
+        mi.Float(0.0),              # t_last: distance of the last composited hit
+        mi.UInt32(NO_SURFEL),       # last_id: surfel composited last (skipped on re-hit)
+        mi.Float(0.0),              # eps: current re-launch distance past t_last
+        mi.UInt32(0),               # retries: re-launch growth steps so far
+        mi.Float(1.0),              # T: transmittance before the next hit
+        mi.UInt32(0),               # hits: surfels composited
+        zeros(),                    # B: blend so far (primal) / partial blend (backward)
+        zeros(),                    # dB: tangent of the blend (forward)
+        mi.Float(0.0),              # S: sum_{j<i} dalpha_j / (1 - alpha_j) (forward)
+        mi.Float(0.0),              # median_t
+        mi.UInt32(0),               # median_k
+    )
+
+    def cond(active, *_):
+        return active
+
+    def body(active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k):
+        seg = mi.Ray3f(dr.fma(d, t_launch, o), d)
+        pi = scene.ray_intersect_preliminary(seg, coherent=(hits == 0), active=active)
+        active = active & pi.is_valid() & (pi.shape == shape_ptr)
+        sid = pi.prim_index >> 1
+
+        # Met the surfel composited last again: step further past it.
+        again = active & (sid == last_id)
+        eps[again] = eps * 4.0
+        retries[again] = retries + 1
+        t_launch[again] = t_last + eps
+        active &= ~(again & (retries > options.max_retries))
+
+        new = active & ~again
+        with dr.resume_grad(when=not is_primal):
+            hit = eval_hit(shape, sid, o, d, options.alpha_max, new)
+            a = hit.alpha
+            f = list(features(hit))
+            if len(f) != n_features:
+                raise ValueError(f"march(): features returned {len(f)} channels, expected {n_features}")
+        a_d = dr.detach(a)
+        w = T * a_d
+
+        if median and is_primal:
+            take = new & (T > 0.5)
+            med_t[take] = dr.detach(hit.t)
+            med_k[take] = hits
+
+        if is_primal:
+            for c in range(n_features):
+                B[c][new] = dr.fma(w, dr.detach(f[c]), B[c])
+        elif is_backward:
+            with dr.resume_grad():
+                f_d = [dr.detach(fc) for fc in f]
+                for c in range(n_features):
+                    B[c][new] = dr.fma(w, f_d[c], B[c])
+                dot_f = sum(dB[c] * f_d[c] for c in range(n_features))
+                resid = sum(dB[c] * (B_final[c] - B[c]) for c in range(n_features))
+                g_alpha = T * dot_f - resid / (1.0 - a_d)
+                surrogate = g_alpha * a
+                for c in range(n_features):
+                    surrogate += (w * dB[c]) * f[c]
+                if d_med is not None:
+                    surrogate += dr.select(hits == k_med, d_med, 0.0) * hit.t
+                surrogate = dr.select(new & dr.isfinite(surrogate), surrogate, 0.0)
+                dr.backward_from(surrogate)
+        else:  # forward
+            with dr.resume_grad():
+                extra = [hit.t] if median else []
+                # Keep interior gradients: a target (e.g. the depth t) may
+                # also lie inside the graph of another (alpha).
+                tangents = dr.forward_to(a, *f, *extra, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
+            da, df = tangents[0], list(tangents[1:1 + n_features])
+            if median:
+                med_t[new & (hits == k_med)] = tangents[-1]  # holds the median's tangent
+            dw = T * da - w * S
+            for c in range(n_features):
+                dBf[c][new] = dBf[c] + w * df[c] + dr.detach(f[c]) * dw
+            S[new] = S + da / (1.0 - a_d)
+
+        T[new] = T * (1.0 - a_d)
+        t_hit = t_launch + pi.t
+        t_last[new] = t_hit
+        last_id[new] = sid
+        eps[new] = options.eps_rel * (scale + t_hit)
+        t_launch[new] = t_hit + eps
+        retries[new] = 0
+        hits[new] = hits + 1
+        active &= (T > options.min_transmittance) & (hits < options.max_hits)
+        return active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k
+
+    out = dr.while_loop(state, cond, body, labels=("active", "t_launch", "t_last", "last_id", "eps", "retries", "T",
+                         "hits", "B", "dB", "S", "median_t", "median_k"),
+                        label=f"mi_claygs.march ({mode.name})")
+    (_, _, _, _, _, _, T, hits, B, dBf, _, med_t, med_k) = out
+    if mode == dr.ADMode.Forward:
+        return dBf, (med_t if median else None)
+    return MarchResult(blend=B, transmittance=T, hits=hits,
+                       median_t=med_t if median else None,
+                       median_k=med_k if median else None)

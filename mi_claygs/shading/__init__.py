@@ -1,0 +1,1 @@
+"""Shading: spherical harmonics (and, with the reflective branch, GGX / split-sum)."""

@@ -1,0 +1,301 @@
+"""The ``surfels`` Mitsuba shape: 2D Gaussian surfels with principled attributes.
+
+The shape is a Python subclass of ``mi.Mesh``: its triangles are a ray-tracing
+*proxy* (one quad per surfel spanning +-kappa sigma along both tangents), and the
+exact 2DGS ray-plane intersection is recomputed in Dr.Jit by
+:mod:`mi_claygs.render.traversal`. The proxy is derived data, rebuilt in
+``parameters_changed`` whenever the geometry changes; Mitsuba then rebuilds
+the BVH.
+
+Because Python plugin classes derive from variant-specific bases, the class is
+created per variant by :func:`surfels_class`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .surfels import DEFAULTS, SurfelSet, sh_coeff_count
+
+#: Parameter names exposed through ``mi.traverse`` and their per-surfel widths.
+PARAM_WIDTHS: dict[str, int] = {
+    "centers": 3, "quaternions": 4, "log_scales": 2, "opacity_logits": 1,
+    "sh": -1, "albedo": 3, "metallic": 1, "roughness": 1, "clay": 3, "ind_sh": -1,
+}
+
+#: Parameters that move the surfels (changes rebuild the proxy).
+GEOMETRY_PARAMS: tuple[str, ...] = ("centers", "quaternions", "log_scales")
+
+_DOC = r"""
+Surfels (:monosp:`surfels`)
+---------------------------
+
+A set of 2D Gaussian surfels (2DGS) with principled-BSDF attributes.
+
+.. pluginparameters::
+
+ * - filename
+   - |string|
+   - Surfel PLY file (ours or a 2DGS model; see :mod:`mi_claygs.surfels`).
+ * - mesh_filename
+   - |string|
+   - Instead of ``filename``: initialise ``count`` surfels on this mesh
+     (any format trimesh reads), tangent to its surface.
+ * - count
+   - |int|
+   - Number of surfels for ``mesh_filename`` or for the random ball
+     initialisation (when neither file is given). (Default: 10000)
+ * - radius
+   - |float|
+   - Radius of the ball for the random initialisation. (Default: 1.0)
+ * - seed
+   - |int|
+   - Random seed of the initialisation. (Default: 0)
+ * - sh_degree, ind_degree
+   - |int|
+   - SH degrees (0..3) of the radiance and indirect-light colours of a
+     freshly initialised set (a file keeps its own). (Default: 0, 0)
+ * - kappa
+   - |float|
+   - Cut-off radius of each Gaussian in sigmas; the proxy quad spans
+     +-kappa sigma. (Default: 3.0)
+ * - centers
+   - |tensor| [N, 3]
+   - Surfel centres. *(differentiable, discontinuous)*
+ * - quaternions
+   - |tensor| [N, 4]
+   - Rotations (w, x, y, z), normalised on use. *(differentiable, discontinuous)*
+ * - log_scales
+   - |tensor| [N, 2]
+   - log s_u, log s_v. *(differentiable, discontinuous)*
+ * - opacity_logits
+   - |tensor| [N]
+   - Logit of the opacity. *(differentiable)*
+ * - albedo, clay
+   - |tensor| [N, 3]
+   - Base colour and clay colour, linear, in [0, 1]. *(differentiable)*
+ * - metallic, roughness
+   - |tensor| [N]
+   - In [0, 1]. *(differentiable)*
+ * - sh, ind_sh
+   - |tensor| [N, K, 3]
+   - Radiance and indirect-light SH coefficients. *(differentiable)*
+
+.. code-block:: xml
+
+    <shape type="surfels">
+        <string name="filename" value="model.ply"/>
+    </shape>
+"""
+
+_CLASSES: dict[str, type] = {}
+
+
+def surfels_class() -> type:
+    """The ``Surfels`` shape class for the active Mitsuba variant."""
+    import mitsuba as mi
+
+    variant = mi.variant()
+    if variant not in _CLASSES:
+        _CLASSES[variant] = _make_class()
+    return _CLASSES[variant]
+
+
+def is_surfels(obj: Any) -> bool:
+    """Whether ``obj`` is a ``surfels`` shape (of any variant)."""
+    return any(isinstance(obj, cls) for cls in _CLASSES.values())
+
+
+def find_surfels(scene: Any) -> Any:
+    """The single ``surfels`` shape of ``scene``.
+
+    Raises:
+        ValueError: the scene has none, or more than one.
+    """
+    found = [s for s in scene.shapes() if is_surfels(s)]
+    if len(found) != 1:
+        raise ValueError(
+            f"mi_claygs: the scene must contain exactly one <shape type=\"surfels\">, found "
+            f"{len(found)}; {'add one' if not found else 'merge them into one PLY'}")
+    return found[0]
+
+
+def _resolve(path: str) -> Path:
+    import mitsuba as mi
+
+    resolved = Path(str(mi.Thread.thread().file_resolver().resolve(path)))
+    return resolved
+
+
+def _make_class() -> type:
+    import drjit as dr
+    import mitsuba as mi
+
+    class Surfels(mi.Mesh):
+        __doc__ = _DOC
+
+        def __init__(self, props: mi.Properties) -> None:
+            kappa = float(props.get("kappa", 3.0))
+            if not (kappa > 0.5 and math.isfinite(kappa)):
+                raise ValueError(f"surfels: kappa={kappa} must be a finite number > 0.5 (default 3)")
+            surfel_set = _surfels_from_props(props)
+            n = len(surfel_set)
+            super().__init__(props.id() or "surfels", 4 * n, 2 * n, props)
+            self.kappa = kappa
+            self._faces_for = -1
+            self._in_rebuild = False
+            self.set_surfels(surfel_set)
+
+        # ------------------------------------------------------------ data
+
+        def set_surfels(self, surfels: SurfelSet) -> None:
+            """Replaces all surfels (and rebuilds the proxy).
+
+            In a scene, prefer assigning through ``mi.traverse(scene)`` and
+            ``params.update()`` so that the scene rebuilds its BVH.
+            """
+            surfels.validate("surfels")
+            for name, arr in surfels.as_dict().items():
+                setattr(self, name, mi.TensorXf(arr))
+            self._rebuild_proxy()
+
+        def surfels(self) -> SurfelSet:
+            """The current surfels as a NumPy :class:`SurfelSet` (a copy)."""
+            return SurfelSet(**{name: np.array(getattr(self, name)) for name in PARAM_WIDTHS})
+
+        def surfel_count(self) -> int:
+            """Number of surfels N."""
+            return int(self.centers.shape[0])
+
+        def sh_degree(self) -> int:
+            return int(round(math.sqrt(self.sh.shape[1]))) - 1
+
+        def ind_degree(self) -> int:
+            return int(round(math.sqrt(self.ind_sh.shape[1]))) - 1
+
+        # --------------------------------------------------- traverse / update
+
+        def traverse(self, cb: Any) -> None:
+            if self._in_rebuild:
+                # Internal: expose the mesh buffers to update the proxy.
+                super().traverse(cb)
+                return
+            disc = mi.ParamFlags.Differentiable | mi.ParamFlags.Discontinuous
+            for name in PARAM_WIDTHS:
+                flags = disc if name in GEOMETRY_PARAMS else mi.ParamFlags.Differentiable
+                cb.put(name, getattr(self, name), flags)
+
+        def parameters_changed(self, keys: list[str] = []) -> None:
+            if self._in_rebuild:
+                super().parameters_changed(keys)
+                return
+            self._check_sizes()
+            if not keys or any(k in GEOMETRY_PARAMS for k in keys) \
+                    or self._faces_for != self.surfel_count():
+                self._rebuild_proxy()
+
+        def _check_sizes(self) -> None:
+            n = self.surfel_count()
+            for name, width in PARAM_WIDTHS.items():
+                arr = getattr(self, name)
+                if not isinstance(arr, mi.TensorXf):
+                    raise TypeError(f"surfels: parameter {name!r} must be a mi.TensorXf, got {type(arr).__name__}")
+                shape = tuple(arr.shape)
+                if width == -1:
+                    ok = len(shape) == 3 and shape[0] == n and shape[2] == 3 and shape[1] in (1, 4, 9, 16)
+                    want = "[N, K, 3] with K in 1, 4, 9, 16"
+                else:
+                    ok = shape == ((n,) if width == 1 else (n, width))
+                    want = f"[{n}]" if width == 1 else f"[{n}, {width}]"
+                if not ok:
+                    raise ValueError(
+                        f"surfels: parameter {name!r} has shape {list(shape)}, expected {want} "
+                        f"(N = {n} from 'centers'); resize every per-surfel parameter together")
+
+        def _rebuild_proxy(self) -> None:
+            """Recomputes the quad proxy from centres, rotations and scales."""
+            n = self.surfel_count()
+            with dr.suspend_grad():
+                idx = dr.arange(mi.UInt32, n)
+                p = dr.gather(mi.Point3f, self.centers.array, idx)
+                tu, tv, _ = frame(dr.gather(mi.Vector4f, self.quaternions.array, idx))
+                s = dr.exp(dr.gather(mi.Vector2f, self.log_scales.array, idx)) * self.kappa
+                verts = dr.zeros(mi.Float, 12 * n)
+                for k, (a, b) in enumerate(((-1, -1), (1, -1), (1, 1), (-1, 1))):
+                    dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), 4 * idx + k)
+                params = None
+                self._in_rebuild = True
+                try:
+                    params = mi.traverse(self)
+                    params["vertex_positions"] = verts
+                    if self._faces_for != n:
+                        faces = dr.zeros(mi.UInt32, 6 * n)
+                        for k, tri in enumerate(((0, 1, 2), (0, 2, 3))):
+                            dr.scatter(faces, mi.Vector3u(4 * idx + tri[0], 4 * idx + tri[1],
+                                                          4 * idx + tri[2]), 2 * idx + k)
+                        params["faces"] = faces
+                    params.update()
+                finally:
+                    self._in_rebuild = False
+                self._faces_for = n
+
+        def to_string(self) -> str:
+            return f"Surfels[count={self.surfel_count()}, kappa={self.kappa}, " \
+                   f"sh_degree={self.sh_degree()}, ind_degree={self.ind_degree()}]"
+
+    return Surfels
+
+
+def frame(q: Any) -> tuple[Any, Any, Any]:
+    """Tangents t_u, t_v and normal n from quaternions (w, x, y, z) (Dr.Jit Vector4f).
+
+    The quaternion is normalised first; the result are the columns of its
+    rotation matrix (same formula as :func:`mi_claygs.surfels.quat_to_matrix`).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    q = q * dr.rsqrt(dr.maximum(dr.squared_norm(q), 1e-30))
+    w, x, y, z = q.x, q.y, q.z, q.w
+    tu = mi.Vector3f(1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
+    tv = mi.Vector3f(2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x))
+    n = mi.Vector3f(2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+    return tu, tv, n
+
+
+def _surfels_from_props(props: Any) -> SurfelSet:
+    """Builds the initial surfel set from the plugin's properties."""
+    has = props.__contains__
+    if has("filename") and has("mesh_filename"):
+        raise ValueError("surfels: give either 'filename' (a surfel PLY) or 'mesh_filename', not both")
+    seed = int(props.get("seed", 0))
+    sh_degree, ind_degree = int(props.get("sh_degree", 0)), int(props.get("ind_degree", 0))
+    for name, d in (("sh_degree", sh_degree), ("ind_degree", ind_degree)):
+        if d not in (0, 1, 2, 3):
+            raise ValueError(f"surfels: {name}={d} must be 0, 1, 2 or 3")
+    if has("filename"):
+        name = props.get("filename")
+        path = _resolve(name)
+        return SurfelSet.load_ply(path)
+    count = int(props.get("count", 10000))
+    if count < 1:
+        raise ValueError(f"surfels: count={count} must be >= 1")
+    common = dict(sh_degree=sh_degree, ind_degree=ind_degree,
+                  clay=DEFAULTS["clay"], seed=seed)
+    if has("mesh_filename"):
+        name = props.get("mesh_filename")
+        path = _resolve(name)
+        if not path.is_file():
+            raise FileNotFoundError(f"surfels: mesh_filename {name!r} does not exist (resolved to {str(path)!r})")
+        return SurfelSet.on_mesh(path, count, **common)
+    radius = float(props.get("radius", 1.0))
+    return SurfelSet.in_sphere(count, radius=radius, **common)
+
+
+def sh_width(degree: int) -> int:
+    """Floats per surfel of an RGB SH of ``degree``."""
+    return 3 * sh_coeff_count(degree)
