@@ -1,0 +1,111 @@
+"""``python -m mi_claygs.synth``: render a synthetic reflective dataset.
+
+Examples::
+
+    python -m mi_claygs.synth --out data/default                 # the built-in default scene
+    python -m mi_claygs.synth --mesh knot --material chrome --env sunsky --out data/knot
+    python -m mi_claygs.synth --mesh armadillo --env courtyard --out data/arma   # Debian assets
+    python -m mi_claygs.synth --mesh my.obj --base-color 0.9,0.9,0.9 --metallic 1 \\
+        --roughness 0.2 --env my.exr --views 100 --test-views 20 --res 256 --out data/mine
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+
+from .environments import BUILTIN
+from .materials import PRESETS, resolve_material
+from .meshes import PROCEDURAL, MeshError
+from .scene import CameraRig, DatasetExistsError, default_scene_config, render_dataset
+
+
+def _color(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3:
+        raise argparse.ArgumentTypeError(f"--base-color {text!r}: expected R,G,B like 0.9,0.7,0.3")
+    return vals  # type: ignore[return-value]
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        parts = [int(x) for x in text.lower().split("x")]
+    except ValueError:
+        parts = []
+    if len(parts) == 1:
+        parts *= 2
+    if len(parts) != 2 or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"--res {text!r}: expected N or WxH, like 128 or 160x120")
+    return parts[0], parts[1]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = default_scene_config()
+    p = argparse.ArgumentParser(prog="python -m mi_claygs.synth", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, help="output dataset folder")
+    p.add_argument("--mesh", default=d.mesh,
+                   help=f"procedural {sorted(PROCEDURAL)}, a mesh file, or an asset name "
+                        f"(armadillo, cow, ...; 'cgal:NAME' forces the asset) [{d.mesh}]")
+    p.add_argument("--material", default=None,
+                   help=f"preset {sorted(PRESETS)} [{d.material_name}]; combine with the "
+                        f"explicit options below to override single values")
+    p.add_argument("--base-color", type=_color, default=None, help="linear R,G,B in [0, 1]")
+    p.add_argument("--metallic", type=float, default=None)
+    p.add_argument("--roughness", type=float, default=None)
+    p.add_argument("--env", default=d.env,
+                   help=f"built-in {list(BUILTIN)}, an .exr/.hdr file, or a Blender studio-light "
+                        f"name (courtyard, forest, ...) [{d.env}]")
+    p.add_argument("--env-strength", type=float, default=d.env_strength)
+    p.add_argument("--env-rotation", type=float, default=d.env_rotation_deg,
+                   help="environment rotation about Z in degrees")
+    p.add_argument("--views", type=int, default=d.views, help=f"training views [{d.views}]")
+    p.add_argument("--test-views", type=int, default=d.test_views)
+    p.add_argument("--res", type=_resolution, default=(d.width, d.height), help="N or WxH")
+    p.add_argument("--spp", type=int, default=d.spp)
+    p.add_argument("--clay-spp", type=int, default=d.clay_spp)
+    p.add_argument("--max-depth", type=int, default=d.max_depth)
+    p.add_argument("--fov", type=float, default=d.rig.fov_deg, help="horizontal fov, degrees")
+    p.add_argument("--distance", type=float, default=d.rig.distance)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--assets", action="append", default=[],
+                   help="extra folder with extracted Debian assets (repeatable)")
+    p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant [llvm_ad_rgb]")
+    p.add_argument("--force", action="store_true", help="replace an existing dataset")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from .. import set_variant
+
+    try:
+        explicit = args.material is None and any(
+            v is not None for v in (args.base_color, args.metallic, args.roughness))
+        name = None if explicit else (args.material or default_scene_config().material_name)
+        material = resolve_material(name, base_color=args.base_color, metallic=args.metallic,
+                                    roughness=args.roughness)
+        config = replace(default_scene_config(), mesh=args.mesh, material=material,
+                         material_name=name, env=args.env, env_strength=args.env_strength,
+                         env_rotation_deg=args.env_rotation, views=args.views,
+                         test_views=args.test_views, width=args.res[0], height=args.res[1],
+                         spp=args.spp, clay_spp=args.clay_spp, max_depth=args.max_depth,
+                         seed=args.seed,
+                         rig=replace(CameraRig(), fov_deg=args.fov, distance=args.distance),
+                         asset_dirs=tuple(args.assets))
+        set_variant(args.variant)
+        out = render_dataset(config, args.out, force=args.force, progress=not args.quiet)
+    except (DatasetExistsError, MeshError, ValueError) as err:
+        print(f"mi_claygs.synth: error: {err}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
