@@ -25,7 +25,8 @@ class Environment:
     """Resolved lighting.
 
     Attributes:
-        kind: ``'envmap'`` (an equirectangular file) or ``'sunsky'``.
+        kind: ``'envmap'`` (an equirectangular file), ``'sunsky'`` or ``'constant'``
+            (uniform white, radiance ``strength``).
         path: the EXR/HDR for ``'envmap'``.
         name: the name it was asked for (``'studio'``, ``'courtyard'``, a path).
         strength: radiance multiplier.
@@ -44,6 +45,8 @@ class Environment:
         import mitsuba as mi
 
         rot = mi.ScalarTransform4f().rotate([0, 0, 1], self.rotation_deg)
+        if self.kind == "constant":
+            return {"type": "constant", "radiance": {"type": "rgb", "value": [self.strength] * 3}}
         if self.kind == "sunsky":
             d = np.asarray(self.sun_direction, float)
             return {"type": "sunsky", "sun_direction": (d / np.linalg.norm(d)).tolist(),

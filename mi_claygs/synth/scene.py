@@ -161,8 +161,9 @@ def default_scene_config() -> SceneConfig:
 #  Rendering
 # --------------------------------------------------------------------------
 
-def _scene_dict(mesh_file: Path, bsdf: dict, env: Environment, max_depth: int,
+def scene_dict(mesh_file: Path, bsdf: dict, env: Environment, max_depth: int,
                 integrator: dict | None = None) -> dict:
+    """A ``mi.load_dict`` scene: the PLY mesh with ``bsdf``, lit by ``env``, emitters hidden."""
     return {"type": "scene",
             "integrator": integrator or {"type": "path", "max_depth": max_depth,
                                          "hide_emitters": True},
@@ -170,8 +171,20 @@ def _scene_dict(mesh_file: Path, bsdf: dict, env: Environment, max_depth: int,
             "light": env.emitter_dict()}
 
 
-def _render_rgba(scene, sensor, spp: int, seed: int, integrator=None) -> tuple[np.ndarray, dict]:
-    """Renders; returns straight-alpha linear RGBA ``[H, W, 4]`` and AOV channels."""
+def render_rgba(scene, sensor, spp: int, seed: int, integrator=None) -> tuple[np.ndarray, dict]:
+    """Renders one view.
+
+    Args:
+        scene: a scene from :func:`scene_dict`.
+        sensor: the camera (``Camera.sensor()``, RGBA film).
+        spp: samples per pixel.
+        seed: sampler seed (same seed, same image).
+        integrator: optional ``aov`` integrator wrapping ``path``.
+
+    Returns:
+        ``(rgba, channels)``: straight-alpha linear RGBA ``[H, W, 4]`` and the film's
+        channel groups ``{name: [H, W, C]}`` (AOVs are premultiplied by coverage).
+    """
     import mitsuba as mi
 
     mi.render(scene, sensor=sensor, spp=spp, seed=seed, integrator=integrator)
@@ -193,7 +206,8 @@ def _render_rgba(scene, sensor, spp: int, seed: int, integrator=None) -> tuple[n
     return np.concatenate([rgb, a], 2).astype(np.float32), chans
 
 
-def _encode(rgba: np.ndarray) -> np.ndarray:
+def encode_rgba(rgba: np.ndarray) -> np.ndarray:
+    """Linear straight-alpha RGBA → sRGB colour with the alpha unchanged."""
     return np.concatenate([linear_to_srgb(rgba[:, :, :3]), rgba[:, :, 3:4]], 2)
 
 
@@ -238,9 +252,9 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
         res = (config.width, config.height)
         cams = {"train": config.rig.cameras(config.views, res, rng),
                 "test": config.rig.cameras(config.test_views, res, rng)}
-        scene = mi.load_dict(_scene_dict(mesh_file, config.material.bsdf_dict(), env,
+        scene = mi.load_dict(scene_dict(mesh_file, config.material.bsdf_dict(), env,
                                          config.max_depth))
-        clay = mi.load_dict(_scene_dict(mesh_file, clay_bsdf_dict(config.clay_reflectance),
+        clay = mi.load_dict(scene_dict(mesh_file, clay_bsdf_dict(config.clay_reflectance),
                                         env, config.max_depth))
         aov = mi.load_dict({"type": "aov", "aovs": "dd:depth,nn:sh_normal",
                             "integrator": {"type": "path", "max_depth": config.max_depth,
@@ -253,9 +267,9 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
                 seed = config.seed * 1_000_003 + (0 if split == "train" else 500_000) + i
                 sensor = cam.sensor(far_clip=100.0)
                 is_test = split == "test"
-                rgba, chans = _render_rgba(scene, sensor, config.spp, seed,
+                rgba, chans = render_rgba(scene, sensor, config.spp, seed,
                                            aov if is_test else None)
-                write_png(tmp / split / f"r_{i}.png", _encode(rgba))
+                write_png(tmp / split / f"r_{i}.png", encode_rgba(rgba))
                 extra: dict = {}
                 if is_test:
                     a = np.maximum(rgba[:, :, 3:4], 1e-4)
@@ -268,8 +282,8 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
                     extra = {"normal_path": f"./{split}/r_{i}_normal.exr",
                              "depth_path": f"./{split}/r_{i}_depth.exr",
                              "depth_kind": "ray_distance"}
-                clay_rgba, _ = _render_rgba(clay, sensor, config.clay_spp, seed)
-                write_png(tmp / "clay" / split / f"r_{i}.png", _encode(clay_rgba))
+                clay_rgba, _ = render_rgba(clay, sensor, config.clay_spp, seed)
+                write_png(tmp / "clay" / split / f"r_{i}.png", encode_rgba(clay_rgba))
                 frames[split].append((f"./{split}/r_{i}", cam, extra))
                 bar.update(1)
         bar.close()

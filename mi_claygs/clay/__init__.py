@@ -1,0 +1,14 @@
+"""Clay images: the image-to-clay step as a pluggable source (see :mod:`.registry`).
+
+>>> from mi_claygs.clay import attach_clay
+>>> ds = attach_clay(load_dataset("data/default"), "rendered")        # exact clay
+>>> ds = attach_clay(load_dataset("DTU/scan65"), "folder+paste:clay/scan65")
+"""
+
+from __future__ import annotations
+
+from .registry import (ClayError, ClaySource, attach_clay, parse_clay_spec,
+                       register_clay_source, registered_clay_sources)
+
+__all__ = ["ClayError", "ClaySource", "attach_clay", "parse_clay_spec", "register_clay_source",
+           "registered_clay_sources"]
