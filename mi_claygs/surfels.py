@@ -381,15 +381,16 @@ class SurfelSet:
         return cls.create(pts, scales=radius * math.sqrt(4.0 / count), seed=seed, **kwargs)
 
     @classmethod
-    def on_mesh(cls, mesh: Any, count: int, *, seed: int = 0, scale_factor: float = 1.0,
+    def on_mesh(cls, mesh: Any, count: int, *, seed: int = 0, scale_factor: float = 1.5,
                 smooth_normals: bool = True, **kwargs: Any) -> "SurfelSet":
         """``count`` surfels on the surface of a mesh, tangent to it.
 
         Args:
             mesh: a ``trimesh.Trimesh`` or a path trimesh can read.
             count: number of surfels (area-uniform sampling).
-            scale_factor: multiplies the default scale sqrt(area / (pi count)),
-                at which the 1-sigma discs cover the surface about once.
+            scale_factor: multiplies the scale sqrt(area / (pi count)) at which
+                the 1-sigma discs cover the surface about once (default 1.5:
+                random positions leave holes at 1).
             smooth_normals: orient surfels by the interpolated vertex normals
                 (default) rather than the face normals, so that surfels on a
                 flat face are not exactly coplanar.

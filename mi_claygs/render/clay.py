@@ -29,8 +29,10 @@ order given (like Mitsuba's ``aov`` integrator).
 
      * ``clay`` (clay.R/G/B): the blended clay colour (same as RGB);
      * ``alpha``: accumulated opacity 1 - T;
-     * ``depth``: expected depth sum w_i t_i / alpha (ray distance; 0 where
-       alpha < 1e-4);
+     * ``depth``: expected depth sum w_i t_i / alpha (0 where alpha < 1e-4).
+       Depths are distances along the ray from its origin, as Mitsuba's
+       ``aov`` integrator measures them; a ``perspective`` sensor starts its
+       rays on the near plane (``near_clip``, default 0.01);
      * ``median_depth``: the 2DGS median depth (0 without hits);
      * ``normal`` (normal.X/Y/Z): world-space surfel normals facing the
        camera, alpha-blended (not renormalised);
@@ -263,7 +265,8 @@ def _make_class() -> type:
                 L, aovs = clay_outputs(f, names, blend, med)
                 for b, db in zip(blend, d_blend):
                     dr.set_grad(b, db)
-                outs = dr.forward_to(L, *aovs)
+                # Outputs may be the blend variables themselves: clear nothing.
+                outs = dr.forward_to(L, *aovs, flags=dr.ADFlag.ClearNone)
             δL_out, δaovs_out = outs[0], list(outs[1:])
             return δL_out, res.transmittance < 1.0, δaovs_out, None
 
