@@ -127,7 +127,7 @@ def find_surfels(scene: Any) -> Any:
 def _resolve(path: str) -> Path:
     import mitsuba as mi
 
-    resolved = Path(str(mi.Thread.thread().file_resolver().resolve(path)))
+    resolved = Path(str(mi.file_resolver().resolve(path)))
     return resolved
 
 
