@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import math
-from typing import Any, Callable
+from typing import Any
 
 import drjit as dr
 import mitsuba as mi
 
-from ..shading.sh import sh_eval_rgb
 from ..shape import find_surfels
 from .base import integrator_base, read_march_options
-from .traversal import Hit, MarchResult, march
+from .features import Features, gather_rows, sh_colour
+from .traversal import MarchResult, march
 
 _DOC = r"""
 Clay and geometry AOVs of surfels (:monosp:`claygs_clay`)
@@ -97,42 +96,6 @@ def parse_aovs(text: str) -> list[str]:
     return names
 
 
-def gather_rows(tensor: mi.TensorXf, index: mi.UInt32, width: int, active: mi.Bool) -> list[mi.Float]:
-    """Row ``index`` of a per-surfel tensor flattened to ``width`` floats."""
-    base = index * width
-    return [dr.gather(mi.Float, tensor.array, base + j, active) for j in range(width)]
-
-
-class Features:
-    """Per-hit feature channels, deduplicated by key, shared across outputs.
-
-    Each key maps to a function of a :class:`Hit` returning a list of Floats;
-    :meth:`slice` gives the channels of a key inside the blend.
-    """
-
-    def __init__(self) -> None:
-        self._fns: dict[str, tuple[int, Callable[[Hit], list]]] = {}
-        self._offset: dict[str, int] = {}
-        self.count = 0
-
-    def add(self, key: str, width: int, fn: Callable[[Hit], list]) -> None:
-        if key not in self._fns:
-            self._fns[key] = (width, fn)
-            self._offset[key] = self.count
-            self.count += width
-
-    def __call__(self, hit: Hit) -> list:
-        out: list = []
-        for _, (width, fn) in self._fns.items():
-            vals = fn(hit)
-            out.extend(vals)
-        return out
-
-    def slice(self, blend: list, key: str) -> list:
-        off = self._offset[key]
-        return blend[off:off + self._fns[key][0]]
-
-
 def standard_features(names: list[str], *, near: float, far: float) -> Features:
     """The feature channels needed by the AOVs ``names`` (clay always included)."""
     f = Features()
@@ -149,7 +112,7 @@ def standard_features(names: list[str], *, near: float, far: float) -> Features:
         if name in ("metallic", "roughness"):
             f.add(name, 1, lambda h, n=name: gather_rows(getattr(h.shape, n), h.index, 1, h.valid))
         if name == "color":
-            f.add("color", 3, _radiance)
+            f.add("color", 3, lambda h: sh_colour(h.shape.sh, h, h.d))
         if name == "distortion":
             scale = far / (far - near)
             f.add("m", 2, lambda h: _ndc_moments(h.t, near, scale))
@@ -159,15 +122,6 @@ def standard_features(names: list[str], *, near: float, far: float) -> Features:
 def _ndc_moments(t: mi.Float, near: float, scale: float) -> list:
     m = scale * (1.0 - near / dr.maximum(t, 1e-6))
     return [m, m * m]
-
-
-def _radiance(h: Hit) -> list:
-    """The 2DGS colour max(0.5 + SH(d), 0) of the hit surfel."""
-    k = h.shape.sh.shape[1]
-    degree = int(round(math.sqrt(k))) - 1
-    coeffs = gather_rows(h.shape.sh, h.index, 3 * k, h.valid)
-    rgb = sh_eval_rgb(coeffs, degree, h.d.x, h.d.y, h.d.z)
-    return [dr.maximum(c + 0.5, 0.0) for c in rgb]
 
 
 def clay_outputs(features: Features, names: list[str], blend: list,
