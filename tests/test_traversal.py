@@ -227,3 +227,34 @@ def test_bad_march_options():
         MarchOptions(alpha_max=1.0)
     with pytest.raises(ValueError, match="max_hits"):
         MarchOptions(max_hits=0)
+
+
+def test_detached_geometry_gets_no_gradient(variant):
+    """MarchOptions.detach blocks the intersection's gradients, keeps opacity's and the shading normal's."""
+    s = random_surfels(10, seed=9)
+    scene = scene_of(s)
+    shape = find_surfels(scene)
+    o, d = ray_grid((0.2, -0.4, 3.0), 12)
+    ray = to_ray(o, d)
+
+    def feats(h):
+        return [mi.Float(1.0), h.t, h.shading_normal.x, h.shading_normal.z]
+
+    grad = [mi.Float(np.random.default_rng(c).normal(size=len(o)).astype(np.float32)) for c in range(4)]
+    keys = ("centers", "quaternions", "log_scales", "opacity_logits")
+    for detach, zero in ((frozenset(), ()), ({"p", "t", "s"}, ("centers", "log_scales")),
+                         ({"p", "t", "s", "n"}, ("centers", "log_scales", "quaternions"))):
+        opts = MarchOptions(detach=detach)
+        for k in keys:
+            dr.enable_grad(getattr(shape, k))
+        with dr.suspend_grad():
+            primal = march(dr.ADMode.Primal, scene, shape, ray, mi.Bool(True), feats, 4, options=opts)
+        march(dr.ADMode.Backward, scene, shape, ray, mi.Bool(True), feats, 4, options=opts,
+              primal=primal, grad_blend=grad)
+        for k in keys:
+            g = np.abs(np.array(dr.grad(getattr(shape, k)))).max()
+            dr.disable_grad(getattr(shape, k))
+            if k in zero:
+                assert g == 0.0, (detach, k)
+            else:
+                assert g > 0.0, (detach, k)

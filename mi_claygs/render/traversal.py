@@ -64,6 +64,10 @@ class MarchOptions:
             that along the ray are the only ones merged).
         max_retries: growth steps of the re-launch distance before a ray gives up.
         median: also compute the 2DGS median depth.
+        detach: surfel parameters to treat as constants in the intersection
+            (alpha, depth): any of ``"p"`` (centres), ``"t"`` (rotations),
+            ``"s"`` (scales); with ``"n"`` the shading normal is detached too.
+            The optimiser uses it to keep one loss from moving the geometry.
     """
 
     max_hits: int = 256
@@ -72,8 +76,12 @@ class MarchOptions:
     eps_rel: float = 3e-8
     max_retries: int = 12
     median: bool = False
+    detach: frozenset = frozenset()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "detach", frozenset(self.detach))
+        if not self.detach <= {"p", "t", "s", "n"}:
+            raise ValueError(f"MarchOptions: detach={sorted(self.detach)} may only hold 'p', 't', 's', 'n'")
         if self.max_hits < 1:
             raise ValueError(f"MarchOptions: max_hits={self.max_hits} must be >= 1")
         if not 0.0 <= self.min_transmittance < 1.0:
@@ -92,14 +100,17 @@ class Hit:
         t: distance along the (unit) ray direction from the ray origin.
         p: intersection point.
         d: ray direction.
-        normal: unit surfel normal flipped to face the ray origin.
+        normal: unit surfel normal flipped to face the ray origin (geometry).
+        shading_normal: the same normal, differentiable in the rotation even
+            when the intersection's rotation is detached (unless ``"n"`` is).
         u, v: local coordinates in units of the scales.
         gauss: G^ with the smooth cut-off.
         alpha: min(opacity G^, alpha_max).
         valid: the ray meets the plane inside the cut-off.
     """
 
-    __slots__ = ("index", "t", "p", "d", "normal", "u", "v", "gauss", "alpha", "valid", "shape")
+    __slots__ = ("index", "t", "p", "d", "normal", "shading_normal", "u", "v", "gauss", "alpha",
+                 "valid", "shape")
 
     def __init__(self, **kw: Any) -> None:
         for k, v in kw.items():
@@ -107,7 +118,7 @@ class Hit:
 
 
 def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
-             alpha_max: float, active: mi.Bool) -> Hit:
+             alpha_max: float, active: mi.Bool, detach: frozenset = frozenset()) -> Hit:
     """Exact 2DGS ray-surfel intersection, differentiable in the surfel parameters.
 
     Args:
@@ -116,10 +127,17 @@ def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
         o, d: ray origin and unit direction per lane.
         alpha_max: alpha clamp.
         active: lanes to evaluate.
+        detach: see :class:`MarchOptions`.
     """
     p = dr.gather(mi.Point3f, shape.centers.array, index, active)
-    tu, tv, n = frame(dr.gather(mi.Vector4f, shape.quaternions.array, index, active))
+    q = dr.gather(mi.Vector4f, shape.quaternions.array, index, active)
     s = dr.exp(dr.gather(mi.Vector2f, shape.log_scales.array, index, active))
+    if detach:
+        p = dr.detach(p) if "p" in detach else p
+        s = dr.detach(s) if "s" in detach else s
+        q_shading = dr.detach(q) if "n" in detach else q
+        q = dr.detach(q) if "t" in detach else q
+    tu, tv, n = frame(q)
     opacity = dr.rcp(1.0 + dr.exp(-dr.gather(mi.Float, shape.opacity_logits.array, index, active)))
 
     denom = dr.dot(d, n)
@@ -137,8 +155,12 @@ def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
     g = dr.select(ok, g, 0.0)
     alpha = dr.minimum(opacity * g, alpha_max)
     normal = dr.select(denom > 0, -n, n)
-    return Hit(index=index, t=t, p=x, d=d, normal=normal, u=u, v=v, gauss=g,
-               alpha=alpha, valid=ok, shape=shape)
+    shading_normal = normal
+    if detach and ("t" in detach) != ("n" in detach):
+        n_s = frame(q_shading)[2]
+        shading_normal = dr.select(denom > 0, -n_s, n_s)
+    return Hit(index=index, t=t, p=x, d=d, normal=normal, shading_normal=shading_normal, u=u, v=v,
+               gauss=g, alpha=alpha, valid=ok, shape=shape)
 
 
 FeatureFn = Callable[[Hit], Sequence[Any]]  # per-hit Floats
@@ -243,7 +265,7 @@ def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: m
 
         new = active & ~again
         with dr.resume_grad(when=not is_primal):
-            hit = eval_hit(shape, sid, o, d, options.alpha_max, new)
+            hit = eval_hit(shape, sid, o, d, options.alpha_max, new, options.detach)
             a = hit.alpha
             f = list(features(hit))
             if len(f) != n_features:
