@@ -1,0 +1,606 @@
+"""Traversal speed: ``claygs_clay`` against Mitsuba's ``volprim_rf_basic``.
+
+Both integrators render the same object -- N primitives on a unit sphere, the
+same camera, resolution and 1 spp -- and are timed in the same run:
+
+* **forward**: ``mi.render(scene, spp=1)``, ``dr.eval``, ``dr.sync_thread``;
+* **step**: one optimisation step -- render with ``params``, L2 loss against
+  a fixed grey target, ``dr.backward``, ``dr.sync_thread`` (see DESIGN.md,
+  "Races"), ``mi.ad.Adam.step``, ``params.update(opt)`` (for ``surfels`` this
+  rebuilds the quad proxy; for both the scene rebuilds its BVH). The step is
+  split into render / backward / Adam / update, each closed by
+  ``dr.sync_thread``.
+
+Ours renders 2D surfels (``surfels`` shape, quad proxy). ``volprim_rf_basic``
+renders analytic ``ellipsoids`` with the same centres, rotations, in-plane
+scales and opacities, a third scale of ``--thickness`` times the smaller
+in-plane one (flatter ones miss hits, DESIGN.md "Proxy choice") and SH degree
+0 colours equal to our clay colour.
+
+Hits per ray are counted by each method's own loop: ours with
+:func:`mi_claygs.render.traversal.march` on the integrator's camera rays, and
+``volprim_rf_basic`` with a replica of its primal loop (same intersection,
+transmission, re-launch offset and stopping rule) that counts iterations.
+Throughput is ``rays * mean hits / time`` in Mrays-hits/s. Ours composites
+about twice the hits per ray for the same image (a surfel's alpha is lower
+than a thin ellipsoid's peak, ours stops at T < 1e-3 against 1e-2, and a
+fifth of the quad hits are corners outside the disk), so per-ray-hit
+throughput, not time, is the comparison the target is stated in.
+
+Times are medians over ``--reps`` repetitions after two warm-up calls (the
+first one JIT-compiles or loads kernels from Dr.Jit's disk cache; its time
+is reported as ``first``); the two methods take turns within each
+repetition, so that load from other processes hits both alike.
+
+Usage::
+
+    python bench/bench_traversal.py [--counts 1000,10000,50000] [--res 64,128,256]
+                                    [--reps 5] [--variant llvm_ad_rgb] [--quick]
+                                    [--min-transmittance 0.01] [--aovs alpha,depth,normal]
+
+Writes ``bench/results/<out>.json`` and ``bench/results/<out>.md`` (``--out``,
+default ``traversal``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+
+#: SH basis constant of degree 0 (Y_0^0).
+SH_C0 = 0.28209479177387814
+
+
+# --------------------------------------------------------------------- config
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What to run.
+
+    Attributes:
+        counts: primitive counts N.
+        resolutions: square image sizes (pixels per side).
+        reps: timed repetitions per measurement (the median is reported).
+        big_reps: repetitions for cases with N * res^2 >= ``big_work``.
+        big_work: threshold on N * pixels above which ``big_reps`` applies.
+        variant: Mitsuba variant (an ``*_ad_rgb`` one).
+        thickness: third ellipsoid scale relative to the smaller in-plane scale.
+        opacity: opacity of every primitive.
+        clay: clay / radiance colour (grey) of every primitive.
+        aovs: AOVs of ``claygs_clay`` ("" = the clay RGB only, like volprim).
+        min_transmittance: early-termination threshold of ``claygs_clay``
+            (None: its default, 1e-3; ``volprim_rf_basic`` stops at 1e-2).
+        lr: Adam learning rate (small: the scene barely changes over the run).
+        volprim_shape: ``ellipsoids`` or ``ellipsoidsmesh``.
+        seed: seed of the surfel placement.
+        out: stem of the result files in ``bench/results``.
+    """
+
+    counts: tuple[int, ...] = (1000, 10000, 50000)
+    resolutions: tuple[int, ...] = (64, 128, 256)
+    reps: int = 5
+    big_reps: int = 3
+    big_work: int = 50000 * 256 * 256
+    variant: str = "llvm_ad_rgb"
+    thickness: float = 0.2
+    opacity: float = 0.9
+    clay: float = 0.8
+    aovs: str = ""
+    min_transmittance: float | None = None
+    lr: float = 1e-4
+    volprim_shape: str = "ellipsoids"
+    seed: int = 0
+    out: str = "traversal"
+
+
+def parse_args(argv: list[str] | None = None) -> BenchConfig:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--counts", default="1000,10000,50000", help="primitive counts (comma-separated)")
+    p.add_argument("--res", default="64,128,256", help="square resolutions (comma-separated)")
+    p.add_argument("--reps", type=int, default=5, help="timed repetitions (median reported)")
+    p.add_argument("--big-reps", type=int, default=3,
+                   help="repetitions for the largest case (N * pixels >= 50k * 256^2)")
+    p.add_argument("--variant", default="llvm_ad_rgb")
+    p.add_argument("--thickness", type=float, default=0.2,
+                   help="third ellipsoid scale / smaller in-plane scale (default 0.2)")
+    p.add_argument("--aovs", default="", help="claygs_clay AOVs (default none: clay RGB only)")
+    p.add_argument("--min-transmittance", type=float, default=None,
+                   help="claygs_clay early-termination threshold (default: the integrator's, 1e-3; "
+                        "0.01 matches volprim_rf_basic)")
+    p.add_argument("--out", default="traversal", help="results file stem in bench/results (default traversal)")
+    p.add_argument("--volprim-shape", default="ellipsoids", choices=("ellipsoids", "ellipsoidsmesh"))
+    p.add_argument("--quick", action="store_true", help="1k/10k at 64^2/128^2, 3 reps")
+    a = p.parse_args(argv)
+
+    def ints(text: str, name: str) -> tuple[int, ...]:
+        try:
+            vals = tuple(int(x) for x in text.split(",") if x.strip())
+        except ValueError:
+            p.error(f"--{name}={text!r}: expected comma-separated integers, e.g. 1000,10000")
+        if not vals or min(vals) < 1:
+            p.error(f"--{name}={text!r}: need at least one positive integer")
+        return vals
+
+    counts, res, reps = ints(a.counts, "counts"), ints(a.res, "res"), a.reps
+    if a.quick:
+        counts, res, reps = (1000, 10000), (64, 128), min(reps, 3)
+    if reps < 1 or a.big_reps < 1:
+        p.error(f"--reps={reps} and --big-reps={a.big_reps} must be >= 1")
+    if not 0 < a.thickness <= 1:
+        p.error(f"--thickness={a.thickness} must lie in (0, 1]")
+    return BenchConfig(counts=counts, resolutions=res, reps=reps, big_reps=min(a.big_reps, reps),
+                       variant=a.variant, thickness=a.thickness, aovs=a.aovs,
+                       min_transmittance=a.min_transmittance, volprim_shape=a.volprim_shape,
+                       out=a.out)
+
+
+# ---------------------------------------------------------------------- scenes
+
+CAMERA_ORIGIN = (0.0, -3.6, 1.2)  # looks at the origin; the unit sphere fills ~45% of the frame
+
+
+def make_surfels(cfg: BenchConfig, count: int):
+    """``count`` surfels tangent to a unit icosphere (opacity, clay from ``cfg``)."""
+    import trimesh
+
+    from mi_claygs.surfels import SurfelSet
+
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    return SurfelSet.on_mesh(mesh, count, seed=cfg.seed, opacities=cfg.opacity, clay=cfg.clay)
+
+
+def sensor_dict(res: int) -> dict:
+    from mi_claygs.scene import perspective_sensor
+
+    return perspective_sensor(CAMERA_ORIGIN, (0, 0, 0), (0, 0, 1), fov=40.0, width=res)
+
+
+def ours_scene(cfg: BenchConfig, surfels: Any, res: int) -> Any:
+    from mi_claygs.scene import surfel_scene
+
+    integrator = {"type": "claygs_clay", "aovs": cfg.aovs}
+    if cfg.min_transmittance is not None:
+        integrator["min_transmittance"] = cfg.min_transmittance
+    return surfel_scene(surfels, integrator=integrator, sensors=[sensor_dict(res)])
+
+
+def volprim_scene(cfg: BenchConfig, surfels: Any, res: int) -> Any:
+    """The surfels as flat ellipsoids for ``volprim_rf_basic``."""
+    import mitsuba as mi
+
+    n = len(surfels)
+    s = surfels.scales.astype(np.float64)                                        # [N, 2]
+    scales = np.concatenate([s, cfg.thickness * s.min(axis=1, keepdims=True)], axis=1)
+    q = surfels.quaternions.astype(np.float64)                                   # [N, 4] (w, x, y, z)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    quats = np.concatenate([q[:, 1:], q[:, :1]], axis=1)                         # Mitsuba: (x, y, z, w)
+    sh = (surfels.clay - 0.5) / SH_C0                                            # degree 0: c = SH_C0 * k + 0.5
+    prims = {
+        "type": cfg.volprim_shape,
+        "centers": mi.TensorXf(surfels.centers.astype(np.float32)),
+        "scales": mi.TensorXf(scales.astype(np.float32)),
+        "quaternions": mi.TensorXf(quats.astype(np.float32)),
+        "opacities": mi.TensorXf(surfels.opacities.reshape(n, 1).astype(np.float32)),
+        "sh_coeffs": mi.TensorXf(sh.reshape(n, 3).astype(np.float32)),
+    }
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "volprim_rf_basic", "srgb_primitives": False},
+        "primitives": prims,
+        "sensor": sensor_dict(res),
+    })
+
+
+@dataclass
+class Method:
+    """One integrator under test: its scene and the parameters it optimises."""
+
+    name: str
+    scene: Any
+    keys: list[str]
+    count_hits: Callable[[Any], dict]
+
+
+def ours_method(cfg: BenchConfig, surfels: Any, res: int) -> Method:
+    keys = [f"surfels.{k}" for k in ("centers", "quaternions", "log_scales", "opacity_logits", "clay")]
+    return Method("claygs_clay", ours_scene(cfg, surfels, res), keys, count_hits_ours)
+
+
+def volprim_method(cfg: BenchConfig, surfels: Any, res: int) -> Method:
+    keys = [f"primitives.{k}" for k in ("data", "opacities", "sh_coeffs")]
+    return Method("volprim_rf_basic", volprim_scene(cfg, surfels, res), keys, count_hits_volprim)
+
+
+# ------------------------------------------------------------------- hit counts
+
+def camera_rays(scene: Any, seed: int = 0) -> Any:
+    """The rays the scene's integrator would shoot for ``seed`` at 1 spp."""
+    integ, sensor = scene.integrator(), scene.sensors()[0]
+    sampler, _ = integ.prepare(sensor, seed, 1, integ.aov_names())
+    ray, _, _ = integ.sample_rays(scene, sensor, sampler)
+    return ray
+
+
+def _hit_stats(hits: Any, disk: Any = None) -> dict:
+    h = np.array(hits, dtype=np.float64)
+    out = {"hits": float(h.mean()), "hit_fraction": float((h > 0).mean())}
+    if disk is not None:
+        out["disk_hits"] = float(np.array(disk, dtype=np.float64).mean())
+    return out
+
+
+def count_hits_ours(scene: Any) -> dict:
+    """Hits per ray of ``claygs_clay``.
+
+    ``hits`` counts the proxy hits the march composites (its loop trips, less
+    re-launches past the surfel hit last); ``disk_hits`` those inside the
+    kappa-sigma disk (the rest are quad corners, composited with alpha 0).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    from mi_claygs.render.traversal import march
+    from mi_claygs.shape import find_surfels
+
+    with dr.suspend_grad():
+        ray = camera_rays(scene)
+        n = dr.width(ray)
+        lane = dr.arange(mi.UInt32, n)
+        disk = dr.zeros(mi.UInt32, n)
+
+        def features(h: Any) -> list:
+            dr.scatter_add(disk, mi.UInt32(1), lane, active=h.valid)
+            return [mi.Float(1.0)]
+
+        res = march(dr.ADMode.Primal, scene, find_surfels(scene), ray, mi.Bool(True),
+                    features, 1, options=scene.integrator().options)
+        dr.eval(res.hits, disk)
+        return _hit_stats(res.hits, disk)
+
+
+def count_hits_volprim(scene: Any) -> dict:
+    """Hits per ray of ``volprim_rf_basic``: a replica of its primal loop that counts iterations."""
+    import drjit as dr
+    import mitsuba as mi
+
+    integ = scene.integrator()
+    with dr.suspend_grad():
+        ray = mi.Ray3f(dr.detach(camera_rays(scene)))
+
+        def body(active, o, beta, depth):
+            r = mi.Ray3f(ray)
+            r.o = o
+            si = scene.ray_intersect(r, coherent=(depth == 0), ray_flags=mi.RayFlags.All, active=active)
+            active = active & si.is_valid() & si.shape.is_ellipsoids()
+            transmission = integ.eval_transmission(si, r, active)
+            beta[active] = beta * transmission
+            o[active] = si.p + r.d * 1e-4
+            depth[active] = depth + 1
+            active &= (beta > 0.01) & (depth < integ.max_depth)
+            return active, o, beta, depth
+
+        state = (mi.Bool(True), mi.Point3f(ray.o), mi.Float(1.0), mi.UInt32(0))
+        _, _, _, depth = dr.while_loop(state, lambda active, *_: active, body,
+                                       label="bench: volprim hit count")
+        return _hit_stats(depth)
+
+
+# ---------------------------------------------------------------------- timing
+
+def _now() -> float:
+    return time.perf_counter()
+
+
+def forward_runner(scene: Any) -> Callable[[int], dict]:
+    """One forward render (ms), closed by ``dr.sync_thread``."""
+    import drjit as dr
+    import mitsuba as mi
+
+    def once(seed: int) -> dict:
+        t0 = _now()
+        img = mi.render(scene, spp=1, seed=seed)
+        dr.eval(img)
+        dr.sync_thread()
+        return {"total": 1e3 * (_now() - t0)}
+
+    return once
+
+
+def step_runner(method: Method, lr: float) -> Callable[[int], dict]:
+    """One optimisation step (ms), in total and by phase, each closed by ``dr.sync_thread``."""
+    import drjit as dr
+    import mitsuba as mi
+
+    scene = method.scene
+    params = mi.traverse(scene)
+    params.keep(method.keys)
+    opt = mi.ad.Adam(lr=lr)
+    for k in method.keys:
+        opt[k] = params[k]
+    params.update(opt)
+    dr.sync_thread()
+    target: list = []
+
+    def once(seed: int) -> dict:
+        t0 = _now()
+        img = mi.render(scene, params, spp=1, seed=seed)
+        dr.eval(img)
+        dr.sync_thread()
+        t1 = _now()
+        if not target:
+            target.append(dr.full(mi.TensorXf, 0.5, img.shape))
+        loss = dr.mean(dr.square(img - target[0]), axis=None)
+        dr.backward(loss)
+        dr.sync_thread()  # DESIGN.md "Races": before the optimiser step
+        t2 = _now()
+        opt.step()
+        dr.sync_thread()
+        t3 = _now()
+        params.update(opt)
+        dr.sync_thread()
+        t4 = _now()
+        return {"total": 1e3 * (t4 - t0), "render": 1e3 * (t1 - t0), "backward": 1e3 * (t2 - t1),
+                "adam": 1e3 * (t3 - t2), "update": 1e3 * (t4 - t3), "loss": float(np.array(loss).ravel()[0])}
+
+    return once
+
+
+def update_runner(method: Method) -> Callable[[int], dict]:
+    """``params.update()`` alone after touching the geometry (ours: proxy + BVH; volprim: bboxes + BVH)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    params = mi.traverse(method.scene)
+    key = method.keys[0]  # the geometry parameter (centers / data)
+    one = dr.opaque(mi.Float, 1.0)  # a new variable each time, so that update() sees a change
+
+    def once(seed: int) -> dict:
+        params[key] = params[key] * one
+        dr.eval(params[key])
+        dr.sync_thread()
+        t0 = _now()
+        params.update()
+        dr.sync_thread()
+        return {"total": 1e3 * (_now() - t0)}
+
+    return once
+
+
+def interleaved(runners: list[Callable[[int], dict]], reps: int) -> list[dict]:
+    """Times each runner: two warm-ups (the first compiles), then ``reps`` runs.
+
+    The runners take turns within each repetition, so that both methods see
+    the same machine state (this 2-core machine's timings drift by ~30%).
+
+    Returns:
+        Per runner: the median of every phase, ``first`` (the first call's
+        total), ``min`` and all ``runs`` (totals).
+    """
+    first = [r(0)["total"] for r in runners]
+    for r in runners:
+        r(1)
+    runs: list[list[dict]] = [[] for _ in runners]
+    for i in range(reps):
+        for j, r in enumerate(runners):
+            runs[j].append(r(2 + i))
+    out = []
+    for j in range(len(runners)):
+        med = {k: statistics.median(x[k] for x in runs[j]) for k in runs[j][0]}
+        totals = [x["total"] for x in runs[j]]
+        med.update(first=first[j], min=min(totals), runs=totals)
+        out.append(med)
+    return out
+
+
+# ------------------------------------------------------------------------ run
+
+@dataclass
+class MethodResult:
+    name: str
+    hits_per_ray: float
+    hit_fraction: float
+    disk_hits_per_ray: float | None
+    mean_value: float
+    forward: dict = field(default_factory=dict)
+    step: dict = field(default_factory=dict)
+    update_only: dict = field(default_factory=dict)
+    mrh_forward: float = 0.0
+    mrh_step: float = 0.0
+
+
+@dataclass
+class CaseResult:
+    count: int
+    res: int
+    rays: int
+    reps: int
+    ours: MethodResult
+    volprim: MethodResult
+    ratios: dict = field(default_factory=dict)
+    loadavg: float = 0.0
+
+
+def probe(method: Method) -> MethodResult:
+    """Hit counts and the mean image value (sanity) of one method."""
+    import mitsuba as mi
+
+    hs = method.count_hits(method.scene)
+    img = np.array(mi.render(method.scene, spp=1, seed=0))
+    return MethodResult(method.name, hs["hits"], hs["hit_fraction"], hs.get("disk_hits"),
+                        float(img[:, :, :3].mean()))
+
+
+def run_case(cfg: BenchConfig, count: int, res: int) -> CaseResult:
+    surfels = make_surfels(cfg, count)
+    rays = res * res
+    reps = cfg.big_reps if count * rays >= cfg.big_work else cfg.reps
+    methods = [ours_method(cfg, surfels, res), volprim_method(cfg, surfels, res)]
+    results = [probe(m) for m in methods]
+    fwd = interleaved([forward_runner(m.scene) for m in methods], reps)
+    step = interleaved([step_runner(m, cfg.lr) for m in methods], reps)
+    upd = interleaved([update_runner(m) for m in methods], reps)
+    for r, f, st, u in zip(results, fwd, step, upd):
+        work = rays * r.hits_per_ray / 1e6
+        r.forward, r.step, r.update_only = f, st, u
+        r.mrh_forward = work / (f["total"] / 1e3)
+        r.mrh_step = work / (st["total"] / 1e3)
+    ours, vp = results
+    ratios = {
+        "forward_time": ours.forward["total"] / vp.forward["total"],
+        "step_time": ours.step["total"] / vp.step["total"],
+        "forward_per_hit": ours.mrh_forward / vp.mrh_forward,
+        "step_per_hit": ours.mrh_step / vp.mrh_step,
+    }
+    if ours.disk_hits_per_ray:
+        scale = ours.disk_hits_per_ray / ours.hits_per_ray
+        ratios["forward_per_disk_hit"] = ratios["forward_per_hit"] * scale
+        ratios["step_per_disk_hit"] = ratios["step_per_hit"] * scale
+    return CaseResult(count, res, rays, reps, ours, vp, ratios, loadavg=os.getloadavg()[0])
+
+
+def machine_info(cfg: BenchConfig) -> dict:
+    import drjit as dr
+    import mitsuba as mi
+
+    llvm = ".".join(str(v) for v in dr.detail.llvm_version()) if cfg.variant.startswith("llvm") else None
+    return {
+        "date": datetime.datetime.now().isoformat(timespec="seconds"),
+        "host": platform.node(), "platform": platform.platform(), "python": platform.python_version(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(), "drjit_threads": dr.thread_count(),
+        "mitsuba": mi.__version__, "drjit": dr.__version__, "llvm": llvm, "variant": cfg.variant,
+        "loadavg_start": os.getloadavg()[0],
+    }
+
+
+# --------------------------------------------------------------------- report
+
+def _f(x: float, nd: int = 1) -> str:
+    return f"{x:.{nd}f}"
+
+
+def markdown(cases: list[CaseResult], info: dict, cfg: BenchConfig) -> str:
+    lines = [
+        "# Traversal benchmark: claygs_clay vs volprim_rf_basic",
+        "",
+        f"{info['date']}, {info['processor']}, {info['cpu_count']} cores, Dr.Jit {info['drjit']} "
+        f"({info['drjit_threads']} threads), Mitsuba {info['mitsuba']}, LLVM {info['llvm']}, "
+        f"`{info['variant']}`. Unit sphere, camera at {CAMERA_ORIGIN}, 1 spp; volprim on "
+        f"`{cfg.volprim_shape}` of thickness {cfg.thickness}·s; opacity {cfg.opacity}; "
+        f"claygs_clay AOVs: {cfg.aovs or 'none'}, min_transmittance "
+        f"{cfg.min_transmittance if cfg.min_transmittance is not None else 'default (1e-3)'} "
+        f"(volprim stops at 1e-2). Times are medians (ms), ours and volprim interleaved. "
+        f"1-min load average {info['loadavg_start']:.2f} at the start, {info.get('loadavg_end', 0):.2f} "
+        f"at the end (other processes share the cores).",
+        "",
+        "Ratios: time ours/volprim (< 1: ours faster); per-hit = Mrays·hits/s ours/volprim "
+        "(>= 1: target met). Hits are each loop's primitive intersections (ours: proxy quads, "
+        "in brackets those inside the κσ disk; volprim: ellipsoid shells); Mrh/s = "
+        "rays × hits/ray / time / 1e6.",
+        "",
+        "## Forward",
+        "",
+        "| N | res | hits/ray ours (disk) | hits/ray vp | ms ours | ms vp | time ratio | Mrh/s ours | Mrh/s vp | per-hit ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in cases:
+        o, v = c.ours, c.volprim
+        lines.append(f"| {c.count} | {c.res}² | {_f(o.hits_per_ray, 2)} ({_f(o.disk_hits_per_ray, 2)}) | "
+                     f"{_f(v.hits_per_ray, 2)} | "
+                     f"{_f(o.forward['total'])} | {_f(v.forward['total'])} | {_f(c.ratios['forward_time'], 2)} | "
+                     f"{_f(o.mrh_forward)} | {_f(v.mrh_forward)} | **{_f(c.ratios['forward_per_hit'], 2)}** |")
+    lines += [
+        "",
+        "## Forward + backward + Adam + update (one optimisation step)",
+        "",
+        "| N | res | ms ours | ms vp | time ratio | Mrh/s ours | Mrh/s vp | per-hit ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in cases:
+        o, v = c.ours, c.volprim
+        lines.append(f"| {c.count} | {c.res}² | {_f(o.step['total'])} | {_f(v.step['total'])} | "
+                     f"{_f(c.ratios['step_time'], 2)} | {_f(o.mrh_step)} | {_f(v.mrh_step)} | "
+                     f"**{_f(c.ratios['step_per_hit'], 2)}** |")
+    lines += [
+        "",
+        "## Where the step's time goes (ms; ours / volprim)",
+        "",
+        "render = primal pass with AD bookkeeping; backward = `dr.backward` (re-traced primal + "
+        "adjoint pass); update = `params.update(opt)` (ours: proxy + BVH; volprim: bboxes + BVH); "
+        "update-only = `params.update()` after touching the geometry; first = first step "
+        "(JIT compile or kernel-cache load).",
+        "",
+        "| N | res | render | backward | adam | update | update-only | first fwd | first step |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in cases:
+        o, v = c.ours, c.volprim
+
+        def pair(a: float, b: float) -> str:
+            return f"{_f(a)} / {_f(b)}"
+
+        lines.append(f"| {c.count} | {c.res}² | {pair(o.step['render'], v.step['render'])} | "
+                     f"{pair(o.step['backward'], v.step['backward'])} | {pair(o.step['adam'], v.step['adam'])} | "
+                     f"{pair(o.step['update'], v.step['update'])} | {pair(o.update_only['total'], v.update_only['total'])} | "
+                     f"{pair(o.forward['first'], v.forward['first'])} | {pair(o.step['first'], v.step['first'])} |")
+    lines += ["", "Sanity: mean RGB of the forward image (ours / volprim) and fraction of rays with a hit:", ""]
+    for c in cases:
+        lines.append(f"- N={c.count}, {c.res}²: mean {_f(c.ours.mean_value, 3)} / {_f(c.volprim.mean_value, 3)}, "
+                     f"hit rays {_f(c.ours.hit_fraction, 3)} / {_f(c.volprim.hit_fraction, 3)}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = parse_args(argv)
+    import drjit as dr
+    import mitsuba as mi
+
+    mi.set_variant(cfg.variant)
+    import mi_claygs
+
+    mi_claygs.register()
+    info = machine_info(cfg)
+    print(f"bench_traversal: {info['cpu_count']} cores, {info['drjit_threads']} Dr.Jit threads, "
+          f"{cfg.variant}, counts {list(cfg.counts)}, res {list(cfg.resolutions)}, reps {cfg.reps}", flush=True)
+    cases: list[CaseResult] = []
+    t_all = _now()
+    for count in cfg.counts:
+        for res in cfg.resolutions:
+            t0 = _now()
+            c = run_case(cfg, count, res)
+            cases.append(c)
+            print(f"  N={count:>6} {res:>4}²: hits/ray {c.ours.hits_per_ray:.2f} / {c.volprim.hits_per_ray:.2f}; "
+                  f"fwd {c.ours.forward['total']:.1f} / {c.volprim.forward['total']:.1f} ms; "
+                  f"step {c.ours.step['total']:.1f} / {c.volprim.step['total']:.1f} ms "
+                  f"(update {c.ours.step['update']:.1f} / {c.volprim.step['update']:.1f}); "
+                  f"per-hit ratio fwd {c.ratios['forward_per_hit']:.2f}, step {c.ratios['step_per_hit']:.2f} "
+                  f"[{_now() - t0:.0f} s, load {c.loadavg:.2f}]", flush=True)
+            dr.flush_malloc_cache()
+    info["wall_s"] = _now() - t_all
+    info["loadavg_end"] = os.getloadavg()[0]
+    md = markdown(cases, info, cfg)
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    (RESULTS_DIR / f"{cfg.out}.md").write_text(md)
+    (RESULTS_DIR / f"{cfg.out}.json").write_text(json.dumps(
+        {"machine": info, "config": asdict(cfg), "cases": [asdict(c) for c in cases]}, indent=1))
+    print()
+    print(md)
+    print(f"wrote {RESULTS_DIR / cfg.out}.md and .json ({info['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
