@@ -23,7 +23,7 @@ from .runtime import SUPPORTED_VARIANTS, check_variant, set_variant  # noqa: E40
 __version__ = "0.1.0"
 
 #: Plugin modules under ``mi_claygs.plugins``; each has a ``register()``.
-PLUGIN_MODULES: tuple[str, ...] = ("surfels", "claygs_clay")
+PLUGIN_MODULES: tuple[str, ...] = ("surfels", "claygs_clay", "claygs")
 
 
 def register() -> str:

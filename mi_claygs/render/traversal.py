@@ -295,7 +295,7 @@ def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: m
                 if d_med is not None:
                     surrogate += dr.select(hits == k_med, d_med, 0.0) * hit.t
                 surrogate = dr.select(new & dr.isfinite(surrogate), surrogate, 0.0)
-                dr.backward_from(surrogate)
+                dr.backward_from(surrogate, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         else:  # forward
             with dr.resume_grad():
                 extra = [hit.t] if median else []

@@ -1,0 +1,390 @@
+"""The ``claygs`` integrator: the reflective branch (Reflective Gaussian Splatting on Mitsuba).
+
+Per camera ray the shared traversal blends the G-buffer B = [albedo, metallic,
+roughness, normal, alpha, depth] (and, in ``sh`` indirect mode, the surfels'
+indirect SH colours at their own reflected directions). Shading is deferred
+per pixel with the split-sum approximation under the scene's environment::
+
+    N_s  = normalize((1 - lam) sg(N) + lam N)            (N_smooth; lam = smooth_normal)
+    w_r  = reflect(-v, N_s),   F0 = 0.04 (1 - M) + Lambda M
+    S    = F0 A(n.v, R) + B(n.v, R)                      (pre-integrated GGX, DFG table)
+    spec = S (L_pre(w_r, R) chi + L_ind (1 - chi))
+    diff = (1 - M) Lambda E(N_s) (1 - S if energy_conserving)
+    L    = alpha (diff + spec)                           (premultiplied over black)
+
+chi is the visibility of the environment along w_r from the surface point
+(ray traced against the surfels, or a mesh), L_ind the indirect light.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import drjit as dr
+import mitsuba as mi
+
+from ..shape import find_surfels
+from .base import integrator_base, read_march_options
+from .features import Features, gather_rows, sh_colour
+from .traversal import MarchOptions, MarchResult, march
+
+_DOC = r"""
+Reflective surfels (:monosp:`claygs`)
+-------------------------------------
+
+Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
+``constant``) emitter, with ray-traced visibility and indirect light.
+
+.. pluginparameters::
+
+ * - aovs
+   - |string|
+   - Extra AOVs, comma separated (Default: none): ``diffuse``, ``specular``
+     (RGB), ``visibility`` (chi), ``indirect`` (L_ind, RGB), and the
+     G-buffer ``albedo``, ``metallic``, ``roughness``, ``normal`` (blended),
+     ``alpha``, ``depth`` (expected).
+ * - indirect
+   - |string|
+   - ``sh`` (per-surfel indirect SH ``ind_sh`` evaluated at each surfel's
+     reflected direction, alpha-blended along the camera ray: the paper),
+     ``traced`` (the ``ind_sh`` colours of the surfels met along the
+     reflected ray, evaluated towards the surface point, composited), or
+     ``off`` (L_ind = 0). (Default: ``sh``)
+ * - visibility
+   - |string|
+   - ``surfels`` (transmittance of the surfels along the reflected ray),
+     ``mesh`` (a mesh set with ``visibility_mesh`` or
+     :meth:`set_visibility_mesh`), or ``off`` (chi = 1). (Default: ``surfels``)
+ * - visibility_soft
+   - |bool|
+   - chi = transmittance (differentiable) instead of transmittance > 0.5.
+     (Default: false)
+ * - visibility_mesh
+   - |string|
+   - Mesh file (any trimesh format) for ``visibility="mesh"``.
+ * - ray_offset
+   - |float|
+   - Offset of the reflected rays' origin along the normal, in world units
+     (Default: 1% of the surfels' bounding-sphere radius).
+ * - smooth_normal
+   - |float|
+   - lam of N_smooth = (1 - lam) sg(N) + lam N used in the environment
+     lookup, in [0, 1]. (Default: 1)
+ * - energy_conserving
+   - |bool|
+   - Weight the diffuse term by 1 - S so that a white, non-metallic object in
+     a white furnace reflects exactly 1; false gives the paper's plain sum.
+     (Default: true)
+ * - env_levels
+   - |int|
+   - Number of prefiltered levels of the environment. (Default: 8)
+ * - max_hits, min_transmittance, alpha_max
+   - |int|, |float|, |float|
+   - Traversal options, as for ``claygs_clay``.
+
+.. code-block:: xml
+
+    <integrator type="claygs">
+        <string name="indirect" value="sh"/>
+        <string name="visibility" value="surfels"/>
+    </integrator>
+"""
+
+#: Extra AOV name -> film channel names.
+AOV_CHANNELS: dict[str, tuple[str, ...]] = {
+    "diffuse": ("diffuse.R", "diffuse.G", "diffuse.B"),
+    "specular": ("specular.R", "specular.G", "specular.B"),
+    "visibility": ("visibility",),
+    "indirect": ("indirect.R", "indirect.G", "indirect.B"),
+    "albedo": ("albedo.R", "albedo.G", "albedo.B"),
+    "metallic": ("metallic",),
+    "roughness": ("roughness",),
+    "normal": ("normal.X", "normal.Y", "normal.Z"),
+    "alpha": ("alpha",),
+    "depth": ("depth",),
+}
+
+_CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off")}
+
+
+def _choice(props: mi.Properties, name: str, default: str) -> str:
+    value = str(props.get(name, default))
+    if value not in _CHOICES[name]:
+        raise ValueError(f"claygs: {name}={value!r} is not one of {', '.join(_CHOICES[name])}")
+    return value
+
+
+def reflect(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
+    """Mirror direction of the incoming direction ``d`` about the normal ``n``."""
+    return d - 2.0 * dr.dot(d, n) * n
+
+
+def gbuffer_features(indirect: str) -> Features:
+    """Per-hit G-buffer channels (plus indirect SH colours in ``sh`` mode)."""
+    f = Features()
+    f.add("albedo", 3, lambda h: gather_rows(h.shape.albedo, h.index, 3, h.valid))
+    f.add("metallic", 1, lambda h: gather_rows(h.shape.metallic, h.index, 1, h.valid))
+    f.add("roughness", 1, lambda h: gather_rows(h.shape.roughness, h.index, 1, h.valid))
+    f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
+    f.add("one", 1, lambda h: [mi.Float(1.0)])
+    f.add("t", 1, lambda h: [h.t])
+    if indirect == "sh":
+        f.add("ind", 3, lambda h: sh_colour(h.shape.ind_sh, h, reflect(h.d, h.shading_normal)))
+    return f
+
+
+def reflected_features(indirect: str) -> Features:
+    """Channels blended along the reflected rays: opacity and, when traced, L_ind."""
+    f = Features()
+    f.add("one", 1, lambda h: [mi.Float(1.0)])
+    if indirect == "traced":
+        f.add("ind", 3, lambda h: sh_colour(h.shape.ind_sh, h, h.d))
+    return f
+
+
+_CLASSES: dict[str, type] = {}
+
+
+def reflective_integrator_class() -> type:
+    """The ``claygs`` integrator class for the active variant."""
+    variant = mi.variant()
+    if variant not in _CLASSES:
+        _CLASSES[variant] = _make_class()
+    return _CLASSES[variant]
+
+
+def _make_class() -> type:
+    from ..shading.envlight import EnvironmentLight, check_texels
+    from ..shading.ggx import DFG
+
+    class ReflectiveIntegrator(integrator_base()):
+        __doc__ = _DOC
+
+        def __init__(self, props: mi.Properties) -> None:
+            super().__init__(props)
+            names = [a.strip() for a in str(props.get("aovs", "")).split(",") if a.strip()]
+            for a in names:
+                if a not in AOV_CHANNELS:
+                    raise ValueError(f"claygs: unknown AOV {a!r}; known AOVs: {', '.join(AOV_CHANNELS)}")
+            self.names = names
+            self.channels = [c for n in names for c in AOV_CHANNELS[n]]
+            self.indirect = _choice(props, "indirect", "sh")
+            self.visibility = _choice(props, "visibility", "surfels")
+            self.visibility_soft = bool(props.get("visibility_soft", False))
+            self.smooth_normal = float(props.get("smooth_normal", 1.0))
+            if not 0.0 <= self.smooth_normal <= 1.0:
+                raise ValueError(f"claygs: smooth_normal={self.smooth_normal} must lie in [0, 1]")
+            self.energy_conserving = bool(props.get("energy_conserving", True))
+            self.env_levels = int(props.get("env_levels", 8))
+            if self.env_levels < 2:
+                raise ValueError(f"claygs: env_levels={self.env_levels} must be >= 2")
+            self.ray_offset = float(props["ray_offset"]) if "ray_offset" in props else None
+            if self.ray_offset is not None and not self.ray_offset >= 0:
+                raise ValueError(f"claygs: ray_offset={self.ray_offset} must be >= 0")
+            # The median depth places the reflected rays' origins: the expected depth is
+            # pulled inside the object where the front surface is not fully opaque.
+            self.options = read_march_options(props, "claygs", median=True)
+            self.reflected_options = MarchOptions(
+                max_hits=min(self.options.max_hits, 64), min_transmittance=self.options.min_transmittance,
+                alpha_max=self.options.alpha_max)
+            self.gbuffer = gbuffer_features(self.indirect)
+            self.reflected = reflected_features(self.indirect)
+            self.dfg = DFG()
+            self._light: Any = None
+            self._light_key: Any = None
+            self._mesh_scene: Any = None
+            if "visibility_mesh" in props:
+                self.set_visibility_mesh(str(props["visibility_mesh"]))
+            elif self.visibility == "mesh":
+                raise ValueError('claygs: visibility="mesh" needs a visibility_mesh (a mesh file), '
+                                 "or call set_visibility_mesh() before rendering")
+
+        # ----------------------------------------------------------- set-up
+
+        def aov_names(self) -> list[str]:
+            return list(self.channels)
+
+        def set_visibility_mesh(self, mesh: Any) -> None:
+            """Uses ``mesh`` (a Mitsuba mesh, a trimesh mesh or a file) for ``visibility="mesh"``."""
+            if isinstance(mesh, (str, bytes)) or hasattr(mesh, "__fspath__"):
+                import os
+
+                import trimesh
+
+                path = str(mi.file_resolver().resolve(os.fspath(mesh)))
+                if not os.path.isfile(path):
+                    raise FileNotFoundError(f"claygs: visibility_mesh {str(mesh)!r} does not exist")
+                mesh = trimesh.load(path, force="mesh")
+            if not isinstance(mesh, mi.Mesh):
+                import numpy as np
+
+                v = np.asarray(mesh.vertices, np.float32)
+                f = np.asarray(mesh.faces, np.uint32)
+                m = mi.Mesh("visibility_mesh", len(v), len(f))
+                params = mi.traverse(m)
+                params["vertex_positions"] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
+                params["faces"] = dr.ravel(mi.Vector3u(f[:, 0], f[:, 1], f[:, 2]))
+                params.update()
+                mesh = m
+            self._mesh_scene = mi.load_dict({"type": "scene", "mesh": mesh})
+
+        def environment(self, scene: mi.Scene) -> Any:
+            """The prefiltered environment of ``scene`` (rebuilt from its current texels)."""
+            emitter = scene.environment()
+            if emitter is None:
+                raise ValueError('claygs: the scene has no environment emitter; add <emitter type="envmap"> '
+                                 '(with an HDR file) or <emitter type="constant">')
+            params = mi.traverse(emitter)
+            key = (id(emitter), tuple(params["data"].shape) if "data" in params else None)
+            if self._light is None or self._light_key != key:
+                with dr.suspend_grad():
+                    # Without AD: a first (discarded) graph from the texels loses
+                    # their gradients in the next backward pass (measured).
+                    self._light = EnvironmentLight.from_emitter(emitter, levels=self.env_levels)
+                self._light_key = key
+            if "data" in params:
+                data = params["data"]
+                check_texels(data)
+                self._light.update(data)
+            return self._light
+
+        def _offset(self, shape: Any) -> float:
+            if self.ray_offset is not None:
+                return self.ray_offset
+            bbox = shape.bbox()
+            extent = [float(bbox.max[i] - bbox.min[i]) for i in range(3)]
+            return 0.005 * sum(e * e for e in extent) ** 0.5
+
+        # -------------------------------------------------------- rendering
+
+        def _reflected_rays(self, res: MarchResult, ray: mi.Ray3f, offset: float) -> tuple[mi.Ray3f, mi.Bool]:
+            """Rays along w_r from just above the surface point at the median depth."""
+            f = self.gbuffer
+            (alpha,) = f.slice(res.blend, "one")
+            n = dr.normalize(mi.Vector3f(*f.slice(res.blend, "normal")))
+            depth = res.median_t
+            d = mi.Vector3f(dr.detach(ray.d))
+            x = dr.fma(d, depth, mi.Point3f(dr.detach(ray.o))) + n * offset
+            wr = dr.normalize(reflect(d, n))
+            return mi.Ray3f(x, wr), alpha > 1e-3
+
+        def _shade(self, light: Any, blend: list, refl: list | None, ray: mi.Ray3f):
+            """Deferred shading (differentiable in ``blend``, ``refl`` and the light)."""
+            f = self.gbuffer
+            (alpha,) = f.slice(blend, "one")
+            inv = dr.rcp(dr.maximum(alpha, 1e-4))
+            albedo = mi.Color3f(*f.slice(blend, "albedo")) * inv
+            (metallic,) = f.slice(blend, "metallic")
+            (rough,) = f.slice(blend, "roughness")
+            metallic = dr.clip(metallic * inv, 0.0, 1.0)
+            rough = dr.clip(rough * inv, 0.0, 1.0)
+            n = mi.Vector3f(*f.slice(blend, "normal"))
+            v = -mi.Vector3f(dr.detach(ray.d))
+            covered = (alpha > 1e-4) & (dr.squared_norm(dr.detach(n)) > 1e-12)
+            # An opaque value: the optimiser changes lambda every iteration without recompiling.
+            lam = dr.opaque(mi.Float, self.smooth_normal)
+            n_s = (1.0 - lam) * dr.detach(n) + lam * n
+            n_s = dr.select(covered, n_s, v) * dr.rsqrt(dr.maximum(dr.squared_norm(n_s), 1e-20))
+            n_s = dr.select(covered, n_s, v)
+            n_dot_v = dr.clip(dr.dot(n_s, v), 1e-4, 1.0)
+            wr = reflect(-v, n_s)
+            f0 = 0.04 * (1.0 - metallic) + albedo * metallic
+            A, B = self.dfg.eval(n_dot_v, rough)
+            S = f0 * A + B
+            l_dir = light.specular(wr, rough)
+            if self.visibility == "off":
+                chi = mi.Float(1.0)
+            else:
+                (occ,) = self.reflected.slice(refl, "one")
+                T = 1.0 - occ
+                chi = T if self.visibility_soft else dr.select(T > 0.5, 1.0, 0.0)
+            if self.indirect == "sh":
+                l_ind = mi.Color3f(*f.slice(blend, "ind")) * inv
+            elif self.indirect == "traced":
+                (occ,) = self.reflected.slice(refl, "one")
+                l_ind = mi.Color3f(*self.reflected.slice(refl, "ind")) * dr.rcp(dr.maximum(occ, 1e-4))
+            else:
+                l_ind = mi.Color3f(0.0)
+            spec = S * (l_dir * chi + l_ind * (1.0 - chi))
+            kd = (1.0 - metallic) * (1.0 - S if self.energy_conserving else 1.0)
+            diff = albedo * kd * light.irradiance(n_s)
+            L = dr.select(covered, (diff + spec) * alpha, 0.0)
+            diff = dr.select(covered, diff, 0.0)
+            spec = dr.select(covered, spec, 0.0)
+            out = {"diffuse": diff * alpha, "specular": spec * alpha, "visibility": chi,
+                   "indirect": l_ind, "albedo": albedo * alpha, "metallic": metallic * alpha,
+                   "roughness": rough * alpha, "normal": n, "alpha": alpha, "depth": None}
+            (bt,) = f.slice(blend, "t")
+            out["depth"] = dr.select(alpha > 1e-4, bt * inv, 0.0)
+            aovs: list = []
+            for name in self.names:
+                value = out[name]
+                aovs.extend([value] if len(AOV_CHANNELS[name]) == 1 else [value[0], value[1], value[2]])
+            return L, aovs
+
+        def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
+                   δL: Any = None, δaovs: Any = None, state_in: Any = None,
+                   active: mi.Bool = True, **kwargs: Any):
+            shape = find_surfels(scene)
+            active = mi.Bool(active)
+            g, r = self.gbuffer, self.reflected
+            offset = self._offset(shape)
+            traced = self.visibility != "off" or self.indirect == "traced"
+            if mode == dr.ADMode.Primal:
+                res = march(mode, scene, shape, ray, active, g, g.count, options=self.options)
+                refl = None
+                if traced:
+                    rray, ractive = self._reflected_rays(res, ray, offset)
+                    if self.visibility == "mesh":
+                        hit = self._mesh_scene.ray_test(rray, active & ractive)
+                        occ = dr.select(hit, 1.0, 0.0)
+                        rres = MarchResult(blend=[occ], transmittance=1.0 - occ, hits=mi.UInt32(0))
+                        if self.indirect == "traced":
+                            ind = march(mode, scene, shape, rray, active & ractive, r, r.count,
+                                        options=self.reflected_options)
+                            rres = MarchResult(blend=[occ] + ind.blend[1:], transmittance=1.0 - occ,
+                                               hits=ind.hits)
+                    else:
+                        rres = march(mode, scene, shape, rray, active & ractive, r, r.count,
+                                     options=self.reflected_options)
+                    refl = rres
+                light = self.environment(scene)
+                L, aovs = self._shade(light, res.blend, refl.blend if refl is not None else None, ray)
+                return L, res.transmittance < 1.0, aovs, (res, refl)
+
+            res, refl = state_in
+            if mode != dr.ADMode.Backward:
+                raise NotImplementedError("claygs: forward-mode derivatives are not implemented; "
+                                          "use mi.render + dr.backward (reverse mode)")
+            with dr.resume_grad():
+                blend = [mi.Float(dr.detach(b)) for b in res.blend]
+                dr.enable_grad(blend)
+                rblend = None
+                if refl is not None:
+                    rblend = [mi.Float(dr.detach(b)) for b in refl.blend]
+                    dr.enable_grad(rblend)
+                light = self.environment(scene)
+                L, aovs = self._shade(light, blend, rblend, ray)
+                loss = dr.sum(δL * L) if δL is not None else mi.Float(0.0)
+                for gr, a in zip(δaovs or [], aovs):
+                    loss += gr * a
+                dr.backward(loss)
+                grad_blend = [dr.grad(b) for b in blend]
+                grad_refl = [dr.grad(b) for b in rblend] if rblend is not None else None
+            march(mode, scene, shape, ray, active, g, g.count, options=self.options,
+                  primal=res, grad_blend=grad_blend)
+            needs_reflected = refl is not None and (
+                self.indirect == "traced" or (self.visibility == "surfels" and self.visibility_soft))
+            if needs_reflected:
+                rray, ractive = self._reflected_rays(res, ray, offset)
+                if self.visibility != "surfels":
+                    grad_refl = [mi.Float(0.0)] + grad_refl[1:]   # mesh / no visibility: no occlusion grads
+                march(mode, scene, shape, rray, active & ractive, r, r.count,
+                      options=self.reflected_options, primal=refl, grad_blend=grad_refl)
+            return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(aovs), None
+
+        def to_string(self) -> str:
+            return (f"ReflectiveIntegrator[indirect={self.indirect}, visibility={self.visibility}, "
+                    f"smooth_normal={self.smooth_normal}, aovs={','.join(self.names)}]")
+
+    return ReflectiveIntegrator

@@ -1,0 +1,198 @@
+"""The ``claygs`` reflective integrator: furnace, gradients, visibility, inverse, bad input."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_claygs.scene import perspective_sensor, surfel_scene
+from mi_claygs.surfels import SurfelSet
+
+
+def sphere_surfels(n: int = 20000, seed: int = 0, **kw) -> SurfelSet:
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    kw.setdefault("opacities", 0.95)
+    return SurfelSet.create(p, scales=1.5 * np.sqrt(4.0 / n), normals=p, seed=seed, **kw)
+
+
+def smooth_env(h: int = 16, w: int = 32, seed: int = 0) -> np.ndarray:
+    """A smooth random HDR map (sum of a few broad lobes) [h, w, 3]."""
+    rng = np.random.default_rng(seed)
+    theta = (np.arange(h) + 0.5) / h * np.pi
+    phi = (np.arange(w) + 0.5) / w * 2 * np.pi
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    d = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1)
+    img = np.full((h, w, 3), 0.2)
+    for _ in range(4):
+        c = rng.normal(size=3)
+        c /= np.linalg.norm(c)
+        img += rng.uniform(0.2, 1.5, 3) * np.exp(4.0 * (d @ c - 1.0))[..., None]
+    return img.astype(np.float32)
+
+
+def envmap(data: np.ndarray) -> dict:
+    return {"type": "envmap", "bitmap": mi.Bitmap(data)}
+
+
+def render_aovs(scene) -> dict[str, np.ndarray]:
+    img = np.array(mi.render(scene, spp=1, seed=0))
+    names = ["R", "G", "B"] + scene.integrator().aov_names()
+    return {n: img[..., i] for i, n in enumerate(names)}
+
+
+def test_white_furnace(variant):
+    """Constant radiance 1: albedo 1, metallic 0 -> 1 within 2%; metallic 1 -> the split-sum's A + B."""
+    from mi_claygs.shading.ggx import DFG
+
+    sensor = perspective_sensor((0, -3.5, 0.5), fov=40, width=32)
+    base = dict(visibility="off", indirect="off", aovs="alpha,roughness")
+    for metallic, rough in ((0.0, 0.5), (0.0, 0.1), (1.0, 0.3), (1.0, 0.8)):
+        s = sphere_surfels(8000, albedo=1.0, metallic=metallic, roughness=rough)
+        scene = surfel_scene(s, integrator={"type": "claygs", **base}, sensors=[sensor],
+                             extra={"env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}})
+        ch = render_aovs(scene)
+        inside = ch["alpha"] > 0.99
+        value = ch["R"][inside] / ch["alpha"][inside]
+        if metallic == 0.0:
+            assert np.abs(value - 1.0).max() < 0.02, (rough, value.min(), value.max())
+            continue
+        # Single-scattering GGX loses energy: a white metal reflects A + B < 1 of the furnace,
+        # more at high roughness and grazing angles. Face-on (the disc's middle third):
+        h, w = ch["alpha"].shape
+        ys, xs = np.mgrid[0:h, 0:w]
+        middle = inside & (np.hypot(xs - w / 2 + 0.5, ys - h / 2 + 0.5) < w / 8)
+        face_on = 1.0 - ch["R"][middle] / ch["alpha"][middle]
+        A, B = DFG().eval(mi.Float(0.95), mi.Float(rough))
+        expect = 1.0 - float(A[0] + B[0])
+        print(f"\nmetal furnace r={rough}: energy loss face-on {face_on.mean():.3f} "
+              f"(1 - A - B at n.v = 0.95: {expect:.3f}); at grazing up to {1 - value.min():.3f}")
+        assert np.abs(face_on - expect).max() < 0.02
+        assert value.max() <= 1.0 + 1e-3
+
+
+def test_gradients_match_central_differences(variant):
+    """AD vs central differences: albedo, metallic, roughness, rotation (normal), env texels."""
+    rng = np.random.default_rng(2)
+    n = 10
+    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (n, 3)), scales=rng.uniform(0.25, 0.45, (n, 2)),
+                         opacities=rng.uniform(0.5, 0.9, n), albedo=rng.uniform(0.2, 0.8, (n, 3)),
+                         metallic=rng.uniform(0.2, 0.8, n), roughness=rng.uniform(0.25, 0.7, n), seed=2)
+    scene = surfel_scene(s, integrator={"type": "claygs", "visibility": "off", "indirect": "sh"},
+                         sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
+                         extra={"env": envmap(smooth_env(8, 16))})
+    params = mi.traverse(scene)
+    img = mi.render(scene, spp=1, seed=0)
+    weights = np.random.default_rng(5).normal(size=img.shape)
+    keys = ["surfels.albedo", "surfels.metallic", "surfels.roughness", "surfels.quaternions", "env.data"]
+    # Assign fresh AD leaves (as an optimiser does): enabling the gradient of Mitsuba's envmap
+    # texels in place and calling update() loses them in the first backward pass (measured).
+    leaves = {}
+    for k in keys:
+        leaves[k] = mi.TensorXf(np.array(params[k]))
+        dr.enable_grad(leaves[k])
+        params[k] = leaves[k]
+    params.update()
+    scene.integrator().render_backward(scene, params, mi.TensorXf(weights.astype(np.float32)), seed=0, spp=1)
+    ad = {k: np.array(dr.grad(leaves[k])).ravel() for k in keys}
+    for k in keys:
+        params[k] = mi.TensorXf(np.array(leaves[k]))
+    params.update()
+
+    def loss() -> float:
+        return float((np.array(mi.render(scene, spp=1, seed=0), np.float64) * weights).sum())
+
+    report = []
+    pick_rng = np.random.default_rng(0)
+    for k in keys:
+        base = np.array(params[k])
+        flat = base.ravel()
+        h = 0.1 if k == "env.data" else 1e-4   # the image is linear in the texels
+        if k == "env.data":   # texels that matter (skip the two padding columns)
+            order = np.argsort(-np.abs(ad[k]))
+            picks = order[:6]
+        else:
+            picks = pick_rng.choice(flat.size, size=min(6, flat.size), replace=False)
+        fd = []
+        for j in picks:
+            vals = []
+            for sgn in (1.0, -1.0):
+                f = flat.copy()
+                f[j] += sgn * h
+                params[k] = mi.TensorXf(f.reshape(base.shape).astype(np.float32))
+                params.update()
+                vals.append(loss())
+            fd.append((vals[0] - vals[1]) / (2 * h))
+        params[k] = mi.TensorXf(base)
+        params.update()
+        fd = np.array(fd)
+        report.append((k, np.abs(fd - ad[k][picks]).max() / np.abs(fd).max(), np.abs(fd).max()))
+    print("\nclaygs: worst relative error |AD - FD| / max|FD|:")
+    for k, err, mag in report:
+        print(f"  {k:22s} {err:.2e}   (max |dL/dx| = {mag:.3g})")
+    for k, err, mag in report:
+        assert mag > 1e-3, k
+        assert err < 2e-2, (k, err)
+
+
+def test_visibility_sees_the_self_occlusion_of_a_torus(variant):
+    import trimesh
+
+    torus = trimesh.creation.torus(major_radius=0.7, minor_radius=0.3, major_sections=64, minor_sections=32)
+    s = SurfelSet.on_mesh(torus, 30000, opacities=0.95, seed=1)
+    sensor = perspective_sensor((0, -2.6, 1.6), fov=40, width=32)
+    extra = {"env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}}
+    integ = {"type": "claygs", "visibility": "surfels", "indirect": "off", "aovs": "alpha,visibility"}
+    ch = render_aovs(surfel_scene(s, integrator=integ, sensors=[sensor], extra=extra))
+    vis = ch["visibility"][ch["alpha"] > 0.9]
+    # The inner ring reflects the torus itself: some pixels are occluded, most are not.
+    assert 0.02 < (vis < 0.5).mean() < 0.6
+    # A sphere is convex: nothing occludes its reflections (no self-hits from the offset origin)
+    # except at grazing angles, where the reflected ray skims the neighbouring discs.
+    ch = render_aovs(surfel_scene(sphere_surfels(8000), integrator=integ, sensors=[sensor], extra=extra))
+    h, w = ch["alpha"].shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    rr = np.hypot(xs - w / 2 + 0.5, ys - h / 2 + 0.5)
+    disc = ch["alpha"] > 0.99
+    radius = rr[disc].max()
+    for frac, need in ((0.6, 0.99), (1.01, 0.97)):
+        vis = ch["visibility"][disc & (rr < frac * radius)]
+        print(f"\nsphere visibility within {frac:.0%} of the disc radius: {(vis > 0.5).mean():.3f}")
+        assert (vis > 0.5).mean() >= need
+
+
+def test_bad_input(variant, tmp_path):
+    s = sphere_surfels(200)
+    sensor = perspective_sensor((0, -3.5, 0.5), width=8)
+    scene = surfel_scene(s, integrator={"type": "claygs"}, sensors=[sensor])
+    with pytest.raises(Exception) as info:
+        mi.render(scene)
+    chain, e = [], info.value
+    while e is not None:
+        chain.append(str(e))
+        e = e.__cause__ or e.__context__
+    assert any("no environment emitter" in m and "envmap" in m for m in chain)
+    with pytest.raises(Exception, match="indirect='bounce' is not one of sh, traced, off"):
+        mi.load_dict({"type": "claygs", "indirect": "bounce"})
+    with pytest.raises(Exception, match="smooth_normal"):
+        mi.load_dict({"type": "claygs", "smooth_normal": 2.0})
+    with pytest.raises(Exception, match="visibility_mesh"):
+        mi.load_dict({"type": "claygs", "visibility": "mesh"})
+    bad = smooth_env(8, 16)
+    bad[3, 4, 1] = np.nan
+    scene = surfel_scene(s, integrator={"type": "claygs"}, sensors=[sensor], extra={"env": envmap(bad)})
+    params = mi.traverse(scene)
+    data = np.array(params["env.data"])
+    data[2, 3, 0] = np.nan
+    params["env.data"] = mi.TensorXf(data)
+    params.update()
+    with pytest.raises(Exception) as info:
+        mi.render(scene)
+    chain, e = [], info.value
+    while e is not None:
+        chain.append(str(e))
+        e = e.__cause__ or e.__context__
+    assert any("non-finite" in m and "column" in m for m in chain), chain
