@@ -1,0 +1,273 @@
+"""``python -m mi_claygs.evaluate OUT DATASET``: metrics of a reconstruction.
+
+Reads an output folder written by the optimiser and the dataset it was trained
+on, computes what can be computed, merges the numbers into ``OUT/metrics.json``
+and prints a table. The file names below are the contract with the optimiser::
+
+    OUT/mesh.ply                     the reconstructed mesh, dataset frame
+    OUT/renders/test_<i>_rgb.png     test view i (index into Dataset.test, from 0):
+                                     sRGB PNG composited on Dataset.background
+                                     (NeRF-synthetic: white), as the ground truth is
+    OUT/renders/test_<i>_normal.exr  world-space normals [H, W, 3] of test view i
+                                     (normalised here; zero = no surface)
+    OUT/metrics.json                 written / merged by this module
+
+Metrics (``null`` when they cannot be computed):
+
+* ``psnr``, ``ssim`` -- means over test views of the per-view values
+  (:func:`mi_claygs.metrics.psnr` / :func:`~mi_claygs.metrics.ssim`), against
+  ``View.rgb(linear=False, background=Dataset.background)``; need the RGB renders.
+* ``normal_mae_deg`` -- mean over test views of the per-view mean angular error
+  inside the ground-truth mask where the dataset has normal maps; needs the
+  normal renders.
+* ``chamfer`` -- NeRO protocol (:func:`~mi_claygs.metrics.chamfer_nero`, test
+  cameras, or the training cameras when there is no test split) against the
+  dataset's GT mesh, or NeRO's ``eval_pts.ply``; DTU protocol
+  (:func:`~mi_claygs.metrics.chamfer_dtu`, training masks) when the dataset is DTU
+  and ``--gt-points`` gives ``stl<scan>_total.ply``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+#: Output-folder names (the contract with the optimiser, see the module docstring).
+MESH_FILE = "mesh.ply"
+RENDERS_DIR = "renders"
+RGB_RENDER = "test_{i}_rgb.png"
+NORMAL_RENDER = "test_{i}_normal.exr"
+METRICS_FILE = "metrics.json"
+#: Keys always present in ``metrics.json`` after an evaluation.
+METRIC_KEYS = ("psnr", "ssim", "normal_mae_deg", "chamfer")
+
+
+class EvaluationError(ValueError):
+    """A missing or inconsistent file in the output folder or the dataset."""
+
+
+def rgb_render_path(out: str | os.PathLike, i: int) -> Path:
+    """``OUT/renders/test_<i>_rgb.png``."""
+    return Path(out) / RENDERS_DIR / RGB_RENDER.format(i=i)
+
+
+def normal_render_path(out: str | os.PathLike, i: int) -> Path:
+    """``OUT/renders/test_<i>_normal.exr``."""
+    return Path(out) / RENDERS_DIR / NORMAL_RENDER.format(i=i)
+
+
+def _render_set(out: Path, n: int, kind: str) -> list[Path] | None:
+    """The ``kind`` ('rgb' / 'normal') render files of n test views, or None if none exist."""
+    fn = rgb_render_path if kind == "rgb" else normal_render_path
+    paths = [fn(out, i) for i in range(n)]
+    present = [p.is_file() for p in paths]
+    if not any(present):
+        return None
+    if not all(present):
+        missing = [p.name for p, ok in zip(paths, present) if not ok]
+        raise EvaluationError(
+            f"evaluate: {out / RENDERS_DIR} has {sum(present)} of {n} {kind} renders; missing "
+            f"{missing[:5]}{' ...' if len(missing) > 5 else ''}. Render every test view "
+            f"(names: {RGB_RENDER if kind == 'rgb' else NORMAL_RENDER}, i = 0..{n - 1}) or "
+            f"remove the partial set.")
+    return paths
+
+
+def _read(path: Path, channels: int, shape: tuple[int, int], what: str) -> np.ndarray:
+    from .imageio import read_image
+
+    img = read_image(path, channels=channels)
+    if img.shape[:2] != shape:
+        raise EvaluationError(f"evaluate: {what} {str(path)!r} is {img.shape[1]}x{img.shape[0]} "
+                              f"but the test view is {shape[1]}x{shape[0]}; render at the "
+                              f"dataset resolution")
+    return img
+
+
+def image_metrics(out: Path, dataset) -> dict[str, Any]:
+    """``psnr``, ``ssim``, ``normal_mae_deg`` (``None`` where not computable)."""
+    from .metrics import normal_mae_deg, psnr, ssim
+
+    res: dict[str, Any] = {"psnr": None, "ssim": None, "normal_mae_deg": None}
+    views = dataset.test
+    if not views or not (out / RENDERS_DIR).is_dir():
+        return res
+    rgb = _render_set(out, len(views), "rgb")
+    if rgb is not None:
+        ps, ss = [], []
+        for view, path in zip(views, rgb):
+            gt = view.rgb(linear=False, background=dataset.background)
+            pred = np.clip(_read(path, 3, gt.shape[:2], "RGB render"), 0.0, 1.0)
+            ps.append(psnr(pred, gt))
+            ss.append(ssim(pred, gt))
+        res["psnr"], res["ssim"] = float(np.mean(ps)), float(np.mean(ss))
+    normals = _render_set(out, len(views), "normal")
+    if normals is not None:
+        errs = []
+        for view, path in zip(views, normals):
+            gt = view.normals()
+            if gt is None:
+                continue
+            pred = _read(path, 3, gt.shape[:2], "normal render")
+            errs.append(normal_mae_deg(pred, gt, view.mask() > 0.5))
+        res["normal_mae_deg"] = float(np.mean(errs)) if errs else None
+    return res
+
+
+def geometry_metrics(mesh, dataset, *, gt_points: np.ndarray | None = None) -> dict[str, Any]:
+    """``chamfer`` (+ accuracy, completeness, protocol) or ``None`` values."""
+    from .metrics import chamfer_dtu, chamfer_nero
+
+    res: dict[str, Any] = {"chamfer": None}
+    cams = dataset.cameras("test") if dataset.test else dataset.cameras("train")
+    result, protocol = None, None
+    if dataset.format == "dtu":
+        if gt_points is not None:
+            train = dataset.train
+            result = chamfer_dtu(mesh, gt_points, masks=[v.mask() for v in train],
+                                 cameras=[v.camera for v in train],
+                                 world_from_data=dataset.world_from_data)
+            protocol = "dtu"
+    else:
+        if gt_points is None and dataset.metadata.get("eval_pts"):
+            gt_points = _read_points(Path(dataset.metadata["eval_pts"]))
+        if gt_points is not None:
+            result, protocol = chamfer_nero(mesh, gt_points, cams), "nero"
+        elif dataset.mesh_path is not None and Path(dataset.mesh_path).is_file():
+            gt = _load_mesh(Path(dataset.mesh_path), "ground-truth mesh")
+            result, protocol = chamfer_nero(mesh, gt, cams), "nero"
+    if result is not None:
+        res.update(chamfer=result.chamfer, chamfer_accuracy=result.accuracy,
+                   chamfer_completeness=result.completeness, chamfer_protocol=protocol,
+                   chamfer_views=len(cams))
+    return res
+
+
+def _load_mesh(path: Path, what: str):
+    import trimesh
+
+    if not path.is_file():
+        raise EvaluationError(f"evaluate: no {what} at {str(path)!r}; the optimiser writes "
+                              f"{MESH_FILE} at the end of training (or run the mesh "
+                              f"extraction again)")
+    mesh = trimesh.load(path, force="mesh", process=False)
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise EvaluationError(f"evaluate: {what} {str(path)!r} has no triangles; it is empty "
+                              f"or a point cloud")
+    return mesh
+
+
+def _read_points(path: Path) -> np.ndarray:
+    import trimesh
+
+    if not path.is_file():
+        raise EvaluationError(f"evaluate: no point file {str(path)!r}")
+    obj = trimesh.load(path, process=False)
+    pts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise EvaluationError(f"evaluate: {str(path)!r} holds no 3-D points")
+    return pts
+
+
+def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | None = None,
+             write: bool = True) -> dict[str, Any]:
+    """Computes the metrics of ``out`` and merges them into ``out/metrics.json``.
+
+    Args:
+        out: the optimiser's output folder.
+        dataset: a :class:`~mi_claygs.data.Dataset` or a dataset folder.
+        gt_points: DTU ``stl<scan>_total.ply`` (or any GT point file) for the Chamfer.
+        write: merge the result into ``out/metrics.json``.
+
+    Returns:
+        The merged metrics dictionary (keys :data:`METRIC_KEYS`, ``None`` where not
+        computable, plus details).
+    """
+    from .data import load_dataset
+
+    out = Path(out)
+    if not out.is_dir():
+        raise EvaluationError(f"evaluate: output folder {str(out)!r} does not exist; pass the "
+                              f"folder the optimiser wrote (it holds {MESH_FILE})")
+    if not hasattr(dataset, "train"):
+        dataset = load_dataset(dataset)
+    mesh = _load_mesh(out / MESH_FILE, "mesh")
+    pts = _read_points(Path(gt_points)) if gt_points is not None else None
+    metrics: dict[str, Any] = {}
+    path = out / METRICS_FILE
+    if path.is_file():
+        try:
+            metrics = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise EvaluationError(f"evaluate: {str(path)!r} is not valid JSON ({err}); fix or "
+                                  f"delete it") from err
+        if not isinstance(metrics, dict):
+            raise EvaluationError(f"evaluate: {str(path)!r} does not hold a JSON object; "
+                                  f"delete it")
+    metrics.update(image_metrics(out, dataset))
+    metrics.update(geometry_metrics(mesh, dataset, gt_points=pts))
+    metrics["dataset"] = str(dataset.root)
+    metrics["n_test_views"] = len(dataset.test)
+    if write:
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps(metrics, indent=2))
+        os.replace(tmp, path)
+    return metrics
+
+
+def format_table(metrics: dict[str, Any]) -> str:
+    """The metric keys as an aligned two-column table."""
+    rows = [(k, metrics.get(k)) for k in METRIC_KEYS]
+    for k in ("chamfer_accuracy", "chamfer_completeness", "chamfer_protocol"):
+        if metrics.get(k) is not None:
+            rows.append((k, metrics[k]))
+    width = max(len(k) for k, _ in rows)
+
+    def fmt(v: Any) -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float) and math.isfinite(v):
+            return f"{v:.5f}" if abs(v) < 1 else f"{v:.3f}"
+        return str(v)
+
+    return "\n".join(f"{k:<{width}}  {fmt(v)}" for k, v in rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(
+        prog="python -m mi_claygs.evaluate",
+        description="Metrics of a reconstruction (PSNR, SSIM, normal MAE, Chamfer) merged "
+                    "into OUT/metrics.json.")
+    parser.add_argument("out", help="output folder of the optimiser (holds mesh.ply)")
+    parser.add_argument("dataset", help="dataset folder (any format load_dataset reads)")
+    parser.add_argument("--gt-points", default=None,
+                        help="GT point cloud for the Chamfer (DTU: stl<scan>_total.ply)")
+    parser.add_argument("--variant", default="llvm_ad_rgb",
+                        help="Mitsuba variant used for ray casting (default llvm_ad_rgb)")
+    args = parser.parse_args(argv)
+
+    from .data import DatasetError
+    from .imageio import ImageReadError
+    from .runtime import set_variant
+
+    set_variant(args.variant)
+    try:
+        metrics = evaluate(args.out, args.dataset, gt_points=args.gt_points)
+    except (EvaluationError, DatasetError, ImageReadError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(format_table(metrics))
+    print(f"written to {Path(args.out) / METRICS_FILE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

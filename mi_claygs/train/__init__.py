@@ -1,0 +1,1 @@
+"""The optimiser: losses, schedule (clay phase, N_smooth, detaching), densification, loop."""

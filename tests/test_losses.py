@@ -1,0 +1,264 @@
+"""Training losses: SSIM vs scikit-image and a float64 twin, gradients vs finite differences."""
+
+from __future__ import annotations
+
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+from scipy.ndimage import correlate1d, gaussian_filter
+from skimage.metrics import structural_similarity
+
+from mi_claygs.data.cameras import Camera
+from mi_claygs.train import losses
+
+
+def _images(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth image in [0, 1] and a noisy copy ``[H, W, 3]`` float32."""
+    rng = np.random.default_rng(seed)
+    a = gaussian_filter(rng.random((h, w, 3)), (1.5, 1.5, 0))
+    a = (a - a.min()) / (a.max() - a.min())
+    b = np.clip(a + 0.08 * rng.standard_normal(a.shape), 0, 1)
+    return a.astype(np.float32), b.astype(np.float32)
+
+
+def _ssim_map_np(x: np.ndarray, y: np.ndarray, window: int = 11, sigma: float = 1.5,
+                 data_range: float = 1.0) -> np.ndarray:
+    """Obviously-correct float64 twin: zero-padded Gaussian statistics, per channel."""
+    g = losses.gaussian_window(window, sigma)
+    x = x.astype(np.float64)
+    y = y.astype(np.float64)
+
+    def f(a: np.ndarray) -> np.ndarray:
+        a = correlate1d(a, g, axis=1, mode="constant", cval=0.0)
+        return correlate1d(a, g, axis=0, mode="constant", cval=0.0)
+
+    mx, my = f(x), f(y)
+    vx, vy, cxy = f(x * x) - mx * mx, f(y * y) - my * my, f(x * y) - mx * my
+    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
+    return ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+
+
+def _grad(fn, x_np: np.ndarray) -> tuple[float, np.ndarray]:
+    x = mi.TensorXf(x_np)
+    dr.enable_grad(x)
+    loss = fn(x)
+    dr.backward(loss)
+    return float(loss[0]), np.array(dr.grad(x))
+
+
+# --------------------------------------------------------------------------
+#  SSIM values
+# --------------------------------------------------------------------------
+
+def test_ssim_matches_scikit_image_interior(variant):
+    a, b = _images(48, 40)
+    sk = structural_similarity(a.astype(np.float64), b.astype(np.float64), gaussian_weights=True,
+                               sigma=1.5, use_sample_covariance=False, data_range=1.0,
+                               channel_axis=-1)
+    ours = float(losses.ssim(mi.TensorXf(a), mi.TensorXf(b), crop=5)[0])
+    # Same statistics on the interior: float32 round-off only (measured ~4e-7).
+    assert abs(ours - sk) < 1e-5
+    # The full-image mean differs by the zero-padded border (documented).
+    full = float(losses.ssim(mi.TensorXf(a), mi.TensorXf(b))[0])
+    assert abs(full - sk) > 1e-3
+
+
+def test_ssim_map_matches_float64_twin(variant):
+    a, b = _images(24, 31, seed=1)
+    ours = np.array(losses.ssim_map(mi.TensorXf(a), mi.TensorXf(b)))
+    assert ours.shape == a.shape
+    np.testing.assert_allclose(ours, _ssim_map_np(a, b), atol=2e-5)
+    same = float(losses.ssim(mi.TensorXf(a), mi.TensorXf(a))[0])
+    assert abs(same - 1.0) < 1e-5
+
+
+def test_ssim_data_range_and_window(variant):
+    a, b = _images(20, 20, seed=2)
+    ours = np.array(losses.ssim_map(mi.TensorXf(4 * a), mi.TensorXf(4 * b), window=7, sigma=1.0,
+                                    data_range=4.0))
+    # float32 cancellation in E[x^2] - E[x]^2 grows with the range: ~3e-5 here.
+    np.testing.assert_allclose(ours, _ssim_map_np(4 * a, 4 * b, 7, 1.0, 4.0), atol=1e-4)
+
+
+def test_blur_fast_path_matches_plain_ad(variant):
+    """The custom-op blur (gathers in both directions) vs AD through the gathers."""
+    a, _ = _images(17, 13, seed=3)
+    rng = np.random.default_rng(3)
+    out_grad = rng.standard_normal(a.shape).astype(np.float32)
+    results = []
+    for fast in (True, False):
+        x = mi.TensorXf(a)
+        dr.enable_grad(x)
+        y = losses.blur(x, fast=fast)
+        dr.backward(dr.sum(y.array * mi.Float(out_grad.ravel())))
+        results.append((np.array(y), np.array(dr.grad(x))))
+        # forward mode too
+        x = mi.TensorXf(a)
+        dr.enable_grad(x)
+        y = losses.blur(x, fast=fast)
+        dr.set_grad(x, mi.TensorXf(out_grad))
+        results.append((np.array(dr.forward_to(y)),))
+    np.testing.assert_allclose(results[0][0], results[2][0], atol=1e-6)
+    np.testing.assert_allclose(results[0][1], results[2][1], atol=1e-6)
+    np.testing.assert_allclose(results[1][0], results[3][0], atol=1e-6)
+    ref = correlate1d(correlate1d(a.astype(np.float64), losses.gaussian_window(), axis=1,
+                                  mode="constant"), losses.gaussian_window(), axis=0,
+                      mode="constant")
+    np.testing.assert_allclose(results[0][0], ref, atol=1e-6)
+
+
+# --------------------------------------------------------------------------
+#  L1, D-SSIM + L1 and their gradients
+# --------------------------------------------------------------------------
+
+def test_l1_with_and_without_mask(variant):
+    a, b = _images(8, 9, seed=4)
+    m = (np.arange(72).reshape(8, 9) % 3 == 0).astype(np.float32)
+    full = float(losses.l1(mi.TensorXf(a), mi.TensorXf(b))[0])
+    masked = float(losses.l1(mi.TensorXf(a), mi.TensorXf(b), mi.TensorXf(m))[0])
+    assert full == pytest.approx(np.abs(a - b).mean(), rel=1e-5)
+    want = (np.abs(a - b) * m[..., None]).sum() / (3 * m.sum())
+    assert masked == pytest.approx(want, rel=1e-5)
+
+
+def test_dssim_l1_value_and_gradient_vs_finite_differences(variant):
+    a, b = _images(16, 14, seed=5)
+    lam = losses.LAMBDA_DSSIM_CLAY
+    ref = mi.TensorXf(b)
+
+    def loss_np(x: np.ndarray) -> float:  # float64 twin
+        return (1 - lam) * np.abs(x - b).mean() + lam * (1 - _ssim_map_np(x, b).mean())
+
+    value, grad = _grad(lambda x: losses.dssim_l1(x, ref, lam), a)
+    assert value == pytest.approx(loss_np(a), abs=1e-6)
+    eps = 1e-4
+    a64 = a.astype(np.float64)
+    for (i, j, c) in [(0, 0, 0), (3, 7, 1), (8, 8, 2), (15, 13, 0), (10, 2, 1)]:
+        e = np.zeros_like(a64)
+        e[i, j, c] = eps
+        fd = (loss_np(a64 + e) - loss_np(a64 - e)) / (2 * eps)
+        assert grad[i, j, c] == pytest.approx(fd, rel=2e-3, abs=1e-7), (i, j, c)
+
+
+def test_ssim_gradient_vs_finite_differences_of_drjit(variant):
+    """Central differences of the Dr.Jit loss itself (float32, larger step)."""
+    a, b = _images(12, 12, seed=6)
+    ref = mi.TensorXf(b)
+    _, grad = _grad(lambda x: 1.0 - losses.ssim(x, ref), a)
+    eps = 2e-2
+    for (i, j, c) in [(2, 3, 0), (6, 6, 1), (11, 0, 2)]:
+        e = np.zeros_like(a)
+        e[i, j, c] = eps
+        lp = float(1.0 - losses.ssim(mi.TensorXf(a + e), ref)[0])
+        lm = float(1.0 - losses.ssim(mi.TensorXf(a - e), ref)[0])
+        assert grad[i, j, c] == pytest.approx((lp - lm) / (2 * eps), rel=3e-2, abs=2e-5)
+
+
+def test_ssim_speed_128(variant):
+    a, b = _images(128, 128, seed=7)
+    ref = mi.TensorXf(b)
+    best = np.inf
+    for _ in range(4):
+        x = mi.TensorXf(a)
+        dr.enable_grad(x)
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        loss = losses.dssim_l1(x, ref, 0.2)
+        dr.backward(loss)
+        dr.eval(dr.grad(x))
+        dr.sync_thread()
+        best = min(best, time.perf_counter() - t0)
+    # ~10 ms forward + backward on 2 idle cores; generous bound for a busy machine.
+    assert best < 0.25
+
+
+def test_loss_errors_name_the_problem(variant):
+    a = mi.TensorXf(np.zeros((4, 4, 3), np.float32))
+    with pytest.raises(ValueError, match=r"ssim\(\): img has shape \(4, 4, 3\) but ref"):
+        losses.ssim(a, mi.TensorXf(np.zeros((4, 5, 3), np.float32)))
+    with pytest.raises(ValueError, match="lambda_dssim=1.5 must be in"):
+        losses.dssim_l1(a, a, 1.5)
+    with pytest.raises(ValueError, match="window=4 must be a positive odd"):
+        losses.ssim(a, a, window=4)
+    with pytest.raises(ValueError, match=r"l1\(\): mask has shape"):
+        losses.l1(a, a, mi.TensorXf(np.zeros((3, 4), np.float32)))
+
+
+# --------------------------------------------------------------------------
+#  Normals from depth, normal consistency
+# --------------------------------------------------------------------------
+
+def _camera(n: int = 12) -> Camera:
+    return Camera.look_at([0.3, -3.0, 0.5], [0, 0, 0], [0, 0, 1], fov_deg=30, width=n, height=n)
+
+
+def _plane_depth(cam: Camera, normal: np.ndarray, offset: float) -> np.ndarray:
+    """Ray distance to the plane <n, x> = offset for every pixel ``[H, W]``."""
+    u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+    d = cam.ray_directions(np.stack([u.ravel(), v.ravel()], 1))
+    t = (offset - cam.center @ normal) / (d @ normal)
+    return t.reshape(cam.height, cam.width)
+
+
+def test_depth_to_normal_of_a_plane_faces_the_camera(variant):
+    cam = _camera(10)
+    n = np.array([0.2, -1.0, 0.3])
+    n /= np.linalg.norm(n)
+    for kind, near in (("ray_distance", 0.0), ("planar", 0.0), ("ray_distance", 0.05)):
+        depth = _plane_depth(cam, n, -0.2)
+        if kind == "planar":
+            from mi_claygs.data.cameras import ray_distance_to_planar_depth
+            depth = ray_distance_to_planar_depth(depth, cam)
+        depth = depth - near * cam.pixel_ray_norms()
+        out = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam,
+                                              kind=kind, near_clip=near))
+        assert out.shape == (10, 10, 3)
+        inner = out[1:-1, 1:-1].reshape(-1, 3)
+        np.testing.assert_allclose(inner, np.broadcast_to(n, inner.shape), atol=2e-3)
+        assert np.all(out[0] == 0) and np.all(out[:, -1] == 0)
+        assert cam.center @ inner.mean(0) - (-0.2) > 0  # the camera is on the normal's side
+
+
+def test_depth_to_normal_masks_background(variant):
+    cam = _camera(8)
+    depth = _plane_depth(cam, np.array([0.0, -1.0, 0.0]), 0.0).astype(np.float32)
+    depth[4, 4] = 0.0
+    out = np.array(losses.depth_to_normal(mi.TensorXf(depth), cam))
+    for i, j in [(3, 4), (5, 4), (4, 3), (4, 5)]:
+        assert np.all(out[i, j] == 0)
+    assert np.linalg.norm(out[2, 2]) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_normal_consistency_value_and_gradient(variant):
+    cam = _camera(12)
+    rng = np.random.default_rng(8)
+    n = np.array([0.1, -1.0, 0.2])
+    depth = (_plane_depth(cam, n / np.linalg.norm(n), 0.0)
+             + 0.02 * rng.standard_normal((12, 12))).astype(np.float64)
+    rn = rng.standard_normal((12, 12, 3))
+    rn = (0.8 * rn / np.linalg.norm(rn, axis=2, keepdims=True)).astype(np.float32)
+    alpha = rng.uniform(0.2, 1.0, (12, 12)).astype(np.float32)
+
+    def loss(d: mi.TensorXf) -> mi.Float:
+        return losses.normal_consistency(mi.TensorXf(rn), losses.depth_to_normal(d, cam),
+                                         mi.TensorXf(alpha))
+
+    value, grad = _grad(loss, depth.astype(np.float32))
+    dn = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam))
+    v = np.linalg.norm(dn, axis=2) > 0.5
+    want = (alpha * v * (1 - (rn * dn).sum(2))).sum() / (alpha * v).sum()
+    assert value == pytest.approx(want, rel=1e-5)
+    eps = 1e-3
+    for (i, j) in [(3, 4), (6, 6), (10, 1), (1, 10)]:
+        e = np.zeros_like(depth)
+        e[i, j] = eps
+        lp = float(loss(mi.TensorXf((depth + e).astype(np.float32)))[0])
+        lm = float(loss(mi.TensorXf((depth - e).astype(np.float32)))[0])
+        fd = (lp - lm) / (2 * eps)
+        assert grad[i, j] == pytest.approx(fd, rel=2e-2, abs=1e-3), (i, j)
+    # Rendered normals = depth normals * alpha-free: zero loss.
+    same = losses.normal_consistency(mi.TensorXf(dn), mi.TensorXf(dn), mi.TensorXf(alpha))
+    assert float(same[0]) == pytest.approx(0.0, abs=1e-6)
