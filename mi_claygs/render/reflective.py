@@ -328,7 +328,7 @@ def _make_class() -> type:
             shape = find_surfels(scene)
             active = mi.Bool(active)
             g, r = self.gbuffer, self.reflected
-            offset = self._offset(shape)
+            offset = dr.opaque(mi.Float, self._offset(shape))   # changes with the bbox: no recompiles
             traced = self.visibility != "off" or self.indirect == "traced"
             if mode == dr.ADMode.Primal:
                 res = march(mode, scene, shape, ray, active, g, g.count, options=self.options)

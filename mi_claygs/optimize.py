@@ -1,0 +1,115 @@
+"""``python -m mi_claygs.optimize [DATASET] [--out DIR] [options]``: clay-guided reconstruction.
+
+With no dataset, builds the bundled default scene once (cached) and
+reconstructs it. Every configuration field is an option (``--help``); a TOML
+file (``--config``) and a preset (``--preset fast|default|paper``) set the
+base. The resolved configuration is written to ``OUT/config.toml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .train.config import PRESETS, Config, add_arguments, apply_overrides, load_toml, preset, to_toml
+
+#: Where the default scene is built (once) when no dataset is given.
+DEFAULT_DATA = Path("data") / "default"
+
+#: Files in OUT that mean "a previous run is here".
+RESULT_FILES = ("surfels.ply", "metrics.json", "checkpoint.npz", "config.toml")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m mi_claygs.optimize", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("dataset_path", nargs="?", default=None, metavar="DATASET",
+                   help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP); default: the bundled scene")
+    p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="base configuration (default: default)")
+    p.add_argument("--config", default=None, help="TOML file applied on top of the preset")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--force", action="store_true", help="overwrite the results already in OUT")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_arguments(p)
+    return p
+
+
+def resolve_config(args: argparse.Namespace) -> Config:
+    """Preset, then the TOML file, then the command-line options."""
+    if args.config:
+        config = load_toml(args.config, preset(args.preset) if args.preset else None)
+    else:
+        config = preset(args.preset or "default")
+    if args.dataset_path is not None:
+        config.data.dataset = args.dataset_path
+    given = {k: v for k, v in vars(args).items()
+             if v is not None and k not in ("dataset_path", "preset", "config", "resume", "force", "no_progress")}
+    apply_overrides(config, given, source="command line")
+    return config.validate()
+
+
+def load_data(config: Config, *, progress: bool):
+    """The dataset (the default scene if none is given), with clay attached."""
+    from . import set_variant
+    from .clay.registry import attach_clay
+    from .data.loaders import load_dataset
+
+    set_variant(config.run.variant)
+
+    if config.data.dataset:
+        path = Path(config.data.dataset)
+        if not path.exists():
+            raise FileNotFoundError(f"dataset {str(path)!r} does not exist")
+    else:
+        from .synth import build_default_dataset
+
+        path = build_default_dataset(DEFAULT_DATA, progress=progress)
+    dataset = load_dataset(path)
+    if config.clay_enabled:
+        dataset = attach_clay(dataset, config.data.clay)
+    return dataset
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        config = resolve_config(args)
+    except (ValueError, FileNotFoundError) as e:
+        parser.error(str(e))
+    out = Path(config.run.out)
+    existing = [f for f in RESULT_FILES if (out / f).exists()]
+    if existing and not (args.force or args.resume):
+        parser.error(f"{str(out)!r} already holds results ({', '.join(existing)}); pass --resume to "
+                     f"continue, --force to overwrite, or choose another --out")
+    if args.resume and not (out / "checkpoint.npz").is_file():
+        parser.error(f"--resume: {str(out / 'checkpoint.npz')!r} does not exist")
+
+    from .train.outputs import write_outputs
+    from .train.trainer import Trainer, TrainingError
+
+    t0 = time.perf_counter()
+    try:
+        dataset = load_data(config, progress=not args.no_progress)
+        trainer = Trainer(config, dataset, progress=not args.no_progress)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.toml").write_text(to_toml(config))
+        if args.resume:
+            trainer.load_checkpoint(out / "checkpoint.npz")
+        trainer.train(checkpoint_dir=out)
+        trainer.save_checkpoint(out / "checkpoint.npz")
+        metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0)
+    except KeyboardInterrupt:
+        return 130
+    except (TrainingError, ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float))
+    print(f"done in {time.perf_counter() - t0:.0f} s -> {out}/ ({shown})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

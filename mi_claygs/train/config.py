@@ -1,0 +1,376 @@
+"""Configuration of the clay-guided optimisation: dataclasses by concern, presets, TOML, CLI.
+
+Every field is documented and settable from the command line as
+``--<field-name>`` (underscores become dashes; field names are unique across
+sections) and from a TOML file with one table per section. The resolved
+configuration is written next to the outputs as ``config.toml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class DataConfig:
+    """What to reconstruct."""
+
+    #: Dataset folder (any format ``mi_claygs.data.load_dataset`` reads); empty: the bundled default scene.
+    dataset: str = ""
+    #: Integer downscale factor of the images (2 halves the resolution).
+    res: int = 1
+    #: Clay images: ``rendered``, ``folder:PATH``, ``folder+paste:PATH``, ``none`` or an adapter name.
+    clay: str = "rendered"
+    #: Views used for training (0: all).
+    max_views: int = 0
+
+
+@dataclass
+class ModelConfig:
+    """The surfels and the environment."""
+
+    #: Initial number of surfels.
+    surfels: int = 20000
+    #: Initialisation: ``hull`` (visual hull of the masks), ``sphere`` (inside the bounding sphere),
+    #: ``points`` (the dataset's sparse points), or ``mesh`` (the ground-truth mesh: for debugging only).
+    init: str = "hull"
+    #: Initial opacity.
+    init_opacity: float = 0.5
+    #: Degree of the indirect-light SH (0..3).
+    ind_degree: int = 1
+    #: Cut-off of each Gaussian, in sigmas.
+    kappa: float = 3.0
+    #: Learned environment map resolution (height; width is twice that).
+    env_height: int = 16
+    #: Prefiltered levels of the environment.
+    env_levels: int = 6
+    #: Initial environment radiance (constant).
+    env_init: float = 0.5
+
+
+@dataclass
+class RenderConfig:
+    """How the two branches are rendered during training."""
+
+    #: Indirect light of the reflective branch: ``sh``, ``traced`` or ``off``.
+    indirect: str = "sh"
+    #: Visibility of the environment: ``surfels``, ``mesh`` or ``off``.
+    visibility: str = "surfels"
+    #: Hit budget per ray.
+    max_hits: int = 64
+    #: Samples per pixel per training render.
+    spp: int = 1
+
+
+@dataclass
+class LossConfig:
+    """Loss weights (the paper's values by default)."""
+
+    #: Weight of the clay loss during the clay phase (0 gives the RGS baseline).
+    lambda_clay: float = 1.0
+    #: SSIM weight in the RGB loss (1 - l) L1 + l (1 - SSIM).
+    dssim_rgb: float = 0.2
+    #: SSIM weight in the clay loss.
+    dssim_clay: float = 0.8
+    #: Weight of the 2DGS normal-consistency loss.
+    lambda_normal: float = 0.05
+    #: Iteration from which the normal-consistency loss is on.
+    normal_from: int = 0
+    #: Weight of the 2DGS depth-distortion loss.
+    lambda_dist: float = 0.0
+    #: Iteration from which the distortion loss is on.
+    dist_from: int = 0
+    #: Weight of the mask loss |alpha - mask| (when masks exist).
+    lambda_mask: float = 0.1
+
+
+@dataclass
+class ScheduleConfig:
+    """Iterations and the clay phase."""
+
+    #: Total iterations.
+    iters: int = 3000
+    #: T_clay: iterations of the clay phase (the paper: 10k of 50k).
+    clay_iters: int = 600
+    #: Geometry the RGB loss may not move during the clay phase: ``none``, ``p``, ``pts``, ``ptsn``.
+    detach: str = "pts"
+    #: Blend the split-sum normal as N_smooth = (1 - t/T) sg(N) + (t/T) N during the clay phase.
+    smooth_normal: bool = True
+
+
+@dataclass
+class OptimConfig:
+    """Adam learning rates per parameter group (positions scale with the scene radius)."""
+
+    lr_centers: float = 1.6e-4
+    #: Final position learning rate, as a fraction of the initial one (exponential decay).
+    lr_centers_final: float = 0.01
+    lr_quaternions: float = 1e-3
+    lr_log_scales: float = 5e-3
+    lr_opacity: float = 0.05
+    lr_albedo: float = 5e-3
+    lr_metallic: float = 5e-3
+    lr_roughness: float = 5e-3
+    lr_clay: float = 5e-3
+    lr_ind: float = 2.5e-3
+    lr_env: float = 1e-2
+
+
+@dataclass
+class DensifyConfig:
+    """Densification and pruning (the 3DGS/2DGS strategy)."""
+
+    #: Densify between these iterations, every ``densify_every``.
+    densify_from: int = 200
+    densify_until: int = 2000
+    densify_every: int = 100
+    #: Image-space gradient threshold (pixels) to densify a surfel.
+    grad_threshold: float = 2e-4
+    #: Surfels larger than this fraction of the scene radius are split, smaller ones cloned.
+    split_size: float = 0.01
+    #: Prune surfels with opacity below this.
+    min_opacity: float = 0.005
+    #: Prune surfels larger than this fraction of the scene radius.
+    max_size: float = 0.1
+    #: Reset opacities every this many iterations (0: never).
+    opacity_reset_every: int = 1000
+    #: Never grow beyond this many surfels.
+    max_surfels: int = 200000
+
+
+@dataclass
+class RunConfig:
+    """Where and how the run happens."""
+
+    #: Output folder.
+    out: str = "out/default"
+    #: Mitsuba variant (``llvm_ad_rgb`` or ``cuda_ad_rgb``).
+    variant: str = "llvm_ad_rgb"
+    #: Random seed (view order, initialisation).
+    seed: int = 0
+    #: Write a checkpoint every this many iterations (0: only at the end and on Ctrl-C).
+    checkpoint_every: int = 500
+    #: Log losses every this many iterations.
+    log_every: int = 10
+    #: Extract a mesh for ``visibility = "mesh"`` every this many iterations.
+    mesh_every: int = 500
+    #: Resolution of the TSDF grid for the output mesh (voxels along the longest side).
+    mesh_resolution: int = 192
+
+
+@dataclass
+class Config:
+    """The whole configuration."""
+
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    densify: DensifyConfig = field(default_factory=DensifyConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def validate(self) -> "Config":
+        """Checks values and combinations; raises ``ValueError`` naming the field and the fix."""
+        choices = {
+            ("model", "init"): ("hull", "sphere", "points", "mesh"),
+            ("render", "indirect"): ("sh", "traced", "off"),
+            ("render", "visibility"): ("surfels", "mesh", "off"),
+            ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
+            ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
+        }
+        for (section, name), allowed in choices.items():
+            value = getattr(getattr(self, section), name)
+            if value not in allowed:
+                raise ValueError(f"config: {name}={value!r} is not one of {', '.join(allowed)} "
+                                 f"(--{name.replace('_', '-')})")
+        positive = [("data", "res"), ("model", "surfels"), ("schedule", "iters"), ("render", "spp"),
+                    ("render", "max_hits"), ("model", "env_height"), ("run", "mesh_resolution")]
+        for section, name in positive:
+            if getattr(getattr(self, section), name) < 1:
+                raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
+        if not 0 <= self.schedule.clay_iters <= self.schedule.iters:
+            raise ValueError(f"config: clay_iters={self.schedule.clay_iters} must lie in [0, iters="
+                             f"{self.schedule.iters}] (--clay-iters)")
+        for section in (self.loss, self.optim):
+            for f in fields(section):
+                v = getattr(section, f.name)
+                if isinstance(v, float) and not v >= 0:
+                    raise ValueError(f"config: {f.name}={v} must be >= 0 (--{f.name.replace('_', '-')})")
+        if self.model.ind_degree not in (0, 1, 2, 3):
+            raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
+        if not 0 < self.model.init_opacity < 1:
+            raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
+        return self
+
+    @property
+    def clay_enabled(self) -> bool:
+        """Whether the clay branch is trained at all."""
+        return self.data.clay != "none" and self.loss.lambda_clay > 0 and self.schedule.clay_iters > 0
+
+
+def _preset_fast() -> Config:
+    c = Config()
+    c.data.res = 2
+    c.model.surfels = 6000
+    c.model.env_height = 8
+    c.render.max_hits = 32
+    c.schedule.iters = 300
+    c.schedule.clay_iters = 100
+    c.densify = replace(c.densify, densify_from=60, densify_until=240, densify_every=60,
+                        opacity_reset_every=0, max_surfels=30000)
+    c.run.checkpoint_every = 100
+    c.run.mesh_every = 100
+    c.run.mesh_resolution = 128
+    return c
+
+
+def _preset_paper() -> Config:
+    c = Config()
+    c.model.surfels = 100000
+    c.model.env_height = 64
+    c.render.max_hits = 128
+    c.schedule.iters = 50000
+    c.schedule.clay_iters = 10000
+    c.densify = replace(c.densify, densify_from=500, densify_until=15000, densify_every=100,
+                        opacity_reset_every=3000, max_surfels=1000000)
+    c.optim.lr_centers_final = 0.01
+    c.run.checkpoint_every = 5000
+    c.run.mesh_every = 2000
+    c.run.mesh_resolution = 512
+    return c
+
+
+#: Named presets: ``fast`` (a few minutes on 2 CPU cores), ``default``, ``paper`` (50k iterations).
+PRESETS = {"fast": _preset_fast, "default": Config, "paper": _preset_paper}
+
+
+def preset(name: str) -> Config:
+    """A fresh copy of a named preset."""
+    if name not in PRESETS:
+        raise ValueError(f"config: unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]()
+
+
+def _sections(config: Config):
+    for f in fields(config):
+        yield f.name, getattr(config, f.name)
+
+
+def field_index(config: Config) -> dict[str, tuple[str, Any]]:
+    """Field name -> (section name, dataclass field), over all sections."""
+    out: dict[str, tuple[str, Any]] = {}
+    for sname, section in _sections(config):
+        for f in fields(section):
+            if f.name in out:
+                raise RuntimeError(f"config: field name {f.name!r} is used by two sections")
+            out[f.name] = (sname, f)
+    return out
+
+
+def apply_overrides(config: Config, values: dict[str, Any], *, source: str) -> Config:
+    """Sets fields by name (flat) or by section (nested dicts, as from TOML)."""
+    index = field_index(config)
+    for key, value in values.items():
+        if isinstance(value, dict):
+            section = getattr(config, key, None)
+            if section is None or key not in dict(_sections(config)):
+                raise ValueError(f"{source}: unknown section [{key}]; sections: "
+                                 f"{', '.join(n for n, _ in _sections(config))}")
+            apply_overrides(config, {k: v for k, v in value.items()}, source=f"{source} [{key}]")
+            continue
+        if key not in index:
+            raise ValueError(f"{source}: unknown option {key!r}")
+        sname, f = index[key]
+        section = getattr(config, sname)
+        current = getattr(section, key)
+        setattr(section, key, _coerce(value, type(current), f"{source}: {key}"))
+    return config
+
+
+def _coerce(value: Any, kind: type, what: str) -> Any:
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        if str(value).lower() in ("1", "true", "yes", "on"):
+            return True
+        if str(value).lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{what}: {value!r} is not a boolean")
+    try:
+        if kind is int and isinstance(value, float) and not value.is_integer():
+            raise ValueError
+        return kind(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: {value!r} is not a valid {kind.__name__}") from None
+
+
+def load_toml(path: str | Path, config: Config | None = None) -> Config:
+    """Applies a TOML file (one table per section, or flat keys) to ``config``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {str(path)!r} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+    base = preset(data.pop("preset", "default")) if config is None else config
+    return apply_overrides(base, data, source=f"config file {str(path)!r}")
+
+
+def to_toml(config: Config) -> str:
+    """The configuration as TOML (one table per section)."""
+    lines = ["# mi_claygs resolved configuration"]
+    for sname, section in _sections(config):
+        lines.append(f"\n[{sname}]")
+        for key, value in asdict(section).items():
+            lines.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--<field-name>`` for every field (defaults None: only given ones override)."""
+    index = field_index(Config())
+    for name, (sname, f) in index.items():
+        default = f.default if f.default is not MISSING else None
+        flag = "--" + name.replace("_", "-")
+        doc = _field_doc(sname, name)
+        if isinstance(default, bool):
+            parser.add_argument(flag, dest=name, action="store_true", default=None, help=doc)
+            parser.add_argument("--no-" + name.replace("_", "-"), dest=name, action="store_false",
+                                default=None, help=argparse.SUPPRESS)
+        else:
+            parser.add_argument(flag, dest=name, type=type(default) if default is not None else str,
+                                default=None, metavar=type(default).__name__.upper(),
+                                help=f"{doc} [{sname}; default {default!r}]")
+
+
+def _field_doc(section: str, name: str) -> str:
+    """The ``#:`` comment above a field in this module (for --help)."""
+    import inspect
+
+    cls = {n: type(s) for n, s in _sections(Config())}[section]
+    src = inspect.getsource(cls).splitlines()
+    doc: list[str] = []
+    for line in src:
+        s = line.strip()
+        if s.startswith("#:"):
+            doc.append(s[2:].strip())
+        elif s.startswith(f"{name}:"):
+            return " ".join(doc) or name.replace("_", " ")
+        elif s and not s.startswith("#"):
+            doc = []
+    return name.replace("_", " ")

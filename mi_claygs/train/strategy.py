@@ -1,0 +1,192 @@
+"""Densification and pruning of surfels (the 3DGS/2DGS strategy), gsplat style.
+
+:class:`DensifyStrategy` is a small dataclass; its running statistics live in
+a plain dict owned by the caller. The pure operations (:func:`clone`,
+:func:`split`, :func:`remove`) resize every per-surfel parameter *and* its
+Adam moments and learning rate together: Dr.Jit's Adam resets both when a
+parameter changes size, which would silently restart the optimisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..surfels import quat_to_matrix
+from .config import DensifyConfig
+
+#: Per-surfel parameters as exposed by the shape (``surfels.<name>``).
+SURFEL_KEYS = ("centers", "quaternions", "log_scales", "opacity_logits", "sh", "albedo",
+               "metallic", "roughness", "clay", "ind_sh")
+
+
+def _np(x: Any) -> np.ndarray:
+    return np.array(x, dtype=np.float32)
+
+
+def resize_optimizer(opt: Any, key: str, value: np.ndarray, index: np.ndarray) -> None:
+    """Sets ``opt[key] = value`` carrying the Adam state over by ``index``.
+
+    Args:
+        opt: a ``mi.ad.Adam`` (``drjit.opt.Adam``).
+        key: parameter name.
+        value: the new parameter [M, ...].
+        index: [M] row of the old parameter each new row inherits its moments
+            from, or -1 for fresh rows (zero moments).
+    """
+    import mitsuba as mi
+
+    old = opt.state[key]
+    _, promoted, lr, extra = old
+    t, m, v, vmax = extra
+    shape = value.shape
+
+    def remap(a: Any) -> Any:
+        # Dr.Jit's Adam keeps its moments as flat arrays of the parameter's leaf type.
+        if a is None:
+            return None
+        arr = np.array(a, dtype=np.float32).reshape((-1,) + shape[1:])
+        out = np.zeros(shape, np.float32)
+        ok = index >= 0
+        out[ok] = arr[index[ok]]
+        return type(a)(out.ravel())
+
+    opt[key] = mi.TensorXf(value)                # registers the new size (resets the state) ...
+    new_value = opt.state[key][0]
+    opt.state[key] = (new_value, promoted, lr, (t, remap(m), remap(v), remap(vmax)))  # ... restore it
+
+
+def apply_index(params: Any, opt: Any, arrays: dict[str, np.ndarray], index: np.ndarray,
+                prefix: str = "surfels.") -> None:
+    """Writes resized per-surfel arrays to the scene parameters and the optimiser."""
+    import mitsuba as mi
+
+    for name, arr in arrays.items():
+        key = prefix + name
+        if opt is not None and key in opt:
+            resize_optimizer(opt, key, arr, index)
+            params[key] = opt[key]
+        else:
+            params[key] = mi.TensorXf(arr)
+    params.update()
+
+
+def gather_arrays(params: Any, prefix: str = "surfels.") -> dict[str, np.ndarray]:
+    """The per-surfel arrays currently in the scene, as NumPy."""
+    return {k: _np(params[prefix + k]) for k in SURFEL_KEYS}
+
+
+def clone(arrays: dict[str, np.ndarray], mask: np.ndarray, rng: np.random.Generator,
+          jitter: float = 0.1) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Duplicates the masked surfels, moving each copy by ``jitter`` of its scale in its plane.
+
+    The copies must not coincide: the traversal composites surfels at equal
+    distance along a ray as one.
+    """
+    idx = np.flatnonzero(mask)
+    out = {k: np.concatenate([a, a[idx]]) for k, a in arrays.items()}
+    R = quat_to_matrix(arrays["quaternions"][idx])
+    s = np.exp(arrays["log_scales"][idx])
+    uv = rng.normal(size=(len(idx), 2)) * jitter * s
+    out["centers"][len(arrays["centers"]):] += (R[:, :, 0] * uv[:, :1] + R[:, :, 1] * uv[:, 1:]).astype(np.float32)
+    return out, np.concatenate([np.arange(len(arrays["centers"])), idx])
+
+
+def split(arrays: dict[str, np.ndarray], mask: np.ndarray, rng: np.random.Generator,
+          n: int = 2) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Replaces each masked surfel by ``n`` smaller ones sampled from its Gaussian (scale / 1.6)."""
+    keep = np.flatnonzero(~mask)
+    idx = np.flatnonzero(mask)
+    rep = np.repeat(idx, n)
+    out = {k: np.concatenate([a[keep], a[rep]]) for k, a in arrays.items()}
+    R = quat_to_matrix(arrays["quaternions"][rep])
+    s = np.exp(arrays["log_scales"][rep])
+    uv = rng.normal(size=(len(rep), 2)) * s
+    start = len(keep)
+    out["centers"][start:] += (R[:, :, 0] * uv[:, :1] + R[:, :, 1] * uv[:, 1:]).astype(np.float32)
+    out["log_scales"][start:] -= np.float32(np.log(1.6))
+    return out, np.concatenate([keep, rep])
+
+
+def remove(arrays: dict[str, np.ndarray], mask: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Drops the masked surfels."""
+    keep = np.flatnonzero(~mask)
+    return {k: a[keep] for k, a in arrays.items()}, keep
+
+
+@dataclass
+class DensifyStrategy:
+    """Clone/split by accumulated image-space gradient, prune by opacity and size, reset opacity.
+
+    Args:
+        config: the thresholds and schedule.
+        scene_radius: radius of the object's bounding sphere (sizes are relative to it).
+    """
+
+    config: DensifyConfig
+    scene_radius: float
+
+    def initialize_state(self, count: int) -> dict[str, Any]:
+        """The running statistics, a plain dict the caller owns (and checkpoints)."""
+        return {"grad": np.zeros(count, np.float64), "count": np.zeros(count, np.int64)}
+
+    def step_post_backward(self, state: dict[str, Any], center_grad: np.ndarray,
+                           px_per_unit: np.ndarray) -> None:
+        """Accumulates the image-space gradient magnitude of each surfel's centre.
+
+        Args:
+            center_grad: [N, 3] dL/dp of this iteration.
+            px_per_unit: [N] pixels per world unit at each surfel in this view
+                (focal / depth; 0 for surfels behind the camera).
+        """
+        g = np.linalg.norm(center_grad, axis=1) / np.maximum(px_per_unit, 1e-12)
+        seen = (px_per_unit > 0) & (np.abs(center_grad).sum(1) > 0)
+        state["grad"][seen] += g[seen]
+        state["count"][seen] += 1
+
+    def step_post_update(self, it: int, state: dict[str, Any], params: Any, opt: Any,
+                         rng: np.random.Generator) -> dict[str, int]:
+        """Densifies/prunes/resets at the scheduled iterations. Returns what it did."""
+        c = self.config
+        done = {"cloned": 0, "split": 0, "pruned": 0, "reset": 0}
+        if c.densify_from <= it < c.densify_until and it % c.densify_every == 0 and it > 0:
+            arrays = gather_arrays(params)
+            n = len(arrays["centers"])
+            avg = state["grad"] / np.maximum(state["count"], 1)
+            big = np.exp(arrays["log_scales"]).max(1) > c.split_size * self.scene_radius
+            hot = avg >= c.grad_threshold
+            room = max(c.max_surfels - n, 0)
+            hot_idx = np.flatnonzero(hot)
+            if len(hot_idx) > room:   # keep the hottest within the budget
+                hot = np.zeros(n, bool)
+                hot[hot_idx[np.argsort(-avg[hot_idx])[:room]]] = True
+            clone_mask, split_mask = hot & ~big, hot & big
+            arrays, index = clone(arrays, clone_mask, rng)
+            done["cloned"] = int(clone_mask.sum())
+            split_mask = np.concatenate([split_mask, np.zeros(len(index) - n, bool)])
+            arrays, index2 = split(arrays, split_mask, rng)
+            index = index[index2]
+            done["split"] = int(split_mask.sum())
+            opacity = 1 / (1 + np.exp(-arrays["opacity_logits"]))
+            too_big = np.exp(arrays["log_scales"]).max(1) > c.max_size * self.scene_radius
+            prune = (opacity < c.min_opacity) | too_big
+            if prune.all():
+                prune[:] = False
+            arrays, keep = remove(arrays, prune)
+            index = index[keep]
+            done["pruned"] = int(prune.sum())
+            apply_index(params, opt, arrays, index)
+            state.update(self.initialize_state(len(index)))
+        if c.opacity_reset_every and it > 0 and it % c.opacity_reset_every == 0 and it < c.densify_until:
+            import mitsuba as mi
+
+            key = "surfels.opacity_logits"
+            logits = np.minimum(_np(params[key]), np.float32(np.log(0.01 / 0.99)))
+            opt[key] = mi.TensorXf(logits)
+            opt.reset(key)
+            params[key] = opt[key]
+            params.update()
+            done["reset"] = 1
+        return done

@@ -1,0 +1,427 @@
+"""The clay-guided joint optimisation loop (usable from Python and by ``mi_claygs.optimize``).
+
+One iteration: pick a training view, render the reflective branch (``claygs``)
+and, during the clay phase, the clay branch (``claygs_clay``) of the same
+surfels; L = L_rgb + lambda_clay L_clay (+ mask, normal-consistency and
+distortion regularisers); one ``dr.backward``; Adam; constraints; the
+densification strategy. During the clay phase the RGB render treats the
+geometry in ``--detach`` as constants (see
+:class:`~mi_claygs.render.traversal.MarchOptions`), so only the clay branch
+moves it; opacity learns from both; the split-sum normal is
+N_smooth = (1 - t/T) sg(N) + (t/T) N.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..data.cameras import Camera
+from ..data.dataset import Dataset
+from .config import Config
+from .strategy import SURFEL_KEYS, DensifyStrategy
+
+#: Parameter groups that must stay in [0, 1].
+UNIT_PARAMS = ("albedo", "metallic", "roughness", "clay")
+
+#: Detach option -> parameters the RGB loss may not move during the clay phase.
+DETACH_SETS = {"none": frozenset(), "p": frozenset("p"), "pts": frozenset("pts"),
+               "ptsn": frozenset("ptsn")}
+
+CHECKPOINT = "checkpoint.npz"
+
+#: Near clipping distance of the training sensors: rendered depths start there.
+NEAR_CLIP = 1e-2
+
+
+class TrainingError(RuntimeError):
+    """The optimisation cannot start or continue (bad data, diverged, ...)."""
+
+
+def srgb(x: Any) -> Any:
+    """Linear -> sRGB encoding, differentiable (Dr.Jit arrays or tensors)."""
+    import drjit as dr
+
+    x = dr.clip(x, 0.0, 1.0)
+    return dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
+
+
+@dataclass
+class TrainView:
+    """A training or test view, ready for rendering."""
+
+    name: str
+    camera: Camera
+    sensor: Any
+    rgb: Any          # mi.TensorXf [H, W, 3], sRGB, premultiplied over black by the mask
+    mask: Any         # mi.TensorXf [H, W, 1]
+    clay: Any | None  # mi.TensorXf [H, W, 3], sRGB, premultiplied, or None
+    has_mask: bool
+
+
+def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    import cv2
+
+    if image.shape[1] == width and image.shape[0] == height:
+        return image
+    out = cv2.resize(image.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA)
+    return out if out.ndim == image.ndim else out[..., None]
+
+
+def prepare_views(dataset: Dataset, split: str, res: int, *, with_clay: bool,
+                  max_views: int = 0) -> list[TrainView]:
+    """Loads and downsamples the images of ``split`` into Dr.Jit tensors."""
+    import mitsuba as mi
+
+    from ..imageio import linear_to_srgb
+
+    views = list(dataset.views(split))
+    if max_views:
+        views = views[:: max(1, len(views) // max_views)][:max_views]
+    out = []
+    for v in views:
+        w, h = max(1, v.width // res), max(1, v.height // res)
+        cam = v.camera.resized(w, h)
+        mask = _resize(v.mask(), w, h)
+        lin = _resize(v.rgb(linear=True, background=(0.0, 0.0, 0.0)), w, h)
+        has_mask = bool(mask.min() < 1.0)
+        rgb = linear_to_srgb(lin * mask[..., None]) if lin.ndim == 3 else lin
+        clay = None
+        if with_clay:
+            if not v.has_clay:
+                raise TrainingError(f"view {v.name!r} has no clay image; use --clay rendered, "
+                                    f"--clay folder:PATH or --clay none")
+            c = _resize(v.clay(linear=True), w, h)
+            clay = mi.TensorXf(linear_to_srgb(c * mask[..., None]).astype(np.float32))
+        for arr, what in ((lin, "image"), (mask, "mask")):
+            if not np.isfinite(arr).all():
+                raise TrainingError(f"view {v.name!r}: the {what} has NaN/inf values ({v.image_path})")
+        sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)
+        out.append(TrainView(v.name, cam, sensor, mi.TensorXf(rgb.astype(np.float32)),
+                             mi.TensorXf(mask[..., None].astype(np.float32)), clay, has_mask))
+    return out
+
+
+class Trainer:
+    """Runs the optimisation described by a :class:`Config` on a dataset.
+
+    Args:
+        config: the (validated) configuration.
+        dataset: the dataset (with clay images attached if the clay branch is on).
+        progress: show a progress bar.
+    """
+
+    def __init__(self, config: Config, dataset: Dataset, *, progress: bool = True) -> None:
+        import mi_claygs
+
+        self.config = config.validate()
+        self.dataset = dataset
+        self.progress = progress
+        mi_claygs.set_variant(config.run.variant)
+        c = config
+        self.center, self.radius = dataset.bounding_sphere()
+        self.views = prepare_views(dataset, "train", c.data.res, with_clay=c.clay_enabled,
+                                   max_views=c.data.max_views)
+        self.rng = np.random.default_rng(c.run.seed)
+        self.iteration = 0
+        self.history: list[dict[str, float]] = []
+        self._build_scene()
+        self.strategy = DensifyStrategy(c.densify, self.radius)
+        self.densify_state = self.strategy.initialize_state(self.surfel_count)
+
+    # ----------------------------------------------------------------- set-up
+
+    def _build_scene(self) -> None:
+        import mitsuba as mi
+
+        from ..scene import surfels_shape
+        from .init import initial_surfels
+
+        c = self.config
+        surfels = initial_surfels(self.dataset, method=c.model.init, count=c.model.surfels,
+                                  opacity=c.model.init_opacity, ind_degree=c.model.ind_degree,
+                                  seed=c.run.seed)
+        h = c.model.env_height
+        env = np.full((h, 2 * h, 3), c.model.env_init, np.float32)
+        self.refl = mi.load_dict({"type": "claygs", "aovs": "alpha,depth,normal",
+                                  "indirect": c.render.indirect,
+                                  "visibility": "off" if c.render.visibility == "mesh" else c.render.visibility,
+                                  "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
+        self.clay = mi.load_dict({"type": "claygs_clay", "aovs": "alpha,depth,normal,distortion",
+                                  "max_hits": c.render.max_hits})
+        self.scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=c.model.kappa),
+                                   "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
+                                   "integrator": self.refl})
+        self.params = mi.traverse(self.scene)
+        o = c.optim
+        lrs = {"surfels.centers": o.lr_centers * self.radius, "surfels.quaternions": o.lr_quaternions,
+               "surfels.log_scales": o.lr_log_scales, "surfels.opacity_logits": o.lr_opacity,
+               "surfels.albedo": o.lr_albedo, "surfels.metallic": o.lr_metallic,
+               "surfels.roughness": o.lr_roughness, "surfels.ind_sh": o.lr_ind, "env.data": o.lr_env}
+        if c.clay_enabled:
+            lrs["surfels.clay"] = o.lr_clay
+        self.base_lr = lrs
+        self.opt = mi.ad.Adam(lr=1e-3)
+        for key, lr in lrs.items():
+            self.opt[key] = self.params[key]
+        self.opt.set_learning_rate(lrs)
+        self.params.update(self.opt)
+
+    @property
+    def shape(self) -> Any:
+        from ..shape import find_surfels
+
+        return find_surfels(self.scene)
+
+    @property
+    def surfel_count(self) -> int:
+        return self.shape.surfel_count()
+
+    # -------------------------------------------------------------- one step
+
+    def phase(self, it: int) -> tuple[bool, float, frozenset]:
+        """(clay phase?, lambda of N_smooth, detached geometry) at iteration ``it``."""
+        c = self.config
+        in_clay = c.clay_enabled and it < c.schedule.clay_iters
+        if not in_clay:
+            return False, 1.0, frozenset()
+        lam = it / c.schedule.clay_iters if c.schedule.smooth_normal else 1.0
+        return True, lam, DETACH_SETS[c.schedule.detach]
+
+    def _set_phase(self, it: int) -> tuple[bool, float, frozenset]:
+        from dataclasses import replace
+
+        in_clay, lam, detach = self.phase(it)
+        self.refl.smooth_normal = lam
+        if self.refl.options.detach != detach:
+            self.refl.options = replace(self.refl.options, detach=detach)
+        return in_clay, lam, detach
+
+    def step(self) -> dict[str, float]:
+        """Runs one iteration; returns its loss terms."""
+        import drjit as dr
+        import mitsuba as mi
+
+        from . import losses
+
+        c, it = self.config, self.iteration
+        in_clay, lam, _ = self._set_phase(it)
+        view = self.views[int(self.rng.integers(len(self.views)))]
+        seed = it + 1
+        img = mi.render(self.scene, self.params, sensor=view.sensor, integrator=self.refl,
+                        seed=seed, spp=c.render.spp)
+        rgb = srgb(img[:, :, 0:3])
+        loss_rgb = losses.dssim_l1(rgb, view.rgb, c.loss.dssim_rgb)
+        loss = loss_rgb
+        terms = {"rgb": loss_rgb}
+        geo = img  # the render whose geometry gradients are not detached
+        if in_clay:
+            cimg = mi.render(self.scene, self.params, sensor=view.sensor, integrator=self.clay,
+                             seed=seed, spp=c.render.spp)
+            loss_clay = losses.dssim_l1(srgb(cimg[:, :, 0:3]), view.clay, c.loss.dssim_clay)
+            loss = loss + c.loss.lambda_clay * loss_clay
+            terms["clay"] = loss_clay
+            geo = cimg
+        alpha = geo[:, :, 3:4]
+        if view.has_mask and c.loss.lambda_mask > 0:
+            loss_mask = dr.mean(dr.abs(alpha - view.mask), axis=None)
+            loss = loss + c.loss.lambda_mask * loss_mask
+            terms["mask"] = loss_mask
+        if c.loss.lambda_normal > 0 and it >= c.loss.normal_from:
+            n_depth = losses.depth_to_normal(geo[:, :, 4], view.camera, near_clip=NEAR_CLIP)
+            loss_n = losses.normal_consistency(geo[:, :, 5:8], n_depth, geo[:, :, 3])
+            loss = loss + c.loss.lambda_normal * loss_n
+            terms["normal"] = loss_n
+        if in_clay and c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
+            loss_d = dr.mean(geo[:, :, 8], axis=None)
+            loss = loss + c.loss.lambda_dist * loss_d
+            terms["dist"] = loss_d
+        dr.backward(loss)
+        dr.sync_thread()   # measured: the optimiser step must not race the backward pass
+
+        grad_p = np.array(dr.grad(self.opt["surfels.centers"]))
+        centers = np.array(self.opt["surfels.centers"])
+        _, z = view.camera.project(centers)
+        px = np.where(z > 0, view.camera.K[0, 0] / np.maximum(z, 1e-9), 0.0)
+        self.strategy.step_post_backward(self.densify_state, grad_p, px)
+
+        self._schedule_lr(it)
+        self.opt.step()
+        for name in UNIT_PARAMS:
+            key = f"surfels.{name}"
+            if key in self.opt:
+                self.opt[key] = dr.clip(self.opt[key], 0.0, 1.0)
+        self.opt["env.data"] = dr.maximum(self.opt["env.data"], 0.0)
+        self.params.update(self.opt)
+        done = self.strategy.step_post_update(it + 1, self.densify_state, self.params, self.opt, self.rng)
+        if done["cloned"] or done["split"] or done["pruned"]:
+            self.densify_state = self.strategy.initialize_state(self.surfel_count)
+        if c.render.visibility == "mesh" and (it + 1) % max(c.run.mesh_every, 1) == 0:
+            self.update_visibility_mesh()
+
+        out = {k: float(np.array(v).ravel()[0]) for k, v in terms.items()}
+        out["loss"] = float(np.array(loss).ravel()[0])
+        mse = float(np.mean((np.array(rgb) - np.array(view.rgb)) ** 2))
+        out["psnr"] = -10.0 * math.log10(max(mse, 1e-12))
+        out["surfels"] = float(self.surfel_count)
+        out["phase"] = 1.0 if in_clay else 0.0
+        if not math.isfinite(out["loss"]):
+            raise TrainingError(f"iteration {it}: the loss is {out['loss']}; lower the learning "
+                                f"rates (e.g. --lr-centers) or check the input images")
+        self.iteration += 1
+        return out
+
+    def update_visibility_mesh(self) -> None:
+        """Extracts a mesh from the current surfels and traces visibility against it (as the paper)."""
+        from .outputs import fuse_mesh
+
+        mesh = fuse_mesh(self, resolution=min(self.config.run.mesh_resolution, 128))
+        self.refl.set_visibility_mesh(mesh)
+        self.refl.visibility = "mesh"
+
+    def _schedule_lr(self, it: int) -> None:
+        c = self.config
+        frac = min(it / max(c.schedule.iters, 1), 1.0)
+        lr = self.base_lr["surfels.centers"] * c.optim.lr_centers_final ** frac
+        self.opt.set_learning_rate({"surfels.centers": lr})
+
+    # ------------------------------------------------------------- the loop
+
+    def train(self, *, checkpoint_dir: str | os.PathLike | None = None,
+              callback: Callable[[int, dict], None] | None = None) -> list[dict[str, float]]:
+        """Runs to ``config.schedule.iters``; Ctrl-C writes a checkpoint, then re-raises."""
+        from tqdm.auto import tqdm
+
+        c = self.config
+        ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
+        bar = tqdm(total=c.schedule.iters, initial=self.iteration, disable=not self.progress,
+                   desc="mi_claygs", unit="it", dynamic_ncols=True)
+        t0 = time.perf_counter()
+        try:
+            while self.iteration < c.schedule.iters:
+                terms = self.step()
+                terms["it"] = float(self.iteration)
+                terms["seconds"] = time.perf_counter() - t0
+                self.history.append(terms)
+                if callback is not None:
+                    callback(self.iteration, terms)
+                bar.update(1)
+                if self.iteration % c.run.log_every == 0 or self.iteration == c.schedule.iters:
+                    post = {k: f"{terms[k]:.4f}" for k in ("rgb", "clay", "mask", "normal") if k in terms}
+                    post.update(psnr=f"{terms['psnr']:.2f}", N=int(terms["surfels"]),
+                                phase="clay" if terms["phase"] else "rgb")
+                    bar.set_postfix(post, refresh=False)
+                if ckpt is not None and c.run.checkpoint_every and self.iteration % c.run.checkpoint_every == 0:
+                    self.save_checkpoint(ckpt / CHECKPOINT)
+        except KeyboardInterrupt:
+            if ckpt is not None:
+                self.save_checkpoint(ckpt / CHECKPOINT)
+                bar.write(f"interrupted at iteration {self.iteration}: checkpoint written to "
+                          f"{ckpt / CHECKPOINT}; continue with --resume")
+            raise
+        finally:
+            bar.close()
+        return self.history
+
+    # --------------------------------------------------------- checkpoints
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """Everything needed to continue bit for bit, as NumPy arrays."""
+        arrays: dict[str, np.ndarray] = {}
+        for key, (value, _, lr, extra) in self.opt.state.items():
+            t, m, v, _ = extra
+            arrays[f"value/{key}"] = np.array(value)
+            arrays[f"m/{key}"] = np.array(m)
+            arrays[f"v/{key}"] = np.array(v)
+            arrays[f"t/{key}"] = np.array(t)
+            arrays[f"lr/{key}"] = np.array(np.nan if lr is None else float(np.array(lr).ravel()[0]))
+        for name in SURFEL_KEYS:   # also the per-surfel arrays the optimiser does not own
+            arrays[f"param/surfels.{name}"] = np.array(self.params[f"surfels.{name}"])
+        for k, v in self.densify_state.items():
+            arrays[f"densify/{k}"] = np.asarray(v)
+        meta = {"iteration": self.iteration, "rng": self.rng.bit_generator.state,
+                "history": self.history}
+        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+        return arrays
+
+    def save_checkpoint(self, path: str | os.PathLike) -> Path:
+        """Writes a checkpoint atomically (temporary file, then rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, **self.state_arrays())
+        os.replace(tmp, path)
+        return path
+
+    def load_checkpoint(self, path: str | os.PathLike) -> None:
+        """Restores a checkpoint written by :meth:`save_checkpoint`."""
+        import mitsuba as mi
+
+        path = Path(path)
+        if not path.is_file():
+            raise TrainingError(f"checkpoint {str(path)!r} does not exist; start without --resume")
+        try:
+            data = dict(np.load(path))
+            meta = json.loads(bytes(data.pop("meta")).decode())
+        except Exception as e:
+            raise TrainingError(f"checkpoint {str(path)!r} is unreadable ({e}); delete it or start "
+                                f"without --resume") from None
+        keys = [k[len("value/"):] for k in data if k.startswith("value/")]
+        missing = set(self.opt.state) - set(keys)
+        if missing:
+            raise TrainingError(f"checkpoint {str(path)!r} lacks {sorted(missing)}: it was written by a "
+                                f"different configuration")
+        for name in SURFEL_KEYS:
+            key = f"param/surfels.{name}"
+            if key not in data:
+                raise TrainingError(f"checkpoint {str(path)!r} lacks {key[6:]}; it is not a "
+                                    f"mi_claygs checkpoint")
+            self.params[key[6:]] = mi.TensorXf(data[key])
+        for key in keys:
+            value = mi.TensorXf(data[f"value/{key}"])
+            self.opt[key] = value
+            _, promoted, lr, _ = self.opt.state[key]
+            lr_val = float(data[f"lr/{key}"])
+            # Adam's state: a UInt32 step count and flat moment arrays.
+            self.opt.state[key] = (self.opt.state[key][0], promoted, lr, (
+                mi.UInt32(int(np.asarray(data[f"t/{key}"]).ravel()[0])),
+                mi.Float(data[f"m/{key}"].ravel()), mi.Float(data[f"v/{key}"].ravel()), None))
+            if not math.isnan(lr_val):
+                self.opt.set_learning_rate({key: lr_val})
+        self.params.update(self.opt)
+        self.densify_state = {k[len("densify/"):]: data[k].copy() for k in data if k.startswith("densify/")}
+        self.iteration = int(meta["iteration"])
+        self.rng.bit_generator.state = meta["rng"]
+        self.history = list(meta["history"])
+
+    # ----------------------------------------------------------- results
+
+    def surfels(self):
+        """The current surfels as a :class:`~mi_claygs.surfels.SurfelSet`."""
+        return self.shape.surfels()
+
+    def environment(self) -> np.ndarray:
+        """The learned environment map [H, W, 3] (without Mitsuba's padding columns)."""
+        data = np.array(self.params["env.data"])
+        h = data.shape[0]
+        return data[:, : 2 * h, :3]
+
+    def render_view(self, view: TrainView, *, spp: int = 4) -> dict[str, np.ndarray]:
+        """RGB (linear), alpha, depth, normal and clay renders of a view, as NumPy."""
+        import mitsuba as mi
+
+        self._set_phase(self.config.schedule.iters)
+        img = np.array(mi.render(self.scene, sensor=view.sensor, integrator=self.refl, spp=spp))
+        cimg = np.array(mi.render(self.scene, sensor=view.sensor, integrator=self.clay, spp=spp))
+        return {"rgb": img[..., :3], "alpha": img[..., 3], "depth": img[..., 4],
+                "normal": img[..., 5:8], "clay": cimg[..., :3], "clay_alpha": cimg[..., 3],
+                "clay_depth": cimg[..., 4], "clay_normal": cimg[..., 5:8]}
+
+

@@ -1,0 +1,150 @@
+"""The clay-guided optimisation: loss decreases, detach policy, resume, CLI errors."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_claygs.train.config import Config, apply_overrides, load_toml, preset, to_toml
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory, variant):
+    """16 + 2 views of a gold dimpled sphere at 32 x 32, with exact clay."""
+    from mi_claygs.clay.registry import attach_clay
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+
+    out = tmp_path_factory.mktemp("tiny") / "scene"
+    cfg = replace(default_scene_config(), views=16, test_views=2, width=32, height=32, spp=8,
+                  clay_spp=8, max_depth=3)
+    render_dataset(cfg, out, progress=False)
+    return attach_clay(load_dataset(out), "rendered")
+
+
+def tiny_config(out: Path, **overrides) -> Config:
+    c = preset("fast")
+    c.data.res = 1
+    c.model.surfels = 1500
+    c.model.env_height = 8
+    c.render.max_hits = 24
+    c.schedule.iters = 60
+    c.schedule.clay_iters = 30
+    c.densify = replace(c.densify, densify_from=20, densify_until=50, densify_every=20, max_surfels=2500)
+    c.run.out = str(out)
+    c.run.checkpoint_every = 0
+    return apply_overrides(c, overrides, source="test")
+
+
+def test_loss_decreases(tiny_dataset, tmp_path):
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path), tiny_dataset, progress=False)
+    hist = tr.train()
+    first = np.mean([h["loss"] for h in hist[:10]])
+    clay_last = np.mean([h["loss"] for h in hist[20:30]])
+    rgb_first = np.mean([h["rgb"] for h in hist[:10]])
+    rgb_last = np.mean([h["rgb"] for h in hist[-10:]])
+    print(f"\nloss {first:.4f} -> {clay_last:.4f} (clay phase); rgb {rgb_first:.4f} -> {rgb_last:.4f}; "
+          f"surfels {int(hist[0]['surfels'])} -> {int(hist[-1]['surfels'])}")
+    assert clay_last < first
+    assert rgb_last < 0.9 * rgb_first
+    assert hist[-1]["surfels"] != hist[0]["surfels"]     # densification ran
+
+
+def test_detach_policy(tiny_dataset, tmp_path):
+    """During the clay phase the RGB loss moves no centre; after it, it does; opacity always learns."""
+    from mi_claygs.train import losses
+    from mi_claygs.train.trainer import Trainer, srgb
+
+    tr = Trainer(tiny_config(tmp_path, detach="pts"), tiny_dataset, progress=False)
+    view = tr.views[0]
+    for it, expect_zero in ((5, True), (tr.config.schedule.clay_iters, False)):
+        tr._set_phase(it)
+        img = mi.render(tr.scene, tr.params, sensor=view.sensor, integrator=tr.refl, seed=1)
+        loss = losses.dssim_l1(srgb(img[:, :, 0:3]), view.rgb, 0.2)
+        dr.backward(loss)
+        g_p = np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max()
+        g_s = np.abs(np.array(dr.grad(tr.opt["surfels.log_scales"]))).max()
+        g_o = np.abs(np.array(dr.grad(tr.opt["surfels.opacity_logits"]))).max()
+        g_q = np.abs(np.array(dr.grad(tr.opt["surfels.quaternions"]))).max()
+        for k in ("centers", "log_scales", "opacity_logits", "quaternions"):
+            dr.clear_grad(tr.opt[f"surfels.{k}"])
+        assert g_o > 0
+        if expect_zero:
+            assert g_p == 0.0 and g_s == 0.0
+            assert g_q > 0          # the normal still learns from the BRDF branch ("pts")
+        else:
+            assert g_p > 0 and g_s > 0
+
+
+def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
+    from mi_claygs.train.trainer import Trainer
+
+    threads = dr.thread_count()
+    dr.set_thread_count(1)  # atomics in the adjoint are order-dependent with several threads
+    try:
+        cfg = tiny_config(tmp_path / "a", iters=24, clay_iters=12, densify_from=8, densify_every=8,
+                          densify_until=20)
+        full = Trainer(cfg, tiny_dataset, progress=False)
+        full.train()
+        half_cfg = tiny_config(tmp_path / "b", iters=24, clay_iters=12, densify_from=8, densify_every=8,
+                               densify_until=20)
+        a = Trainer(half_cfg, tiny_dataset, progress=False)
+        while a.iteration < 13:
+            a.step()
+        a.save_checkpoint(tmp_path / "b" / "checkpoint.npz")
+        b = Trainer(half_cfg, tiny_dataset, progress=False)
+        b.load_checkpoint(tmp_path / "b" / "checkpoint.npz")
+        b.train()
+    finally:
+        dr.set_thread_count(threads)
+    s_full, s_res = full.surfels(), b.surfels()
+    assert len(s_full) == len(s_res)
+    for name, arr in s_full.as_dict().items():
+        np.testing.assert_allclose(getattr(s_res, name), arr, rtol=0, atol=1e-6, err_msg=name)
+    np.testing.assert_allclose(full.environment(), b.environment(), atol=1e-6)
+
+
+def test_config_round_trip_and_errors(tmp_path):
+    c = preset("paper")
+    assert (c.schedule.iters, c.schedule.clay_iters) == (50000, 10000)
+    (tmp_path / "c.toml").write_text(to_toml(c))
+    d = load_toml(tmp_path / "c.toml")
+    assert to_toml(d) == to_toml(c)
+    (tmp_path / "bad.toml").write_text("[schedule]\nitres = 5\n")
+    with pytest.raises(ValueError, match="unknown option 'itres'"):
+        load_toml(tmp_path / "bad.toml")
+    with pytest.raises(ValueError, match="detach='xyz' is not one of none, p, pts, ptsn"):
+        apply_overrides(Config(), {"detach": "xyz"}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_iters=20 must lie in"):
+        apply_overrides(Config(), {"iters": 10, "clay_iters": 20}, source="t").validate()
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("quick")
+
+
+def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
+    from mi_claygs.optimize import main
+
+    with pytest.raises(SystemExit):
+        main(["--detach", "everything", "--out", str(tmp_path / "o")])
+    assert "detach='everything'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--iters", "abc"])
+    assert "invalid int value" in capsys.readouterr().err
+    rc = main([str(tmp_path / "missing"), "--out", str(tmp_path / "o2")])
+    assert rc == 2 and "does not exist" in capsys.readouterr().err
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "readme.txt").write_text("no dataset here")
+    rc = main([str(tmp_path / "junk"), "--out", str(tmp_path / "o3")])
+    assert rc == 2 and "junk" in capsys.readouterr().err
+    (tmp_path / "done").mkdir()
+    (tmp_path / "done" / "surfels.ply").write_text("x")
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "done")])
+    assert "already holds results" in capsys.readouterr().err
