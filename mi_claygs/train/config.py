@@ -246,8 +246,24 @@ def _preset_paper() -> Config:
     return c
 
 
-#: Named presets: ``fast`` (a few minutes on 2 CPU cores), ``default``, ``paper`` (50k iterations).
-PRESETS = {"fast": _preset_fast, "default": Config, "paper": _preset_paper}
+def _preset_default() -> Config:
+    # Sized so that `python -m mi_claygs.optimize` (dataset build included) stays within
+    # 15 minutes on 2 CPU cores: 64 x 64 training renders of the 128 x 128 default scene.
+    c = Config()
+    c.data.res = 2
+    c.model.surfels = 10000
+    c.render.max_hits = 48
+    c.schedule.iters = 1500
+    c.schedule.clay_iters = 500
+    c.densify = replace(c.densify, densify_from=150, densify_until=1200, densify_every=100,
+                        opacity_reset_every=0, max_surfels=40000)
+    c.run.mesh_resolution = 160
+    return c
+
+
+#: Named presets: ``fast`` (about 1.5 minutes on 2 CPU cores), ``default`` (about 10 minutes),
+#: ``paper`` (the paper's 50k iterations, clay for the first 10k).
+PRESETS = {"fast": _preset_fast, "default": _preset_default, "paper": _preset_paper}
 
 
 def preset(name: str) -> Config:

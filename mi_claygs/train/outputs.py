@@ -50,13 +50,16 @@ def plot_curves(history: list[dict[str, float]], path: str | os.PathLike, *,
                 continue
             # Smooth for legibility (running mean over ~1% of the run).
             win = max(1, len(v) // 100)
-            vs = np.convolve(np.where(ok, v, np.nan_to_num(v[ok].mean())), np.ones(win) / win, mode="same")
+            filled = np.where(ok, v, np.nan_to_num(v[ok].mean()))
+            padded = np.pad(filled, (win // 2, win - 1 - win // 2), mode="edge")
+            vs = np.convolve(padded, np.ones(win) / win, mode="valid")
             x = x0 + m + (its - its.min()) / max(its.max() - its.min(), 1) * (w - m - 10)
             y = (h - m) - (tr(vs) - lo) / (hi - lo) * (h - m - 20)
             pts = np.stack([x, y], 1).astype(np.int32)[ok]
-            cv2.polylines(img, [pts], False, colours.get(name, (0, 0, 0))[::-1], 1, cv2.LINE_AA)
+            # The canvas is RGB (write_png converts): colours as RGB.
+            cv2.polylines(img, [pts], False, colours.get(name, (0, 0, 0)), 1, cv2.LINE_AA)
             cv2.putText(img, name, (x0 + w - 80, 35 + 15 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                        colours.get(name, (0, 0, 0))[::-1], 1, cv2.LINE_AA)
+                        colours.get(name, (0, 0, 0)), 1, cv2.LINE_AA)
         for frac, label in ((0, lo), (1, hi)):
             text = f"1e{label:.1f}" if log else f"{label:.1f}"
             cv2.putText(img, text, (x0 + 2, int((h - m) - frac * (h - m - 20)) + 4),

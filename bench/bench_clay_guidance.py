@@ -1,0 +1,148 @@
+"""Does clay guidance help? Clay-guided vs the RGS baseline, and the paper's detaching ablation.
+
+For each generated reflective scene (none of them used by the tests), the same
+optimisation runs twice at equal iterations: ``--clay rendered`` (the method)
+and ``--lambda-clay 0`` (Reflective Gaussian Splatting without the clay
+branch). Chamfer (NeRO protocol), normal MAE and PSNR on the test views go to
+``bench/results/clay_guidance.{json,md}``. ``--ablation SCENE`` adds the
+detaching ablation (none / p / pts without N_smooth / pts / ptsn).
+
+    python bench/bench_clay_guidance.py                 # 3 scenes x 2 runs (~25 min on 2 cores)
+    python bench/bench_clay_guidance.py --quick         # smaller, for a smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+RESULTS = ROOT / "results"
+
+#: (name, mesh, material) of the evidence scenes.
+SCENES = (("gold-knot", "knot", "gold"), ("chrome-dimpled", "dimpled", "chrome"),
+          ("ceramic-torus", "torus", "dark-ceramic"))
+
+#: The paper's ablation rows: (label, detach, N_smooth).
+ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),
+            ("p,t,s", "pts", True), ("p,t,s,N", "ptsn", True))
+
+
+def build_scene(name: str, mesh: str, material: str, *, res: int, views: int, spp: int) -> Path:
+    from mi_claygs.synth.materials import resolve_material
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+
+    out = RESULTS / "data" / f"{name}-{res}"
+    if (out / "scene.json").is_file():
+        return out
+    cfg = replace(default_scene_config(), mesh=mesh, material=resolve_material(material),
+                  material_name=material, views=views, test_views=6, width=res, height=res,
+                  spp=spp, clay_spp=2 * spp, seed=7)
+    return render_dataset(cfg, out, progress=True)
+
+
+def run(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: int,
+        **overrides) -> dict:
+    from mi_claygs.clay.registry import attach_clay
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.train.config import apply_overrides, preset
+    from mi_claygs.train.outputs import write_outputs
+    from mi_claygs.train.trainer import Trainer
+
+    c = preset("fast")
+    c.data.res = 1
+    c.model.surfels = surfels
+    c.schedule.iters, c.schedule.clay_iters = iters, clay_iters
+    c.densify = replace(c.densify, densify_from=iters // 10, densify_until=int(iters * 0.8),
+                        densify_every=max(iters // 10, 1), max_surfels=4 * surfels)
+    c.run.out = str(out)
+    c.run.checkpoint_every = 0
+    apply_overrides(c, overrides, source="bench")
+    ds = load_dataset(dataset_path)
+    if c.clay_enabled:
+        ds = attach_clay(ds, "rendered")
+    t0 = time.perf_counter()
+    trainer = Trainer(c, ds, progress=False)
+    trainer.train()
+    metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0)
+    return {k: metrics.get(k) for k in ("chamfer", "normal_mae_deg", "psnr", "ssim", "surfels",
+                                         "wall_seconds")}
+
+
+def fmt(v) -> str:
+    return "—" if v is None else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="64 px, 200 iterations, 1 scene")
+    p.add_argument("--res", type=int, default=96)
+    p.add_argument("--views", type=int, default=32)
+    p.add_argument("--spp", type=int, default=32)
+    p.add_argument("--iters", type=int, default=600)
+    p.add_argument("--clay-iters", type=int, default=200)
+    p.add_argument("--surfels", type=int, default=6000)
+    p.add_argument("--scenes", default=",".join(s[0] for s in SCENES))
+    p.add_argument("--ablation", default="", help="scene name for the detaching ablation")
+    p.add_argument("--variant", default="llvm_ad_rgb")
+    args = p.parse_args()
+    if args.quick:
+        args.res, args.iters, args.clay_iters, args.views = 64, 200, 70, 24
+        args.scenes = args.scenes.split(",")[0]
+
+    import mi_claygs
+
+    mi_claygs.set_variant(args.variant)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels)
+    rows = []
+    for name, mesh, material in SCENES:
+        if name not in args.scenes.split(","):
+            continue
+        data = build_scene(name, mesh, material, res=args.res, views=args.views, spp=args.spp)
+        for method, extra in (("clay-guided", {}), ("RGS baseline", {"lambda_clay": 0.0})):
+            print(f"[{name}] {method} ...", flush=True)
+            m = run(data, RESULTS / "runs" / name / method.split()[0], **common, **extra)
+            rows.append({"scene": name, "method": method, **m})
+            print(f"   {m}", flush=True)
+    ablation = []
+    if args.ablation:
+        spec = next(s for s in SCENES if s[0] == args.ablation)
+        data = build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
+        for label, detach, smooth in ABLATION:
+            print(f"[ablation {label}] ...", flush=True)
+            m = run(data, RESULTS / "runs" / f"ablation-{detach}-{int(smooth)}", **common,
+                    detach=detach, smooth_normal=smooth)
+            ablation.append({"detach": label, **m})
+    (RESULTS / "clay_guidance.json").write_text(json.dumps({"args": vars(args), "rows": rows,
+                                                            "ablation": ablation}, indent=2))
+    lines = ["| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s |", "|" + "---|" * 7]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['method']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | "
+                     f"{fmt(r['psnr'])} | {r['surfels']} | {r['wall_seconds']:.0f} |")
+    by = {}
+    for r in rows:
+        by.setdefault(r["method"], []).append(r)
+    if len(by) == 2:
+        import numpy as np
+
+        a, b = by["clay-guided"], by["RGS baseline"]
+        for key, label in (("chamfer", "Chamfer"), ("normal_mae_deg", "normal MAE")):
+            va = np.mean([r[key] for r in a if r[key] is not None])
+            vb = np.mean([r[key] for r in b if r[key] is not None])
+            lines.append(f"\naverage {label}: clay-guided {va:.4f} vs baseline {vb:.4f} "
+                         f"({100 * (va - vb) / vb:+.1f}%)")
+    if ablation:
+        lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ |", "|---|---|---|---|"]
+        for r in ablation:
+            lines.append(f"| {r['detach']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | {fmt(r['psnr'])} |")
+    text = "\n".join(lines) + "\n"
+    (RESULTS / "clay_guidance.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
