@@ -12,6 +12,8 @@ import pytest
 from mi_claygs.scene import perspective_sensor, surfel_scene
 from mi_claygs.surfels import SurfelSet
 
+from gradcheck import central_differences, messages
+
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
@@ -20,15 +22,6 @@ def overlapping_surfels(n: int = 8, seed: int = 1) -> SurfelSet:
     return SurfelSet.create(rng.uniform(-0.3, 0.3, (n, 3)), scales=rng.uniform(0.2, 0.4, (n, 2)),
                             opacities=rng.uniform(0.4, 0.9, n), clay=rng.uniform(0.2, 0.9, (n, 3)),
                             albedo=rng.uniform(0.2, 0.9, (n, 3)), seed=seed)
-
-
-def messages(exc: BaseException) -> list[str]:
-    """The messages of an exception and its causes (mi.render wraps plugin errors)."""
-    out = []
-    while exc is not None:
-        out.append(str(exc))
-        exc = exc.__cause__ or exc.__context__
-    return out
 
 
 GRAD_PARAMS = ("centers", "quaternions", "log_scales", "opacity_logits", "clay", "albedo")
@@ -61,22 +54,9 @@ def test_gradients_match_central_differences(variant):
     rng = np.random.default_rng(0)
     report = []
     for k in keys:
-        base = np.array(params[k])
-        flat = base.ravel()
-        picks = rng.choice(flat.size, size=min(8, flat.size), replace=False)
-        fd = []
-        for j in picks:
-            vals = []
-            for sgn in (1.0, -1.0):
-                f = flat.copy()
-                f[j] += sgn * h
-                params[k] = mi.TensorXf(f.reshape(base.shape).astype(np.float32))
-                params.update()
-                vals.append(loss())
-            fd.append((vals[0] - vals[1]) / (2 * h))
-        params[k] = mi.TensorXf(base)
-        params.update()
-        fd = np.array(fd)
+        size = int(np.array(params[k]).size)
+        picks = rng.choice(size, size=min(8, size), replace=False)
+        fd = central_differences(params, k, picks, h, loss)
         err = np.abs(fd - ad[k][picks]).max() / np.abs(fd).max()
         report.append((k, err, np.abs(fd).max()))
     print("\nworst relative error |AD - FD| / max|FD| per parameter:")

@@ -10,6 +10,8 @@ import pytest
 from mi_claygs.scene import perspective_sensor, surfel_scene
 from mi_claygs.surfels import SurfelSet
 
+from gradcheck import central_differences, messages
+
 
 def sphere_surfels(n: int = 20000, seed: int = 0, **kw) -> SurfelSet:
     rng = np.random.default_rng(seed)
@@ -108,27 +110,13 @@ def test_gradients_match_central_differences(variant):
     report = []
     pick_rng = np.random.default_rng(0)
     for k in keys:
-        base = np.array(params[k])
-        flat = base.ravel()
+        size = int(np.array(params[k]).size)
         h = 0.1 if k == "env.data" else 1e-4   # the image is linear in the texels
-        if k == "env.data":   # texels that matter (skip the two padding columns)
-            order = np.argsort(-np.abs(ad[k]))
-            picks = order[:6]
+        if k == "env.data":   # texels that matter (the two halo columns get no gradient)
+            picks = np.argsort(-np.abs(ad[k]))[:6]
         else:
-            picks = pick_rng.choice(flat.size, size=min(6, flat.size), replace=False)
-        fd = []
-        for j in picks:
-            vals = []
-            for sgn in (1.0, -1.0):
-                f = flat.copy()
-                f[j] += sgn * h
-                params[k] = mi.TensorXf(f.reshape(base.shape).astype(np.float32))
-                params.update()
-                vals.append(loss())
-            fd.append((vals[0] - vals[1]) / (2 * h))
-        params[k] = mi.TensorXf(base)
-        params.update()
-        fd = np.array(fd)
+            picks = pick_rng.choice(size, size=min(6, size), replace=False)
+        fd = central_differences(params, k, picks, h, loss)
         report.append((k, np.abs(fd - ad[k][picks]).max() / np.abs(fd).max(), np.abs(fd).max()))
     print("\nclaygs: worst relative error |AD - FD| / max|FD|:")
     for k, err, mag in report:
@@ -170,11 +158,7 @@ def test_bad_input(variant, tmp_path):
     scene = surfel_scene(s, integrator={"type": "claygs"}, sensors=[sensor])
     with pytest.raises(Exception) as info:
         mi.render(scene)
-    chain, e = [], info.value
-    while e is not None:
-        chain.append(str(e))
-        e = e.__cause__ or e.__context__
-    assert any("no environment emitter" in m and "envmap" in m for m in chain)
+    assert any("no environment emitter" in m and "envmap" in m for m in messages(info.value))
     with pytest.raises(Exception, match="indirect='bounce' is not one of sh, traced, off"):
         mi.load_dict({"type": "claygs", "indirect": "bounce"})
     with pytest.raises(Exception, match="smooth_normal"):
@@ -191,8 +175,5 @@ def test_bad_input(variant, tmp_path):
     params.update()
     with pytest.raises(Exception) as info:
         mi.render(scene)
-    chain, e = [], info.value
-    while e is not None:
-        chain.append(str(e))
-        e = e.__cause__ or e.__context__
+    chain = messages(info.value)
     assert any("non-finite" in m and "column" in m for m in chain), chain

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mi_claygs.render.traversal import MarchOptions, eval_hit, march
-from mi_claygs.scene import perspective_sensor, surfel_scene, surfels_shape
+from mi_claygs.scene import surfels_shape
 from mi_claygs.shape import find_surfels
 from mi_claygs.surfels import SurfelSet
 

@@ -21,6 +21,25 @@ from .traversal import MarchOptions
 _BASES: dict[str, type] = {}
 
 
+def leaves(values: list) -> list:
+    """Detached copies of ``values`` with gradients enabled (``None`` entries stay ``None``).
+
+    The deferred part of an integrator (blend -> outputs) is differentiated
+    with plain AD from such leaves; their gradients seed the traversal adjoint.
+    """
+    out = [None if v is None else mi.Float(dr.detach(v)) for v in values]
+    dr.enable_grad([v for v in out if v is not None])
+    return out
+
+
+def backward_outputs(δL: Any, L: Any, δaovs: Any, aovs: list) -> None:
+    """Back-propagates the adjoint radiance and AOVs through ``L`` and ``aovs`` (plain AD)."""
+    loss = dr.sum(δL * L) if δL is not None else mi.Float(0.0)
+    for g, a in zip(δaovs or [], aovs):
+        loss += g * a
+    dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+
+
 def read_march_options(props: mi.Properties, plugin: str, *, median: bool = False) -> MarchOptions:
     """The traversal options shared by every integrator, from its properties."""
     try:

@@ -8,7 +8,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..shape import find_surfels
-from .base import integrator_base, read_march_options
+from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import Features, gather_rows, sh_colour
 from .traversal import MarchResult, march
 
@@ -186,22 +186,13 @@ def _make_class() -> type:
                 return L, res.transmittance < 1.0, aovs, res
 
             res: MarchResult = state_in
-            with dr.resume_grad():
-                blend = [mi.Float(dr.detach(b)) for b in res.blend]
-                dr.enable_grad(blend)
-                med = mi.Float(dr.detach(res.median_t)) if res.median_t is not None else None
-                if med is not None:
-                    dr.enable_grad(med)
-                L, aovs = clay_outputs(f, names, blend, med)
-                if mode == dr.ADMode.Backward:
-                    δaovs = list(δaovs) if δaovs is not None else [0.0] * len(aovs)
-                    loss = dr.sum(δL * L) if δL is not None else mi.Float(0.0)
-                    for g, a in zip(δaovs, aovs):
-                        loss += g * a
-                    dr.backward(loss)
+            if mode == dr.ADMode.Backward:
+                with dr.resume_grad():
+                    *blend, med = leaves(list(res.blend) + [res.median_t])
+                    L, aovs = clay_outputs(f, names, blend, med)
+                    backward_outputs(δL, L, δaovs, aovs)
                     grad_blend = [dr.grad(b) for b in blend]
                     grad_med = dr.grad(med) if med is not None else None
-            if mode == dr.ADMode.Backward:
                 march(mode, scene, shape, ray, mi.Bool(active), f, f.count, options=self.options,
                       primal=res, grad_blend=grad_blend, grad_median=grad_med)
                 return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(aovs), None
@@ -210,15 +201,11 @@ def _make_class() -> type:
             d_blend, d_med = march(mode, scene, shape, ray, mi.Bool(active), f, f.count,
                                    options=self.options, primal=res)
             with dr.resume_grad():
-                blend = [mi.Float(dr.detach(b)) for b in res.blend]
-                dr.enable_grad(blend)
-                med = mi.Float(dr.detach(res.median_t)) if res.median_t is not None else None
-                if med is not None:
-                    dr.enable_grad(med)
-                    dr.set_grad(med, d_med)
+                *blend, med = leaves(list(res.blend) + [res.median_t])
                 L, aovs = clay_outputs(f, names, blend, med)
-                for b, db in zip(blend, d_blend):
-                    dr.set_grad(b, db)
+                for b, db in zip(blend + [med], list(d_blend) + [d_med]):
+                    if b is not None:
+                        dr.set_grad(b, db)
                 # Outputs may be the blend variables themselves: clear nothing.
                 outs = dr.forward_to(L, *aovs, flags=dr.ADFlag.ClearNone)
             δL_out, δaovs_out = outs[0], list(outs[1:])

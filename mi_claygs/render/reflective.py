@@ -24,7 +24,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..shape import find_surfels
-from .base import integrator_base, read_march_options
+from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import Features, gather_rows, sh_colour
 from .traversal import MarchOptions, MarchResult, march
 
@@ -357,18 +357,11 @@ def _make_class() -> type:
                 raise NotImplementedError("claygs: forward-mode derivatives are not implemented; "
                                           "use mi.render + dr.backward (reverse mode)")
             with dr.resume_grad():
-                blend = [mi.Float(dr.detach(b)) for b in res.blend]
-                dr.enable_grad(blend)
-                rblend = None
-                if refl is not None:
-                    rblend = [mi.Float(dr.detach(b)) for b in refl.blend]
-                    dr.enable_grad(rblend)
+                blend = leaves(list(res.blend))
+                rblend = leaves(list(refl.blend)) if refl is not None else None
                 light = self.environment(scene)
                 L, aovs = self._shade(light, blend, rblend, ray)
-                loss = dr.sum(δL * L) if δL is not None else mi.Float(0.0)
-                for gr, a in zip(δaovs or [], aovs):
-                    loss += gr * a
-                dr.backward(loss)
+                backward_outputs(δL, L, δaovs, aovs)
                 grad_blend = [dr.grad(b) for b in blend]
                 grad_refl = [dr.grad(b) for b in rblend] if rblend is not None else None
             march(mode, scene, shape, ray, active, g, g.count, options=self.options,
