@@ -177,3 +177,32 @@ def test_bad_input(variant, tmp_path):
         mi.render(scene)
     chain = messages(info.value)
     assert any("non-finite" in m and "column" in m for m in chain), chain
+
+
+def test_traced_indirect_light_and_its_gradient(variant):
+    """indirect="traced": where the environment is occluded, L_ind is the colour of the surfels met."""
+    import trimesh
+
+    torus = trimesh.creation.torus(major_radius=0.7, minor_radius=0.3, major_sections=48, minor_sections=24)
+    s = SurfelSet.on_mesh(torus, 12000, opacities=0.95, seed=2, metallic=1.0, roughness=0.2, albedo=1.0)
+    s.ind_sh[:, 0, :] = (np.array([0.9, 0.2, 0.1]) - 0.5) / 0.28209479177387814   # reddish surfels
+    sensor = perspective_sensor((0, -2.6, 1.6), fov=40, width=24)
+    extra = {"env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}}}
+    integ = {"type": "claygs", "visibility": "surfels", "indirect": "traced",
+             "aovs": "alpha,visibility,indirect"}
+    scene = surfel_scene(s, integrator=integ, sensors=[sensor], extra=extra)
+    ch = render_aovs(scene)
+    occluded = (ch["alpha"] > 0.9) & (ch["visibility"] < 0.5)
+    assert occluded.sum() >= 5
+    red = np.stack([ch["indirect.R"], ch["indirect.G"], ch["indirect.B"]], -1)[occluded]
+    assert np.allclose(red.mean(0), [0.9, 0.2, 0.1], atol=0.08)
+    assert (ch["R"][occluded] > ch["G"][occluded]).all()      # the red inter-reflection shows
+    # The traced indirect light is differentiable in the surfels' SH colours.
+    params = mi.traverse(scene)
+    leaf = mi.TensorXf(np.array(params["surfels.ind_sh"]))
+    dr.enable_grad(leaf)
+    params["surfels.ind_sh"] = leaf
+    params.update()
+    img = mi.render(scene, spp=1, seed=0)
+    scene.integrator().render_backward(scene, params, mi.TensorXf(np.ones(img.shape, np.float32)), seed=0)
+    assert np.abs(np.array(dr.grad(leaf))).max() > 0
