@@ -265,7 +265,8 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
         for split, split_cams in cams.items():
             for i, cam in enumerate(split_cams):
                 seed = config.seed * 1_000_003 + (0 if split == "train" else 500_000) + i
-                sensor = cam.sensor(far_clip=100.0)
+                near_clip = 1e-2
+                sensor = cam.sensor(near_clip=near_clip, far_clip=100.0)
                 is_test = split == "test"
                 rgba, chans = render_rgba(scene, sensor, config.spp, seed,
                                            aov if is_test else None)
@@ -274,7 +275,10 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
                 if is_test:
                     a = np.maximum(rgba[:, :, 3:4], 1e-4)
                     hit = rgba[:, :, 3:4] > 1e-4
-                    depth = np.where(hit, chans["dd"] / a, 0.0)
+                    # Mitsuba measures from the near plane: add its offset near_clip * |ray|
+                    # back to store the distance from the camera centre.
+                    offset = near_clip * cam.pixel_ray_norms()[:, :, None]
+                    depth = np.where(hit, chans["dd"] / a + offset, 0.0)
                     n = np.where(hit, chans["nn"] / a, 0.0)
                     n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-8)
                     write_exr(tmp / split / f"r_{i}_depth.exr", depth[:, :, 0])

@@ -50,6 +50,9 @@ class ModelConfig:
     env_levels: int = 6
     #: Initial environment radiance (constant).
     env_init: float = 0.5
+    #: Learn the per-surfel clay colour (the paper); off keeps it at 0.8 so that only the
+    #: geometry can explain the clay images' shading.
+    learn_clay: bool = True
 
 
 @dataclass
@@ -253,15 +256,15 @@ def _preset_default() -> Config:
     c.data.res = 2
     c.model.surfels = 10000
     c.render.max_hits = 48
-    c.schedule.iters = 1500
-    c.schedule.clay_iters = 500
-    c.densify = replace(c.densify, densify_from=150, densify_until=1200, densify_every=100,
+    c.schedule.iters = 1000
+    c.schedule.clay_iters = 350
+    c.densify = replace(c.densify, densify_from=100, densify_until=800, densify_every=100,
                         opacity_reset_every=0, max_surfels=40000)
     c.run.mesh_resolution = 160
     return c
 
 
-#: Named presets: ``fast`` (about 1.5 minutes on 2 CPU cores), ``default`` (about 10 minutes),
+#: Named presets: ``fast`` (about 1.5 minutes on 2 CPU cores), ``default`` (about 8 minutes),
 #: ``paper`` (the paper's 50k iterations, clay for the first 10k).
 PRESETS = {"fast": _preset_fast, "default": _preset_default, "paper": _preset_paper}
 

@@ -165,7 +165,7 @@ class Trainer:
                "surfels.log_scales": o.lr_log_scales, "surfels.opacity_logits": o.lr_opacity,
                "surfels.albedo": o.lr_albedo, "surfels.metallic": o.lr_metallic,
                "surfels.roughness": o.lr_roughness, "surfels.ind_sh": o.lr_ind, "env.data": o.lr_env}
-        if c.clay_enabled:
+        if c.clay_enabled and c.model.learn_clay:
             lrs["surfels.clay"] = o.lr_clay
         self.base_lr = lrs
         self.opt = mi.ad.Adam(lr=1e-3)
