@@ -5,7 +5,7 @@
     <integrator type="claygs_clay">
         <string name="aovs" value="alpha,depth,normal,albedo,roughness"/>
     </integrator>
-    <shape type="surfels">
+    <shape type="surfels" id="surfels">
         <string name="mesh_filename" value="meshes/torus.ply"/>
         <integer name="count" value="30000"/>
     </shape>
