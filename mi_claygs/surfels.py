@@ -42,7 +42,7 @@ it). Our extras follow::
 
 ``ind_*`` is channel-major like ``f_rest`` (R coefficients 0..K'-1, then G,
 then B). A file without the extras (a plain 2DGS model) loads with the
-defaults of :data:`DEFAULTS`. 3DGS viewers (SuperSplat, the SIBR viewer)
+defaults of :data:`DEFAULTS` and black indirect light. 3DGS viewers (SuperSplat, the SIBR viewer)
 expect a third scale: they read ``scale_2`` as missing and most treat the
 splat as flat; for viewers that insist, write with ``flat_scale=True`` to add
 ``scale_2 = log(1e-6)`` (ignored on read).
@@ -67,7 +67,6 @@ DEFAULTS: dict[str, float] = {
     "metallic": 0.0,
     "roughness": 0.5,
     "clay": 0.8,
-    "ind_sh": 0.0,
 }
 
 _REQUIRED_2DGS = ("x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
@@ -94,6 +93,13 @@ def sh_degree_of(count: int, what: str = "SH") -> int:
     if degree < 0 or (degree + 1) ** 2 != count or degree > 3:
         raise ValueError(f"{what}: {count} coefficients per channel is not (d+1)^2 for d in 0..3")
     return degree
+
+
+def _black_sh(n: int, k: int) -> np.ndarray:
+    """[n, k, 3] SH coefficients of colour 0 (max(0.5 + SH, 0) = 0): untrained indirect light is black."""
+    sh = np.zeros((n, k, 3), np.float32)
+    sh[:, 0, :] = rgb_to_sh_dc(np.zeros(3))
+    return sh
 
 
 def rgb_to_sh_dc(rgb: np.ndarray) -> np.ndarray:
@@ -331,7 +337,7 @@ class SurfelSet:
             opacity_logits=np.log(o / (1 - o)), sh=sh,
             albedo=attr(albedo, "albedo", 3), metallic=attr(metallic, "metallic", 1),
             roughness=attr(roughness, "roughness", 1), clay=attr(clay, "clay", 3),
-            ind_sh=np.zeros((n, ki, 3), np.float32),
+            ind_sh=_black_sh(n, ki),
         )
 
     @classmethod
@@ -381,7 +387,7 @@ class SurfelSet:
         return cls.create(pts, scales=radius * math.sqrt(4.0 / count), seed=seed, **kwargs)
 
     @classmethod
-    def on_mesh(cls, mesh: Any, count: int, *, seed: int = 0, scale_factor: float = 1.5,
+    def on_mesh(cls, mesh: Any, count: int, *, seed: int = 0, scale_factor: float = 2.0,
                 smooth_normals: bool = True, **kwargs: Any) -> "SurfelSet":
         """``count`` surfels on the surface of a mesh, tangent to it.
 
@@ -389,8 +395,8 @@ class SurfelSet:
             mesh: a ``trimesh.Trimesh`` or a path trimesh can read.
             count: number of surfels (area-uniform sampling).
             scale_factor: multiplies the scale sqrt(area / (pi count)) at which
-                the 1-sigma discs cover the surface about once (default 1.5:
-                random positions leave holes at 1).
+                the 1-sigma discs cover the surface about once (default 2: random
+                positions leave see-through holes at 1.5, measured ~2.5% of pixels).
             smooth_normals: orient surfels by the interpolated vertex normals
                 (default) rather than the face normals, so that surfels on a
                 flat face are not exactly coplanar.
@@ -514,7 +520,7 @@ class SurfelSet:
                 raise SurfelFileError(f"surfel file {str(path)!r}: {e}") from None
             ind = stack("ind_", n_ind).reshape(n, 3, ki).transpose(0, 2, 1)
         else:
-            ind = np.zeros((n, 1, 3), np.float32)
+            ind = _black_sh(n, 1)
         try:
             return cls(
                 centers=np.stack([col("x"), col("y"), col("z")], axis=1),
