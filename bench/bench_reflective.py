@@ -60,7 +60,6 @@ Writes ``bench/results/<out>.md`` and ``.json`` (``--out``, default
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -68,11 +67,12 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+from results_io import write_results
 from typing import Any
 
 import numpy as np
 
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
 #: Base colours (linear RGB): a copper-like metal and an orange-red plastic.
 METAL_COLOR = (0.95, 0.64, 0.54)
@@ -675,13 +675,8 @@ def main(argv: list[str] | None = None) -> int:
     info["timings"] = timings
     info["loadavg_end"] = os.getloadavg()[0]
     md = markdown(rows, info, cfg)
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    (RESULTS_DIR / f"{cfg.out}.md").write_text(md)
-    (RESULTS_DIR / f"{cfg.out}.json").write_text(json.dumps(
-        {"machine": info, "config": asdict(cfg), "rows": [asdict(r) for r in rows]}, indent=1))
-    print()
-    print(md)
-    print(f"wrote {RESULTS_DIR / cfg.out}.md and .json ({info['wall_s']:.0f} s)")
+    write_results(cfg.out, md, {"machine": info, "config": asdict(cfg),
+                                 "rows": [asdict(x) for x in rows]}, info["wall_s"])
     return 0
 
 

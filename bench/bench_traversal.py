@@ -46,19 +46,18 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import statistics
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
+
+from results_io import write_results
 from typing import Any, Callable
 
 import numpy as np
 
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
 #: SH basis constant of degree 0 (Y_0^0).
 SH_C0 = 0.28209479177387814
@@ -592,13 +591,8 @@ def main(argv: list[str] | None = None) -> int:
     info["wall_s"] = _now() - t_all
     info["loadavg_end"] = os.getloadavg()[0]
     md = markdown(cases, info, cfg)
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    (RESULTS_DIR / f"{cfg.out}.md").write_text(md)
-    (RESULTS_DIR / f"{cfg.out}.json").write_text(json.dumps(
-        {"machine": info, "config": asdict(cfg), "cases": [asdict(c) for c in cases]}, indent=1))
-    print()
-    print(md)
-    print(f"wrote {RESULTS_DIR / cfg.out}.md and .json ({info['wall_s']:.0f} s)")
+    write_results(cfg.out, md, {"machine": info, "config": asdict(cfg),
+                                 "cases": [asdict(x) for x in cases]}, info["wall_s"])
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Shared test helpers: central finite differences of scene parameters, exception chains."""
+"""Shared test helpers: central finite differences, exception chains, test environments."""
 
 from __future__ import annotations
 
@@ -38,3 +38,24 @@ def messages(exc: BaseException) -> list[str]:
         out.append(str(exc))
         exc = exc.__cause__ or exc.__context__
     return out
+
+
+def lobe_env(h: int, w: int, *, seed: int, ambient: float, strength: tuple[float, float],
+             sharpness: float, theta_rows: str = "centres") -> np.ndarray:
+    """An HDR map [h, w, 3]: constant ``ambient`` plus four random coloured lobes.
+
+    ``theta_rows``: ``"centres"`` puts row j at theta = (j + 0.5) pi / h, ``"mitsuba"``
+    at j pi / (h - 1) (Mitsuba's envmap rows).
+    """
+    rng = np.random.default_rng(seed)
+    rows = np.arange(h)
+    theta = (rows + 0.5) / h * np.pi if theta_rows == "centres" else rows / (h - 1) * np.pi
+    phi = (np.arange(w) + 0.5) / w * 2 * np.pi
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    d = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1)
+    img = np.full((h, w, 3), ambient)
+    for _ in range(4):
+        c = rng.normal(size=3)
+        c /= np.linalg.norm(c)
+        img += rng.uniform(*strength, 3) * np.exp(sharpness * (d @ c - 1.0))[..., None]
+    return img.astype(np.float32)

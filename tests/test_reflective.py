@@ -10,7 +10,7 @@ import pytest
 from mi_claygs.scene import perspective_sensor, surfel_scene
 from mi_claygs.surfels import SurfelSet
 
-from gradcheck import central_differences, messages
+from gradcheck import central_differences, lobe_env, messages
 
 
 def sphere_surfels(n: int = 20000, seed: int = 0, **kw) -> SurfelSet:
@@ -23,17 +23,7 @@ def sphere_surfels(n: int = 20000, seed: int = 0, **kw) -> SurfelSet:
 
 def smooth_env(h: int = 16, w: int = 32, seed: int = 0) -> np.ndarray:
     """A smooth random HDR map (sum of a few broad lobes) [h, w, 3]."""
-    rng = np.random.default_rng(seed)
-    theta = (np.arange(h) + 0.5) / h * np.pi
-    phi = (np.arange(w) + 0.5) / w * 2 * np.pi
-    T, P = np.meshgrid(theta, phi, indexing="ij")
-    d = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1)
-    img = np.full((h, w, 3), 0.2)
-    for _ in range(4):
-        c = rng.normal(size=3)
-        c /= np.linalg.norm(c)
-        img += rng.uniform(0.2, 1.5, 3) * np.exp(4.0 * (d @ c - 1.0))[..., None]
-    return img.astype(np.float32)
+    return lobe_env(h, w, seed=seed, ambient=0.2, strength=(0.2, 1.5), sharpness=4.0)
 
 
 def envmap(data: np.ndarray) -> dict:

@@ -16,6 +16,8 @@ from mi_claygs.metrics import psnr
 from mi_claygs.scene import perspective_sensor, surfel_scene
 from mi_claygs.surfels import SurfelSet
 
+from gradcheck import lobe_env
+
 #: Disc size of SurfelSet.on_mesh: at the default 1.5, ~2% of the pixels see
 #: through holes between randomly placed surfels (to the back of the sphere).
 SCALE_FACTOR = 2.5
@@ -88,17 +90,8 @@ def test_metal_sphere_matches_the_path_tracer(variant):
 
 def lobes_env(h: int = 8, w: int = 16, seed: int = 3) -> np.ndarray:
     """A coarse HDR map [h, w, 3]: dim ambient plus four broad coloured lobes."""
-    rng = np.random.default_rng(seed)
-    theta = np.arange(h) / (h - 1) * np.pi          # Mitsuba's rows: theta = j pi / (H - 1)
-    phi = (np.arange(w) + 0.5) / w * 2 * np.pi
-    T, P = np.meshgrid(theta, phi, indexing="ij")
-    d = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1)
-    img = np.full((h, w, 3), 0.1)
-    for _ in range(4):
-        c = rng.normal(size=3)
-        c /= np.linalg.norm(c)
-        img += rng.uniform(0.5, 3.0, 3) * np.exp(6.0 * (d @ c - 1.0))[..., None]
-    return img.astype(np.float32)
+    return lobe_env(h, w, seed=seed, ambient=0.1, strength=(0.5, 3.0), sharpness=6.0,
+                    theta_rows="mitsuba")
 
 
 def test_inverse_recovers_metallic_and_roughness(variant):

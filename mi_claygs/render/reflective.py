@@ -237,9 +237,7 @@ def _make_class() -> type:
             params = mi.traverse(emitter)
             key = (id(emitter), tuple(params["data"].shape) if "data" in params else None)
             if self._light is None or self._light_key != key:
-                with dr.suspend_grad():
-                    # Without AD: a first (discarded) graph from the texels loses
-                    # their gradients in the next backward pass (measured).
+                with dr.suspend_grad():   # set-up only: the texels are loaded below
                     self._light = EnvironmentLight.from_emitter(emitter, levels=self.env_levels)
                 self._light_key = key
             if "data" in params:
