@@ -35,12 +35,13 @@ def build_scene(name: str, mesh: str, material: str, *, res: int, views: int, sp
     from mi_claygs.synth.materials import resolve_material
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
-    out = RESULTS / "data" / f"{name}-{res}"
+    # Clean clay (16x the colour samples): an image-to-clay model's outputs are noise-free.
+    out = RESULTS / "data" / f"{name}-{res}-v2"
     if (out / "scene.json").is_file():
         return out
     cfg = replace(default_scene_config(), mesh=mesh, material=resolve_material(material),
                   material_name=material, views=views, test_views=6, width=res, height=res,
-                  spp=spp, clay_spp=2 * spp, seed=7)
+                  spp=spp, clay_spp=16 * spp, seed=7)
     return render_dataset(cfg, out, progress=True)
 
 
@@ -70,6 +71,38 @@ def run(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: 
     metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0)
     return {k: metrics.get(k) for k in ("chamfer", "normal_mae_deg", "psnr", "ssim", "surfels",
                                          "wall_seconds")}
+
+
+def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
+                       view: int = 0, scale: float = 0.2) -> Path:
+    """Ground-truth clay | signed depth error of each run on test view ``view``.
+
+    Red: the reconstruction lies in front of the true surface (e.g. a dimple left
+    at the visual hull), blue: behind it; full colour at ``scale`` world units.
+    """
+    import numpy as np
+
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.imageio import read_image, write_png
+    from mi_claygs.train.trainer import NEAR_CLIP
+
+    ds = load_dataset(dataset_path)
+    v = ds.test[view]
+    gt = v.depth(kind="ray_distance")
+    if gt is None:
+        raise ValueError(f"{dataset_path}: test view {v.name!r} has no depth map")
+    clay_png = Path(dataset_path) / "clay" / "test" / f"{v.name}.png"
+    panels = [read_image(clay_png, channels=3)[..., :3]] if clay_png.is_file() else []
+    offset = NEAR_CLIP * v.camera.pixel_ray_norms()
+    for folder in runs.values():
+        d = read_image(folder / "renders" / f"test_{view}_depth.exr", channels=1)[..., 0]
+        hit = (gt > 0) & (d > 0)
+        e = np.where(hit, np.clip((d + offset - gt) / scale, -1, 1), 0.0)
+        rgb = np.stack([1 - np.maximum(e, 0), 1 - np.abs(e), 1 + np.minimum(e, 0)], -1)
+        panels.append(np.where(hit[..., None], rgb, 0.0))
+    img = np.concatenate(panels, 1)
+    img = np.repeat(np.repeat(img, 3, 0), 3, 1)
+    return write_png(out, np.clip(img, 0, 1))
 
 
 def fmt(v) -> str:
@@ -103,11 +136,15 @@ def main() -> None:
         if name not in args.scenes.split(","):
             continue
         data = build_scene(name, mesh, material, res=args.res, views=args.views, spp=args.spp)
+        folders = {}
         for method, extra in (("clay-guided", {}), ("RGS baseline", {"lambda_clay": 0.0})):
             print(f"[{name}] {method} ...", flush=True)
-            m = run(data, RESULTS / "runs" / name / method.split()[0], **common, **extra)
+            folders[method] = RESULTS / "runs" / name / method.split()[0]
+            m = run(data, folders[method], **common, **extra)
             rows.append({"scene": name, "method": method, **m})
             print(f"   {m}", flush=True)
+        fig = depth_error_figure(data, folders, RESULTS / f"depth_error_{name}.png")
+        print(f"   depth error (clay | clay-guided | baseline): {fig}", flush=True)
     ablation = []
     if args.ablation:
         spec = next(s for s in SCENES if s[0] == args.ablation)
