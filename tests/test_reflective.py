@@ -116,6 +116,52 @@ def test_gradients_match_central_differences(variant):
         assert err < 2e-2, (k, err)
 
 
+def test_geometry_gradients_with_visibility_and_indirect_light(variant):
+    """AD vs central differences for what the optimiser moves through the reflective branch:
+    centres, scales, opacities, rotations and indirect SH, with surfel visibility and SH indirect."""
+    rng = np.random.default_rng(2)
+    n = 10
+    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (n, 3)), scales=rng.uniform(0.25, 0.45, (n, 2)),
+                         opacities=rng.uniform(0.5, 0.9, n), albedo=rng.uniform(0.2, 0.8, (n, 3)),
+                         metallic=rng.uniform(0.2, 0.8, n), roughness=rng.uniform(0.25, 0.7, n),
+                         ind_degree=1, seed=2)
+    s.ind_sh = np.random.default_rng(3).uniform(0.0, 0.5, s.ind_sh.shape)
+    scene = surfel_scene(s, integrator={"type": "claygs", "visibility": "surfels", "indirect": "sh"},
+                         sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
+                         extra={"env": envmap(smooth_env(8, 16))})
+    params = mi.traverse(scene)
+    img = mi.render(scene, spp=1, seed=0)
+    weights = np.random.default_rng(5).normal(size=img.shape)
+    keys = ["surfels.centers", "surfels.log_scales", "surfels.opacity_logits", "surfels.quaternions",
+            "surfels.ind_sh"]
+    leaves = {}
+    for k in keys:
+        leaves[k] = mi.TensorXf(np.array(params[k]))
+        dr.enable_grad(leaves[k])
+        params[k] = leaves[k]
+    params.update()
+    scene.integrator().render_backward(scene, params, mi.TensorXf(weights.astype(np.float32)), seed=0, spp=1)
+    ad = {k: np.array(dr.grad(leaves[k])).ravel() for k in keys}
+    for k in keys:
+        params[k] = mi.TensorXf(np.array(leaves[k]))
+    params.update()
+
+    def loss() -> float:
+        return float((np.array(mi.render(scene, spp=1, seed=0), np.float64) * weights).sum())
+
+    report = []
+    for k in keys:
+        picks = np.argsort(-np.abs(ad[k]))[:6]
+        fd = central_differences(params, k, picks, 1e-2 if k == "surfels.ind_sh" else 1e-4, loss)
+        report.append((k, np.abs(fd - ad[k][picks]).max() / np.abs(fd).max(), np.abs(fd).max()))
+    print("\nclaygs (visibility=surfels, indirect=sh): worst relative error |AD - FD| / max|FD|:")
+    for k, err, mag in report:
+        print(f"  {k:24s} {err:.2e}   (max |dL/dx| = {mag:.3g})")
+    for k, err, mag in report:
+        assert mag > 1e-2, k
+        assert err < 5e-2, (k, err)
+
+
 def test_visibility_sees_the_self_occlusion_of_a_torus(variant):
     import trimesh
 
