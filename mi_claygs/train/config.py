@@ -143,6 +143,9 @@ class DensifyConfig:
     opacity_reset_every: int = 1000
     #: Never grow beyond this many surfels.
     max_surfels: int = 200000
+    #: Give a cloned surfel and its copy the opacity 1 - sqrt(1 - a), so that the pair composites
+    #: to the original a (Rota Bulo et al. 2024); off: both keep a (3DGS). Splits keep a.
+    revised_opacity: bool = True
 
 
 @dataclass

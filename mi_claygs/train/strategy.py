@@ -110,6 +110,18 @@ def split(arrays: dict[str, np.ndarray], mask: np.ndarray, rng: np.random.Genera
     return out, np.concatenate([keep, rep])
 
 
+def revised_opacity_logits(logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Opacity logits of surfels about to be cloned or split, so that two copies at the same
+    place composite to the original opacity: a' = 1 - sqrt(1 - a) (Rota Bulo et al. 2024,
+    "Revising densification in Gaussian splatting"; gsplat's ``revised_opacity``).
+    Without it every clone makes its pixels suddenly more opaque."""
+    out = np.array(logits, dtype=np.float32, copy=True)
+    a = 1.0 / (1.0 + np.exp(-out[mask].astype(np.float64)))
+    a2 = np.clip(1.0 - np.sqrt(np.maximum(1.0 - a, 0.0)), 1e-6, 1 - 1e-6)
+    out[mask] = np.log(a2 / (1.0 - a2)).astype(np.float32)
+    return out
+
+
 def remove(arrays: dict[str, np.ndarray], mask: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Drops the masked surfels."""
     keep = np.flatnonzero(~mask)
@@ -163,6 +175,8 @@ class DensifyStrategy:
                 hot = np.zeros(n, bool)
                 hot[hot_idx[np.argsort(-avg[hot_idx])[:room]]] = True
             clone_mask, split_mask = hot & ~big, hot & big
+            if c.revised_opacity:   # both copies get 1 - sqrt(1 - a): the pair composites to a
+                arrays["opacity_logits"] = revised_opacity_logits(arrays["opacity_logits"], clone_mask)
             arrays, index = clone(arrays, clone_mask, rng)
             done["cloned"] = int(clone_mask.sum())
             split_mask = np.concatenate([split_mask, np.zeros(len(index) - n, bool)])

@@ -1,0 +1,128 @@
+"""Densification: clone / split / prune, revised opacity, and Adam state carried through resizes."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from mi_claygs.surfels import SurfelSet, quat_to_matrix
+from mi_claygs.train.strategy import clone, remove, resize_optimizer, revised_opacity_logits, split
+
+
+def arrays_of(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    s = SurfelSet.create(rng.uniform(-1, 1, (n, 3)), scales=rng.uniform(0.05, 0.1, (n, 2)),
+                         opacities=rng.uniform(0.2, 0.9, n), seed=seed)
+    return {"centers": s.centers.astype(np.float32), "quaternions": s.quaternions.astype(np.float32),
+            "log_scales": s.log_scales.astype(np.float32),
+            "opacity_logits": s.opacity_logits.astype(np.float32)}
+
+
+def adam_with_history(value: np.ndarray, steps: int = 3):
+    """An Adam holding ``x`` after a few steps of a loss whose gradient differs per row."""
+    opt = mi.ad.Adam(lr=0.05)
+    opt["x"] = mi.TensorXf(value)
+    weights = mi.TensorXf(np.arange(value.size, dtype=np.float32).reshape(value.shape) + 1)
+    for _ in range(steps):
+        dr.backward(dr.sum(opt["x"] * opt["x"] * weights, axis=None))
+        opt.step()
+    return opt
+
+
+def moments(opt, key: str, shape) -> tuple[np.ndarray, np.ndarray, int]:
+    t, m, v, _ = opt.state[key][3]
+    return (np.array(m).reshape(shape), np.array(v).reshape(shape), int(np.array(t).ravel()[0]))
+
+
+def test_resize_carries_adam_moments_step_and_learning_rate(variant):
+    value = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    opt = adam_with_history(value)
+    opt.set_learning_rate({"x": 0.01})
+    m0, v0, t0 = moments(opt, "x", (5, 3))
+    assert t0 == 3 and np.abs(m0).min() > 0
+
+    # What the strategy works around: assigning a differently sized value resets the state.
+    plain = adam_with_history(value)
+    plain["x"] = mi.TensorXf(np.zeros((7, 3), np.float32))
+    assert np.all(np.array(plain.state["x"][3][1]) == 0)
+
+    index = np.array([4, 0, 2, 2, -1, 1])   # reorder, duplicate, drop row 3, one fresh row
+    new = np.asarray(opt["x"])[np.maximum(index, 0)]
+    resize_optimizer(opt, "x", new, index)
+    m1, v1, t1 = moments(opt, "x", (6, 3))
+    ok = index >= 0
+    np.testing.assert_array_equal(m1[ok], m0[index[ok]])
+    np.testing.assert_array_equal(v1[ok], v0[index[ok]])
+    assert np.all(m1[~ok] == 0) and np.all(v1[~ok] == 0)
+    assert t1 == t0
+    assert abs(float(np.array(opt.state["x"][2]).ravel()[0]) - 0.01) < 1e-9
+    np.testing.assert_array_equal(np.array(opt["x"]), new)
+    # ... and the optimiser keeps working on the new size.
+    dr.backward(dr.sum(opt["x"] * opt["x"], axis=None))
+    opt.step()
+    assert np.array(opt["x"]).shape == (6, 3)
+
+
+def test_clone_split_remove(variant):
+    a = arrays_of(6)
+    rng = np.random.default_rng(1)
+    mask = np.array([1, 0, 1, 0, 0, 0], bool)
+    out, index = clone(a, mask, rng)
+    assert len(out["centers"]) == 8 and list(index) == [0, 1, 2, 3, 4, 5, 0, 2]
+    # Copies move in their own plane, by a fraction of their scale.
+    d = out["centers"][6:] - a["centers"][[0, 2]]
+    n = quat_to_matrix(a["quaternions"][[0, 2]])[:, :, 2]
+    assert np.all(np.abs((d * n).sum(1)) < 1e-6)
+    assert np.all(np.linalg.norm(d, axis=1) > 0)
+    assert np.all(np.linalg.norm(d, axis=1) < np.exp(a["log_scales"][[0, 2]]).max(1))
+
+    out, index = split(a, mask, rng)
+    assert len(out["centers"]) == 8 and list(index) == [1, 3, 4, 5, 0, 0, 2, 2]
+    np.testing.assert_allclose(out["log_scales"][4:], a["log_scales"][[0, 0, 2, 2]] - np.log(1.6),
+                               rtol=1e-6)
+
+    out, keep = remove(a, mask)
+    assert list(keep) == [1, 3, 4, 5] and len(out["quaternions"]) == 4
+
+
+def test_revised_opacity_pairs_composite_to_the_original(variant):
+    logits = np.array([-3.0, -0.5, 0.0, 1.5, 4.0], np.float32)
+    mask = np.array([1, 1, 0, 1, 1], bool)
+    new = revised_opacity_logits(logits, mask)
+    a = 1 / (1 + np.exp(-logits.astype(np.float64)))
+    a2 = 1 / (1 + np.exp(-new.astype(np.float64)))
+    np.testing.assert_allclose(1 - (1 - a2[mask]) ** 2, a[mask], rtol=1e-5)
+    assert new[2] == logits[2]
+    assert np.all(a2[mask] < a[mask])
+
+
+
+def test_densify_clones_small_and_splits_large_surfels(variant):
+    """Hot surfels below split_size are cloned (revised opacity), larger ones split; the
+    optimiser follows every resize."""
+    from mi_claygs.scene import surfel_scene
+    from mi_claygs.train.config import DensifyConfig
+    from mi_claygs.train.strategy import DensifyStrategy
+
+    s = SurfelSet.create(np.array([[0, 0, 0], [0.5, 0, 0], [0, 0.5, 0], [0, 0, 0.5]], float),
+                         scales=np.array([[0.05, 0.05], [0.05, 0.05], [0.01, 0.01], [0.01, 0.01]]),
+                         opacities=0.6, seed=0)
+    scene = surfel_scene(s, integrator={"type": "claygs_clay"})
+    params = mi.traverse(scene)
+    opt = mi.ad.Adam(lr=1e-3)
+    for k in ("surfels.centers", "surfels.opacity_logits"):
+        opt[k] = params[k]
+    cfg = DensifyConfig(densify_from=1, densify_until=10, densify_every=1, grad_threshold=1e-3,
+                        split_size=0.02, opacity_reset_every=0)
+    strat = DensifyStrategy(cfg, scene_radius=1.0)
+    state = strat.initialize_state(4)
+    strat.step_post_backward(state, np.ones((4, 3)), np.full(4, 100.0))
+    done = strat.step_post_update(1, state, params, opt, np.random.default_rng(0))
+    assert (done["split"], done["cloned"], done["pruned"]) == (2, 2, 0)
+    assert len(np.array(params["surfels.centers"])) == 4 - 2 + 2 * 2 + 2
+    assert np.array(opt["surfels.opacity_logits"]).shape[0] == 8
+    a = 1 / (1 + np.exp(-np.array(params["surfels.opacity_logits"]).ravel()))
+    # Order: the two cloned surfels and their copies, then the split children.
+    np.testing.assert_allclose(a[:4], 1 - np.sqrt(1 - 0.6), rtol=1e-4)   # revised
+    np.testing.assert_allclose(a[4:], 0.6, rtol=1e-4)                    # splits keep a
