@@ -9,6 +9,7 @@ detaching ablation (none / p / pts without N_smooth / pts / ptsn).
 
     python bench/bench_clay_guidance.py                 # 3 scenes x 2 runs (~25 min on 2 cores)
     python bench/bench_clay_guidance.py --quick         # smaller, for a smoke test
+    python bench/bench_clay_guidance.py --scenes "" --ablation chrome-dimpled --name ablation
 """
 
 from __future__ import annotations
@@ -121,6 +122,8 @@ def main() -> None:
     p.add_argument("--scenes", default=",".join(s[0] for s in SCENES))
     p.add_argument("--ablation", default="", help="scene name for the detaching ablation")
     p.add_argument("--variant", default="llvm_ad_rgb")
+    p.add_argument("--name", default="clay_guidance",
+                   help="results file stem in bench/results (run the ablation apart with another name)")
     args = p.parse_args()
     if args.quick:
         args.res, args.iters, args.clay_iters, args.views = 64, 200, 70, 24
@@ -154,7 +157,7 @@ def main() -> None:
             m = run(data, RESULTS / "runs" / f"ablation-{detach}-{int(smooth)}", **common,
                     detach=detach, smooth_normal=smooth)
             ablation.append({"detach": label, **m})
-    (RESULTS / "clay_guidance.json").write_text(json.dumps({"args": vars(args), "rows": rows,
+    (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
                                                             "ablation": ablation}, indent=2))
     lines = ["| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s |", "|" + "---|" * 7]
     for r in rows:
@@ -177,7 +180,7 @@ def main() -> None:
         for r in ablation:
             lines.append(f"| {r['detach']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | {fmt(r['psnr'])} |")
     text = "\n".join(lines) + "\n"
-    (RESULTS / "clay_guidance.md").write_text(text)
+    (RESULTS / f"{args.name}.md").write_text(text)
     print(text)
 
 
