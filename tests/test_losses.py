@@ -262,3 +262,20 @@ def test_normal_consistency_value_and_gradient(variant):
     # Rendered normals = depth normals * alpha-free: zero loss.
     same = losses.normal_consistency(mi.TensorXf(dn), mi.TensorXf(dn), mi.TensorXf(alpha))
     assert float(same[0]) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_srgb_for_loss_pulls_over_exposed_pixels_back(variant):
+    """An over-exposed render gets a gradient unless the 8-bit target is saturated too."""
+    from mi_claygs.train.trainer import srgb, srgb_for_loss
+
+    x = mi.TensorXf(np.array([[[2.0], [2.0], [0.1]]], np.float32))
+    target = mi.TensorXf(np.array([[[0.5], [1.0], [0.5]]], np.float32))
+    dr.enable_grad(x)
+    dr.backward(dr.sum(dr.abs(srgb_for_loss(x, target) - target), axis=None))
+    g = np.array(dr.grad(x)).ravel()
+    assert g[0] > 0            # too bright where the target is not: pulled down
+    assert g[1] == 0           # saturated target: any brighter value is consistent
+    assert g[2] < 0            # too dark: pushed up
+    np.testing.assert_allclose(np.array(srgb_for_loss(x, target)).ravel()[[1, 2]],
+                               np.array(srgb(x)).ravel()[[1, 2]], rtol=1e-6)
+    assert np.array(srgb_for_loss(x, target)).ravel()[0] > 1.0

@@ -45,12 +45,33 @@ class TrainingError(RuntimeError):
     """The optimisation cannot start or continue (bad data, diverged, ...)."""
 
 
+#: Target values at or above this (8-bit 255) are saturated: the true value may be brighter.
+SATURATED = 254.5 / 255.0
+
+
 def srgb(x: Any) -> Any:
-    """Linear -> sRGB encoding, differentiable (Dr.Jit arrays or tensors)."""
+    """Linear -> sRGB encoding clipped to [0, 1], differentiable (Dr.Jit arrays or tensors)."""
     import drjit as dr
 
     x = dr.clip(x, 0.0, 1.0)
     return dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
+
+
+def srgb_for_loss(x: Any, target: Any) -> Any:
+    """Linear -> sRGB for a loss against an 8-bit ``target``, clipped only where the target is.
+
+    Clipping the render at 1 everywhere gives over-exposed pixels a zero gradient, so
+    whatever made them too bright (environment texels, albedo) is never pulled back
+    (measured with the clipped loss: after 1000 iterations 19% of the default scene's
+    object pixels were over-exposed and carried 44% of its L1 error). Where the target
+    itself is saturated it only bounds the true value from below, so there a brighter
+    render costs nothing.
+    """
+    import drjit as dr
+
+    x = dr.maximum(x, 0.0)
+    enc = dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
+    return dr.select(target >= SATURATED, dr.minimum(enc, 1.0), enc)
 
 
 @dataclass
@@ -217,7 +238,7 @@ class Trainer:
         seed = it + 1
         img = mi.render(self.scene, self.params, sensor=view.sensor, integrator=self.refl,
                         seed=seed, spp=c.render.spp)
-        rgb = srgb(img[:, :, 0:3])
+        rgb = srgb_for_loss(img[:, :, 0:3], view.rgb)
         loss_rgb = losses.dssim_l1(rgb, view.rgb, c.loss.dssim_rgb)
         loss = loss_rgb
         terms = {"rgb": loss_rgb}
@@ -225,7 +246,8 @@ class Trainer:
         if in_clay:
             cimg = mi.render(self.scene, self.params, sensor=view.sensor, integrator=self.clay,
                              seed=seed, spp=c.render.spp)
-            loss_clay = losses.dssim_l1(srgb(cimg[:, :, 0:3]), view.clay, c.loss.dssim_clay)
+            loss_clay = losses.dssim_l1(srgb_for_loss(cimg[:, :, 0:3], view.clay), view.clay,
+                                        c.loss.dssim_clay)
             loss = loss + c.loss.lambda_clay * loss_clay
             terms["clay"] = loss_clay
             geo = cimg
@@ -268,7 +290,7 @@ class Trainer:
 
         out = {k: float(np.array(v).ravel()[0]) for k, v in terms.items()}
         out["loss"] = float(np.array(loss).ravel()[0])
-        mse = float(np.mean((np.array(rgb) - np.array(view.rgb)) ** 2))
+        mse = float(np.mean((np.clip(np.array(rgb), 0.0, 1.0) - np.array(view.rgb)) ** 2))
         out["psnr"] = -10.0 * math.log10(max(mse, 1e-12))
         out["surfels"] = float(self.surfel_count)
         out["phase"] = 1.0 if in_clay else 0.0
