@@ -66,22 +66,16 @@ def test_white_furnace(variant):
         assert value.max() <= 1.0 + 1e-3
 
 
-def test_gradients_match_central_differences(variant):
-    """AD vs central differences: albedo, metallic, roughness, rotation (normal), env texels."""
-    rng = np.random.default_rng(2)
-    n = 10
-    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (n, 3)), scales=rng.uniform(0.25, 0.45, (n, 2)),
-                         opacities=rng.uniform(0.5, 0.9, n), albedo=rng.uniform(0.2, 0.8, (n, 3)),
-                         metallic=rng.uniform(0.2, 0.8, n), roughness=rng.uniform(0.25, 0.7, n), seed=2)
-    scene = surfel_scene(s, integrator={"type": "claygs", "visibility": "off", "indirect": "sh"},
-                         sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
-                         extra={"env": envmap(smooth_env(8, 16))})
+def ad_vs_fd(scene, keys, step, pick) -> list[tuple[str, float, float]]:
+    """(key, worst |AD - FD| / max |FD|, max |FD|) of L = <weights, render> for each parameter.
+
+    ``step(key)`` is the finite-difference step, ``pick(key, ad, size)`` the flat entries to test.
+    Fresh AD leaves are assigned (as an optimiser does): enabling the gradient of Mitsuba's envmap
+    texels in place and calling update() loses them in the first backward pass (measured).
+    """
     params = mi.traverse(scene)
     img = mi.render(scene, spp=1, seed=0)
     weights = np.random.default_rng(5).normal(size=img.shape)
-    keys = ["surfels.albedo", "surfels.metallic", "surfels.roughness", "surfels.quaternions", "env.data"]
-    # Assign fresh AD leaves (as an optimiser does): enabling the gradient of Mitsuba's envmap
-    # texels in place and calling update() loses them in the first backward pass (measured).
     leaves = {}
     for k in keys:
         leaves[k] = mi.TensorXf(np.array(params[k]))
@@ -98,16 +92,33 @@ def test_gradients_match_central_differences(variant):
         return float((np.array(mi.render(scene, spp=1, seed=0), np.float64) * weights).sum())
 
     report = []
-    pick_rng = np.random.default_rng(0)
     for k in keys:
-        size = int(np.array(params[k]).size)
-        h = 0.1 if k == "env.data" else 1e-4   # the image is linear in the texels
-        if k == "env.data":   # texels that matter (the two halo columns get no gradient)
-            picks = np.argsort(-np.abs(ad[k]))[:6]
-        else:
-            picks = pick_rng.choice(size, size=min(6, size), replace=False)
-        fd = central_differences(params, k, picks, h, loss)
+        picks = pick(k, ad[k], int(np.array(params[k]).size))
+        fd = central_differences(params, k, picks, step(k), loss)
         report.append((k, np.abs(fd - ad[k][picks]).max() / np.abs(fd).max(), np.abs(fd).max()))
+    return report
+
+
+def test_gradients_match_central_differences(variant):
+    """AD vs central differences: albedo, metallic, roughness, rotation (normal), env texels."""
+    rng = np.random.default_rng(2)
+    n = 10
+    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (n, 3)), scales=rng.uniform(0.25, 0.45, (n, 2)),
+                         opacities=rng.uniform(0.5, 0.9, n), albedo=rng.uniform(0.2, 0.8, (n, 3)),
+                         metallic=rng.uniform(0.2, 0.8, n), roughness=rng.uniform(0.25, 0.7, n), seed=2)
+    scene = surfel_scene(s, integrator={"type": "claygs", "visibility": "off", "indirect": "sh"},
+                         sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
+                         extra={"env": envmap(smooth_env(8, 16))})
+    keys = ["surfels.albedo", "surfels.metallic", "surfels.roughness", "surfels.quaternions", "env.data"]
+    pick_rng = np.random.default_rng(0)
+
+    def pick(k, ad, size):
+        if k == "env.data":   # texels that matter (the two halo columns get no gradient)
+            return np.argsort(-np.abs(ad))[:6]
+        return pick_rng.choice(size, size=min(6, size), replace=False)
+
+    # The image is linear in the texels: a large step is exact there.
+    report = ad_vs_fd(scene, keys, lambda k: 0.1 if k == "env.data" else 1e-4, pick)
     print("\nclaygs: worst relative error |AD - FD| / max|FD|:")
     for k, err, mag in report:
         print(f"  {k:22s} {err:.2e}   (max |dL/dx| = {mag:.3g})")
@@ -129,31 +140,10 @@ def test_geometry_gradients_with_visibility_and_indirect_light(variant):
     scene = surfel_scene(s, integrator={"type": "claygs", "visibility": "surfels", "indirect": "sh"},
                          sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
                          extra={"env": envmap(smooth_env(8, 16))})
-    params = mi.traverse(scene)
-    img = mi.render(scene, spp=1, seed=0)
-    weights = np.random.default_rng(5).normal(size=img.shape)
     keys = ["surfels.centers", "surfels.log_scales", "surfels.opacity_logits", "surfels.quaternions",
             "surfels.ind_sh"]
-    leaves = {}
-    for k in keys:
-        leaves[k] = mi.TensorXf(np.array(params[k]))
-        dr.enable_grad(leaves[k])
-        params[k] = leaves[k]
-    params.update()
-    scene.integrator().render_backward(scene, params, mi.TensorXf(weights.astype(np.float32)), seed=0, spp=1)
-    ad = {k: np.array(dr.grad(leaves[k])).ravel() for k in keys}
-    for k in keys:
-        params[k] = mi.TensorXf(np.array(leaves[k]))
-    params.update()
-
-    def loss() -> float:
-        return float((np.array(mi.render(scene, spp=1, seed=0), np.float64) * weights).sum())
-
-    report = []
-    for k in keys:
-        picks = np.argsort(-np.abs(ad[k]))[:6]
-        fd = central_differences(params, k, picks, 1e-2 if k == "surfels.ind_sh" else 1e-4, loss)
-        report.append((k, np.abs(fd - ad[k][picks]).max() / np.abs(fd).max(), np.abs(fd).max()))
+    report = ad_vs_fd(scene, keys, lambda k: 1e-2 if k == "surfels.ind_sh" else 1e-4,
+                      lambda k, ad, size: np.argsort(-np.abs(ad))[:6])
     print("\nclaygs (visibility=surfels, indirect=sh): worst relative error |AD - FD| / max|FD|:")
     for k, err, mag in report:
         print(f"  {k:24s} {err:.2e}   (max |dL/dx| = {mag:.3g})")
