@@ -36,8 +36,9 @@ def build_scene(name: str, mesh: str, material: str, *, res: int, views: int, sp
     from mi_claygs.synth.materials import resolve_material
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
-    # Clean clay (16x the colour samples): an image-to-clay model's outputs are noise-free.
-    out = RESULTS / "data" / f"{name}-{res}-v2"
+    # Noise-free clay (16x the colour samples), as an image-to-clay model's outputs are. The
+    # folder name holds everything that defines the data, so a cached build is never stale.
+    out = RESULTS / "data" / f"{name}-{res}px-{views}v-{spp}spp"
     if (out / "scene.json").is_file():
         return out
     cfg = replace(default_scene_config(), mesh=mesh, material=resolve_material(material),
@@ -83,6 +84,7 @@ def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
     """
     import numpy as np
 
+    from mi_claygs.clay.rendered import clay_file
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.imageio import read_image, write_png
     from mi_claygs.train.trainer import NEAR_CLIP
@@ -92,13 +94,13 @@ def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
     gt = v.depth(kind="ray_distance")
     if gt is None:
         raise ValueError(f"{dataset_path}: test view {v.name!r} has no depth map")
-    clay_png = Path(dataset_path) / "clay" / "test" / f"{v.name}.png"
+    clay_png = clay_file(ds, v)
     panels = [read_image(clay_png, channels=3)[..., :3]] if clay_png.is_file() else []
-    offset = NEAR_CLIP * v.camera.pixel_ray_norms()
     for folder in runs.values():
         d = read_image(folder / "renders" / f"test_{view}_depth.exr", channels=1)[..., 0]
+        d = v.camera.distance_from_center(d, NEAR_CLIP)
         hit = (gt > 0) & (d > 0)
-        e = np.where(hit, np.clip((d + offset - gt) / scale, -1, 1), 0.0)
+        e = np.where(hit, np.clip((d - gt) / scale, -1, 1), 0.0)
         rgb = np.stack([1 - np.maximum(e, 0), 1 - np.abs(e), 1 + np.minimum(e, 0)], -1)
         panels.append(np.where(hit[..., None], rgb, 0.0))
     img = np.concatenate(panels, 1)

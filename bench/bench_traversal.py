@@ -52,12 +52,10 @@ import statistics
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-
-from results_io import write_results
 from typing import Any, Callable
 
 import numpy as np
-
+from results_io import write_results
 
 #: SH basis constant of degree 0 (Y_0^0).
 SH_C0 = 0.28209479177387814

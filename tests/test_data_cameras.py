@@ -135,3 +135,24 @@ def test_depth_conversion():
     # The pixel nearest the principal point has distance ~ planar depth.
     j, i = int(cam.K[1, 2]), int(cam.K[0, 2])
     assert dist[j, i] == pytest.approx(2.0, rel=1e-3)
+
+
+def test_distance_from_center_of_a_mitsuba_depth_map(llvm):
+    """Mitsuba's depth AOV starts at the near plane; distance_from_center adds it back."""
+    mi = llvm
+    cam = Camera.look_at([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0], fov_deg=50.0,
+                         width=24, height=20)
+    near = 0.5
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "aov", "aovs": "dd:depth"},
+        "sensor": cam.sensor(near_clip=near, far_clip=100.0, pixel_format="rgb"),
+        "wall": {"type": "rectangle",   # the plane z = 3, facing the camera
+                 "to_world": mi.ScalarTransform4f().translate([0, 0, 3.0]).scale(20.0)},
+    })
+    depth = np.array(mi.render(scene, spp=16))[..., -1]
+    expected = planar_depth_to_ray_distance(np.full(depth.shape, 3.0), cam)
+    got = cam.distance_from_center(depth, near)
+    np.testing.assert_allclose(got, expected, rtol=5e-3)   # pixel-area average, 16 spp
+    assert np.abs(depth - expected).min() > 0.4     # the raw AOV misses the near-plane offset
+    np.testing.assert_array_equal(cam.distance_from_center(np.zeros((20, 24)), near), 0.0)

@@ -300,6 +300,18 @@ class Camera:
         d = d @ self.c2w[:3, :3].T
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
+    def distance_from_center(self, depth: np.ndarray, near_clip: float,
+                             hit: np.ndarray | None = None) -> np.ndarray:
+        """``[H, W]`` ray distances from the camera centre, from a Mitsuba depth map.
+
+        A perspective sensor starts its rays on the near plane, so Mitsuba's depth
+        misses ``near_clip * |ray|``; this adds it back where ``hit`` (default
+        ``depth > 0``) and leaves 0 elsewhere.
+        """
+        depth = np.asarray(depth)
+        hit = depth > 0 if hit is None else np.asarray(hit, bool).reshape(depth.shape)
+        return np.where(hit, depth + near_clip * self.pixel_ray_norms(), 0.0)
+
     def pixel_ray_norms(self) -> np.ndarray:
         """``[H, W]`` length of the camera-space ray ``((u-cx)/fx, (v-cy)/fy, 1)`` at pixel centres.
 

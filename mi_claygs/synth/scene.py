@@ -275,13 +275,12 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
                 if is_test:
                     a = np.maximum(rgba[:, :, 3:4], 1e-4)
                     hit = rgba[:, :, 3:4] > 1e-4
-                    # Mitsuba measures from the near plane: add its offset near_clip * |ray|
-                    # back to store the distance from the camera centre.
-                    offset = near_clip * cam.pixel_ray_norms()[:, :, None]
-                    depth = np.where(hit, chans["dd"] / a + offset, 0.0)
+                    # Stored as the distance from the camera centre (Mitsuba's is from the near plane).
+                    depth = cam.distance_from_center(chans["dd"][:, :, 0] / a[:, :, 0], near_clip,
+                                                     hit[:, :, 0])
                     n = np.where(hit, chans["nn"] / a, 0.0)
                     n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-8)
-                    write_exr(tmp / split / f"r_{i}_depth.exr", depth[:, :, 0])
+                    write_exr(tmp / split / f"r_{i}_depth.exr", depth)
                     write_exr(tmp / split / f"r_{i}_normal.exr", n)
                     extra = {"normal_path": f"./{split}/r_{i}_normal.exr",
                              "depth_path": f"./{split}/r_{i}_depth.exr",

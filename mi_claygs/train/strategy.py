@@ -111,10 +111,10 @@ def split(arrays: dict[str, np.ndarray], mask: np.ndarray, rng: np.random.Genera
 
 
 def revised_opacity_logits(logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Opacity logits of surfels about to be cloned or split, so that two copies at the same
-    place composite to the original opacity: a' = 1 - sqrt(1 - a) (Rota Bulo et al. 2024,
-    "Revising densification in Gaussian splatting"; gsplat's ``revised_opacity``).
-    Without it every clone makes its pixels suddenly more opaque."""
+    """Opacity logits where the ``mask``ed surfels (about to be cloned) get a' = 1 - sqrt(1 - a),
+    so that a surfel and its copy at (nearly) the same place composite to the original a
+    (Rota Bulo et al. 2024, "Revising densification in Gaussian splatting"). Without it every
+    clone makes its pixels suddenly more opaque."""
     out = np.array(logits, dtype=np.float32, copy=True)
     a = 1.0 / (1.0 + np.exp(-out[mask].astype(np.float64)))
     a2 = np.clip(1.0 - np.sqrt(np.maximum(1.0 - a, 0.0)), 1e-6, 1 - 1e-6)

@@ -49,12 +49,18 @@ class TrainingError(RuntimeError):
 SATURATED = 254.5 / 255.0
 
 
+def _encode_srgb(x: Any) -> Any:
+    """The sRGB transfer curve of non-negative linear values (not clipped above 1)."""
+    import drjit as dr
+
+    return dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
+
+
 def srgb(x: Any) -> Any:
     """Linear -> sRGB encoding clipped to [0, 1], differentiable (Dr.Jit arrays or tensors)."""
     import drjit as dr
 
-    x = dr.clip(x, 0.0, 1.0)
-    return dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
+    return _encode_srgb(dr.clip(x, 0.0, 1.0))
 
 
 def srgb_for_loss(x: Any, target: Any) -> Any:
@@ -69,8 +75,7 @@ def srgb_for_loss(x: Any, target: Any) -> Any:
     """
     import drjit as dr
 
-    x = dr.maximum(x, 0.0)
-    enc = dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
+    enc = _encode_srgb(dr.maximum(x, 0.0))
     return dr.select(target >= SATURATED, dr.minimum(enc, 1.0), enc)
 
 
