@@ -59,6 +59,7 @@ def test_loss_decreases(tiny_dataset, tmp_path):
 
 def test_detach_policy(tiny_dataset, tmp_path):
     """During the clay phase the RGB loss moves no centre; after it, it does; opacity always learns."""
+    from mi_claygs.render.differentiable import render
     from mi_claygs.train import losses
     from mi_claygs.train.trainer import Trainer, srgb
 
@@ -66,7 +67,7 @@ def test_detach_policy(tiny_dataset, tmp_path):
     view = tr.views[0]
     for it, expect_zero in ((5, True), (tr.config.schedule.clay_iters, False)):
         tr._set_phase(it)
-        img = mi.render(tr.scene, tr.params, sensor=view.sensor, integrator=tr.refl, seed=1)
+        img = render(tr.scene, tr.params, view.sensor, tr.refl, 1, 1)
         loss = losses.dssim_l1(srgb(img[:, :, 0:3]), view.rgb, 0.2)
         dr.backward(loss)
         g_p = np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max()

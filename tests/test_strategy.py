@@ -7,7 +7,8 @@ import mitsuba as mi
 import numpy as np
 
 from mi_claygs.surfels import SurfelSet, quat_to_matrix
-from mi_claygs.train.strategy import clone, remove, resize_optimizer, revised_opacity_logits, split
+from mi_claygs.train.strategy import (clone, fresh_moments, remove, resize_optimizer,
+                                      revised_opacity_logits, split)
 
 
 def arrays_of(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -113,6 +114,11 @@ def test_densify_clones_small_and_splits_large_surfels(variant):
     opt = mi.ad.Adam(lr=1e-3)
     for k in ("surfels.centers", "surfels.opacity_logits"):
         opt[k] = params[k]
+    dr.backward(dr.sum(opt["surfels.centers"] * mi.TensorXf(np.arange(12, dtype=np.float32).reshape(4, 3) + 1),
+                       axis=None))
+    opt.step()
+    params.update(opt)
+    m_before = moments(opt, "surfels.centers", (4, 3))[0]
     cfg = DensifyConfig(densify_from=1, densify_until=10, densify_every=1, grad_threshold=1e-3,
                         split_size=0.02, opacity_reset_every=0)
     strat = DensifyStrategy(cfg, scene_radius=1.0)
@@ -126,3 +132,11 @@ def test_densify_clones_small_and_splits_large_surfels(variant):
     # Order: the two cloned surfels and their copies, then the split children.
     np.testing.assert_allclose(a[:4], 1 - np.sqrt(1 - 0.6), rtol=1e-4)   # revised
     np.testing.assert_allclose(a[4:], 0.6, rtol=1e-4)                    # splits keep a
+    # Every densified surfel (both rows of a clone, each split child) restarts at zero moments.
+    assert np.all(moments(opt, "surfels.centers", (8, 3))[0] == 0) and np.abs(m_before).min() > 0
+
+
+def test_fresh_moments_only_for_rows_whose_parent_is_shared():
+    index = np.array([0, 3, 3, 5, -1, 2, 2, 2, 7])
+    np.testing.assert_array_equal(fresh_moments(index), [0, -1, -1, 5, -1, -1, -1, -1, 7])
+    np.testing.assert_array_equal(fresh_moments(np.arange(4)), np.arange(4))

@@ -233,24 +233,23 @@ class Trainer:
     def step(self) -> dict[str, float]:
         """Runs one iteration; returns its loss terms."""
         import drjit as dr
-        import mitsuba as mi
 
+        from ..render.differentiable import render
         from . import losses
 
         c, it = self.config, self.iteration
         in_clay, lam, _ = self._set_phase(it)
         view = self.views[int(self.rng.integers(len(self.views)))]
         seed = it + 1
-        img = mi.render(self.scene, self.params, sensor=view.sensor, integrator=self.refl,
-                        seed=seed, spp=c.render.spp)
+        # Not mi.render: its adjoint pass re-jitters the rays (see render.differentiable).
+        img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
         rgb = srgb_for_loss(img[:, :, 0:3], view.rgb)
         loss_rgb = losses.dssim_l1(rgb, view.rgb, c.loss.dssim_rgb)
         loss = loss_rgb
         terms = {"rgb": loss_rgb}
         geo = img  # the render whose geometry gradients are not detached
         if in_clay:
-            cimg = mi.render(self.scene, self.params, sensor=view.sensor, integrator=self.clay,
-                             seed=seed, spp=c.render.spp)
+            cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp)
             loss_clay = losses.dssim_l1(srgb_for_loss(cimg[:, :, 0:3], view.clay), view.clay,
                                         c.loss.dssim_clay)
             loss = loss + c.loss.lambda_clay * loss_clay
