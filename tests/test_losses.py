@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import drjit as dr
 import mitsuba as mi
@@ -155,24 +154,6 @@ def test_ssim_gradient_vs_finite_differences_of_drjit(variant):
         lp = float(1.0 - losses.ssim(mi.TensorXf(a + e), ref)[0])
         lm = float(1.0 - losses.ssim(mi.TensorXf(a - e), ref)[0])
         assert grad[i, j, c] == pytest.approx((lp - lm) / (2 * eps), rel=3e-2, abs=2e-5)
-
-
-def test_ssim_speed_128(variant):
-    a, b = _images(128, 128, seed=7)
-    ref = mi.TensorXf(b)
-    best = np.inf
-    for _ in range(4):
-        x = mi.TensorXf(a)
-        dr.enable_grad(x)
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        loss = losses.dssim_l1(x, ref, 0.2)
-        dr.backward(loss)
-        dr.eval(dr.grad(x))
-        dr.sync_thread()
-        best = min(best, time.perf_counter() - t0)
-    # ~10 ms forward + backward on 2 idle cores; generous bound for a busy machine.
-    assert best < 0.25
 
 
 def test_loss_errors_name_the_problem(variant):

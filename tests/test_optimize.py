@@ -149,3 +149,41 @@ def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path / "done")])
     assert "already holds results" in capsys.readouterr().err
+
+
+def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_dataset):
+    """prepare_views premultiplies straight-alpha images in linear before the area filter; the
+    per-iteration target shows the background colour where the mask is 0 and the image where it
+    is 1, as the render composited over the same colour does."""
+    import cv2
+
+    from mi_claygs.imageio import linear_to_srgb
+    from mi_claygs.train.trainer import _over, prepare_views
+
+    views = prepare_views(tiny_dataset, "train", 2, with_clay=True, max_views=2)
+    src = tiny_dataset.train[0]
+    a = src.mask()
+    expect = cv2.resize(src.rgb(linear=True) * a[..., None], (16, 16), interpolation=cv2.INTER_AREA)
+    np.testing.assert_allclose(np.array(views[0].rgb_linear), np.clip(expect, 0, 1), atol=1e-6)
+    np.testing.assert_allclose(np.array(views[0].rgb), linear_to_srgb(expect), atol=1e-6)
+
+    colour = np.array([0.2, 0.5, 0.9], np.float32)
+    bg = mi.TensorXf(colour.reshape(1, 1, 3))
+    m = np.array(views[0].mask)[..., 0]
+    assert (m == 0).any() and (m == 1).any()
+    for which in ("rgb", "clay"):
+        t = np.array(views[0].target(which, bg))
+        np.testing.assert_allclose(t[m == 0], np.broadcast_to(linear_to_srgb(colour), t[m == 0].shape),
+                                   atol=1e-5)
+        stored = np.array(views[0].rgb if which == "rgb" else views[0].clay)
+        np.testing.assert_allclose(t[m == 1], stored[m == 1], atol=1e-5)
+    assert views[0].target("rgb", None) is views[0].rgb
+    # A render with alpha 0 shows exactly the background; with alpha 1, itself.
+    img = np.zeros((2, 1, 4), np.float32)
+    img[1] = [0.3, 0.3, 0.3, 1.0]
+    out = np.array(_over(mi.TensorXf(img), bg))
+    np.testing.assert_allclose(out[0, 0], colour, atol=1e-7)
+    np.testing.assert_allclose(out[1, 0], 0.3, atol=1e-7)
+
+    with pytest.raises(ValueError, match="background='green' is not one of random, black, white"):
+        apply_overrides(preset("fast"), {"background": "green"}, source="test").validate()

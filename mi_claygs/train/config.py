@@ -67,6 +67,11 @@ class RenderConfig:
     max_hits: int = 64
     #: Samples per pixel per training render.
     spp: int = 1
+    #: Background behind masked training views in the losses: ``random`` (a new uniform colour each
+    #: iteration, composited behind both the render and the target), ``black`` or ``white``. Over a
+    #: fixed black background, holes in the surfels explain dark pixels (measured: chrome and dark
+    #: ceramic objects ended semi-transparent).
+    background: str = "random"
 
 
 @dataclass
@@ -187,6 +192,7 @@ class Config:
             ("model", "init"): ("hull", "sphere", "points", "mesh"),
             ("render", "indirect"): ("sh", "traced", "off"),
             ("render", "visibility"): ("surfels", "mesh", "off"),
+            ("render", "background"): ("random", "black", "white"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
         }

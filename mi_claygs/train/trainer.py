@@ -79,6 +79,13 @@ def srgb_for_loss(x: Any, target: Any) -> Any:
     return dr.select(target >= SATURATED, dr.minimum(enc, 1.0), enc)
 
 
+def _over(image: Any, background: Any | None) -> Any:
+    """The linear RGB of a render [H, W, 3 + k] (alpha in channel 3) over ``background``."""
+    if background is None:
+        return image[:, :, 0:3]
+    return image[:, :, 0:3] + (1.0 - image[:, :, 3:4]) * background
+
+
 @dataclass
 class TrainView:
     """A training or test view, ready for rendering."""
@@ -90,6 +97,16 @@ class TrainView:
     mask: Any         # mi.TensorXf [H, W, 1]
     clay: Any | None  # mi.TensorXf [H, W, 3], sRGB, premultiplied, or None
     has_mask: bool
+    rgb_linear: Any = None   # mi.TensorXf [H, W, 3], linear, premultiplied by the mask
+    clay_linear: Any = None  # the same for the clay image
+
+    def target(self, which: str, background: Any | None) -> Any:
+        """The sRGB target of ``which`` (``"rgb"`` or ``"clay"``) over ``background``
+        (a [1, 1, 3] linear colour tensor; ``None``: black, i.e. the stored image)."""
+        if background is None or not self.has_mask:
+            return self.rgb if which == "rgb" else self.clay
+        lin = self.rgb_linear if which == "rgb" else self.clay_linear
+        return srgb(lin + (1.0 - self.mask) * background)
 
 
 def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -115,23 +132,28 @@ def prepare_views(dataset: Dataset, split: str, res: int, *, with_clay: bool,
     for v in views:
         w, h = max(1, v.width // res), max(1, v.height // res)
         cam = v.camera.resized(w, h)
-        mask = _resize(v.mask(), w, h)
-        lin = _resize(v.rgb(linear=True, background=(0.0, 0.0, 0.0)), w, h)
+        # Premultiply in linear at full resolution, then area-filter (straight-alpha images).
+        full_mask = v.mask()
+        lin = _resize(v.rgb(linear=True) * full_mask[..., None], w, h)
+        mask = _resize(full_mask, w, h)
         has_mask = bool(mask.min() < 1.0)
-        rgb = linear_to_srgb(lin * mask[..., None]) if lin.ndim == 3 else lin
-        clay = None
+        rgb = linear_to_srgb(np.clip(lin, 0.0, None))
+        clay = clay_lin = None
         if with_clay:
             if not v.has_clay:
                 raise TrainingError(f"view {v.name!r} has no clay image; use --clay rendered, "
                                     f"--clay folder:PATH or --clay none")
-            c = _resize(v.clay(linear=True), w, h)
-            clay = mi.TensorXf(linear_to_srgb(c * mask[..., None]).astype(np.float32))
+            c = _resize(v.clay(linear=True) * full_mask[..., None], w, h)
+            clay = mi.TensorXf(linear_to_srgb(c).astype(np.float32))
+            clay_lin = mi.TensorXf(np.clip(c, 0.0, 1.0).astype(np.float32))
         for arr, what in ((lin, "image"), (mask, "mask")):
             if not np.isfinite(arr).all():
                 raise TrainingError(f"view {v.name!r}: the {what} has NaN/inf values ({v.image_path})")
         sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)
         out.append(TrainView(v.name, cam, sensor, mi.TensorXf(rgb.astype(np.float32)),
-                             mi.TensorXf(mask[..., None].astype(np.float32)), clay, has_mask))
+                             mi.TensorXf(mask[..., None].astype(np.float32)), clay, has_mask,
+                             mi.TensorXf(np.clip(lin, 0.0, 1.0).astype(np.float32)),
+                             clay_lin))
     return out
 
 
@@ -241,16 +263,19 @@ class Trainer:
         in_clay, lam, _ = self._set_phase(it)
         view = self.views[int(self.rng.integers(len(self.views)))]
         seed = it + 1
+        bg = self._background() if view.has_mask else None
         # Not mi.render: its adjoint pass re-jitters the rays (see render.differentiable).
         img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
-        rgb = srgb_for_loss(img[:, :, 0:3], view.rgb)
-        loss_rgb = losses.dssim_l1(rgb, view.rgb, c.loss.dssim_rgb)
+        target = view.target("rgb", bg)
+        rgb = srgb_for_loss(_over(img, bg), target)
+        loss_rgb = losses.dssim_l1(rgb, target, c.loss.dssim_rgb)
         loss = loss_rgb
         terms = {"rgb": loss_rgb}
         geo = img  # the render whose geometry gradients are not detached
         if in_clay:
             cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp)
-            loss_clay = losses.dssim_l1(srgb_for_loss(cimg[:, :, 0:3], view.clay), view.clay,
+            ctarget = view.target("clay", bg)
+            loss_clay = losses.dssim_l1(srgb_for_loss(_over(cimg, bg), ctarget), ctarget,
                                         c.loss.dssim_clay)
             loss = loss + c.loss.lambda_clay * loss_clay
             terms["clay"] = loss_clay
@@ -294,7 +319,7 @@ class Trainer:
 
         out = {k: float(np.array(v).ravel()[0]) for k, v in terms.items()}
         out["loss"] = float(np.array(loss).ravel()[0])
-        mse = float(np.mean((np.clip(np.array(rgb), 0.0, 1.0) - np.array(view.rgb)) ** 2))
+        mse = float(np.mean((np.clip(np.array(rgb), 0.0, 1.0) - np.array(target)) ** 2))
         out["psnr"] = -10.0 * math.log10(max(mse, 1e-12))
         out["surfels"] = float(self.surfel_count)
         out["phase"] = 1.0 if in_clay else 0.0
@@ -303,6 +328,16 @@ class Trainer:
                                 f"rates (e.g. --lr-centers) or check the input images")
         self.iteration += 1
         return out
+
+    def _background(self) -> Any | None:
+        """This iteration's background colour ([1, 1, 3] linear), or None for black."""
+        import mitsuba as mi
+
+        kind = self.config.render.background
+        if kind == "black":
+            return None
+        rgb = self.rng.random(3) if kind == "random" else np.ones(3)
+        return mi.TensorXf(rgb.reshape(1, 1, 3).astype(np.float32))
 
     def update_visibility_mesh(self) -> None:
         """Extracts a mesh from the current surfels and traces visibility against it (as the paper)."""
