@@ -187,3 +187,19 @@ def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_datase
 
     with pytest.raises(ValueError, match="background='green' is not one of random, black, white"):
         apply_overrides(preset("fast"), {"background": "green"}, source="test").validate()
+
+
+def test_renders_without_a_test_split_compare_against_the_training_image(tiny_dataset, tmp_path):
+    """With no test views, write_renders uses four training views; the ground-truth panel of the
+    comparison is the training image over the dataset's background (sRGB once, not twice)."""
+    from mi_claygs.imageio import read_image
+    from mi_claygs.train.outputs import write_renders
+    from mi_claygs.train.trainer import Trainer
+
+    ds = replace(tiny_dataset, test=())
+    tr = Trainer(tiny_config(tmp_path, iters=1, clay_iters=0), ds, progress=False)
+    assert write_renders(tr, tmp_path) == 4
+    cmp = read_image(tmp_path / "renders" / "test_0_compare.png", channels=3)[..., :3]
+    gt = cmp[:, :32]
+    expect = tiny_dataset.train[0].rgb(linear=False, background=tiny_dataset.background)
+    assert np.abs(gt - expect).mean() < 0.01, np.abs(gt - expect).mean()

@@ -100,8 +100,10 @@ def write_renders(trainer: Any, out: Path) -> int:
         r = trainer.render_view(view)
         alpha = np.clip(r["alpha"], 0, 1)[..., None]
         rgb = linear_to_srgb(np.clip(r["rgb"] + (1 - alpha) * bg, 0, 1))
-        gt = ds.test[i].rgb(linear=False, background=ds.background) if ds.test else linear_to_srgb(
-            np.array(view.rgb))
+        if ds.test:
+            gt = ds.test[i].rgb(linear=False, background=ds.background)
+        else:   # training views hold linear premultiplied colour: composite like the render
+            gt = linear_to_srgb(np.array(view.rgb_linear) + (1 - np.array(view.mask)) * bg)
         normal = _normal_picture(r["normal"], r["alpha"])
         clay = linear_to_srgb(np.clip(r["clay"], 0, 1))
         write_png(rgb_render_path(out, i), rgb)
