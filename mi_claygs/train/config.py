@@ -63,8 +63,11 @@ class RenderConfig:
     indirect: str = "sh"
     #: Visibility of the environment: ``surfels``, ``mesh`` or ``off``.
     visibility: str = "surfels"
-    #: Hit budget per ray.
-    max_hits: int = 64
+    #: Hit budget per ray. A ray that runs out keeps its remaining transmittance: the surfels
+    #: look transparent there, and the gradients (which see only the hits within the budget) grow
+    #: them further. 32 on the chrome dimpled sphere: alpha 0.68 inside the mask after 600
+    #: iterations, 1.00 when the same surfels are rendered with 128.
+    max_hits: int = 128
     #: Samples per pixel per training render.
     spp: int = 1
     #: Background behind masked training views in the losses: ``random`` (a new uniform colour each
@@ -231,7 +234,7 @@ def _preset_fast() -> Config:
     c.data.res = 2
     c.model.surfels = 6000
     c.model.env_height = 8
-    c.render.max_hits = 32
+    c.render.max_hits = 128   # 32 ran out on chrome: alpha 0.68 inside the mask, holes (measured)
     c.schedule.iters = 300
     c.schedule.clay_iters = 100
     c.densify = replace(c.densify, densify_from=60, densify_until=240, densify_every=60,
@@ -264,7 +267,7 @@ def _preset_default() -> Config:
     c = Config()
     c.data.res = 2
     c.model.surfels = 10000
-    c.render.max_hits = 48
+    c.render.max_hits = 128
     c.schedule.iters = 1000
     c.schedule.clay_iters = 350
     c.densify = replace(c.densify, densify_from=100, densify_until=800, densify_every=100,
