@@ -477,6 +477,7 @@ def fit_ind_sh(cfg: BenchConfig, scene: Any, integ: Any, targets: list[np.ndarra
     import drjit as dr
     import mitsuba as mi
 
+    from mi_claygs.render.differentiable import render
     from mi_claygs.surfels import rgb_to_sh_dc
 
     params = mi.traverse(scene)
@@ -495,7 +496,7 @@ def fit_ind_sh(cfg: BenchConfig, scene: Any, integ: Any, targets: list[np.ndarra
     for it in range(cfg.fit_steps):
         total = 0.0
         for i in range(len(tgt)):
-            img = mi.render(scene, params, integrator=integ, sensor=i, spp=1, seed=it * len(tgt) + i)
+            img = render(scene, params, i, integ, it * len(tgt) + i, 1)
             loss = dr.sum(dr.square(img[..., :3] - tgt[i]) * w[i], axis=None)
             dr.backward(loss)
             total += float(np.array(loss).ravel()[0])
