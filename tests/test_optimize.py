@@ -203,3 +203,19 @@ def test_renders_without_a_test_split_compare_against_the_training_image(tiny_da
     gt = cmp[:, :32]
     expect = tiny_dataset.train[0].rgb(linear=False, background=tiny_dataset.background)
     assert np.abs(gt - expect).mean() < 0.01, np.abs(gt - expect).mean()
+
+
+def test_warns_when_rays_run_out_of_the_hit_budget(tiny_dataset, tmp_path):
+    """A budget of 2 hits leaves the surfels see-through inside the mask: the trainer says so
+    and names the option; the presets' budget does not warn."""
+    from mi_claygs.train.trainer import Trainer
+
+    msgs: list[str] = []
+    low = Trainer(tiny_config(tmp_path, max_hits=2), tiny_dataset, progress=False)
+    low._warn_hit_budget(msgs.append)
+    assert len(msgs) == 1 and "max_hits=2" in msgs[0] and "--max-hits" in msgs[0], msgs
+    budget, more = low.check_hit_budget()
+    assert more > budget + 0.02
+    ok = Trainer(tiny_config(tmp_path, max_hits=128), tiny_dataset, progress=False)
+    ok._warn_hit_budget(msgs.append)
+    assert len(msgs) == 1, msgs

@@ -37,6 +37,9 @@ DETACH_SETS = {"none": frozenset(), "p": frozenset("p"), "pts": frozenset("pts")
 
 CHECKPOINT = "checkpoint.npz"
 
+#: Iterations between checks that rays do not run out of the hit budget.
+BUDGET_CHECK_EVERY = 100
+
 #: Near clipping distance of the training sensors: rendered depths start there.
 NEAR_CLIP = 1e-2
 
@@ -339,6 +342,27 @@ class Trainer:
         rgb = self.rng.random(3) if kind == "random" else np.ones(3)
         return mi.TensorXf(rgb.reshape(1, 1, 3).astype(np.float32))
 
+    def check_hit_budget(self, view: TrainView | None = None) -> tuple[float, float]:
+        """Mean alpha inside the mask of a view with the training hit budget and with four times
+        that budget (clay branch, no gradients). A clear gap means rays run out of hits."""
+        import mitsuba as mi
+
+        view = view if view is not None else next((v for v in self.views if v.has_mask), self.views[0])
+        inside = np.array(view.mask)[..., 0] > 0.5
+        out = []
+        for hits in (self.config.render.max_hits, 4 * self.config.render.max_hits):
+            integ = mi.load_dict({"type": "claygs_clay", "aovs": "alpha", "max_hits": hits})
+            img = np.array(mi.render(self.scene, sensor=view.sensor, integrator=integ, spp=1, seed=1))
+            out.append(float(img[..., 3][inside].mean()) if inside.any() else 1.0)
+        return out[0], out[1]
+
+    def _warn_hit_budget(self, write: Callable[[str], None]) -> None:
+        budget, more = self.check_hit_budget()
+        if more - budget > 0.02:
+            write(f"warning: rays run out of the hit budget (max_hits={self.config.render.max_hits}): "
+                  f"mean alpha inside the mask {budget:.2f}, {more:.2f} with 4x the budget; the "
+                  f"surfels look transparent where it runs out. Raise --max-hits.")
+
     def update_visibility_mesh(self) -> None:
         """Extracts a mesh from the current surfels and traces visibility against it (as the paper)."""
         from .outputs import fuse_mesh
@@ -379,6 +403,8 @@ class Trainer:
                     post.update(psnr=f"{terms['psnr']:.2f}", N=int(terms["surfels"]),
                                 phase="clay" if terms["phase"] else "rgb")
                     bar.set_postfix(post, refresh=False)
+                if self.iteration % BUDGET_CHECK_EVERY == 0:
+                    self._warn_hit_budget(bar.write)
                 if ckpt is not None and c.run.checkpoint_every and self.iteration % c.run.checkpoint_every == 0:
                     self.save_checkpoint(ckpt / CHECKPOINT)
         except KeyboardInterrupt:
