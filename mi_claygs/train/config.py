@@ -276,7 +276,7 @@ def _preset_default() -> Config:
     return c
 
 
-#: Named presets: ``fast`` (about 1.5 minutes on 2 CPU cores), ``default`` (about 8 minutes),
+#: Named presets: ``fast`` (a few minutes on 2 CPU cores), ``default`` (10-15 minutes),
 #: ``paper`` (the paper's 50k iterations, clay for the first 10k).
 PRESETS = {"fast": _preset_fast, "default": _preset_default, "paper": _preset_paper}
 
