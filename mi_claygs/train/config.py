@@ -72,8 +72,8 @@ class RenderConfig:
     spp: int = 1
     #: Background behind masked training views in the losses: ``random`` (a new uniform colour each
     #: iteration, composited behind both the render and the target), ``black`` or ``white``. Over a
-    #: fixed black background, holes in the surfels explain dark pixels (measured: chrome and dark
-    #: ceramic objects ended semi-transparent).
+    #: fixed black background, transparency is a free way to darken a pixel; a random one makes
+    #: every see-through pixel cost (on the chrome sphere the two measured equal within noise).
     background: str = "random"
 
 
