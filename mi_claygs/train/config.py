@@ -65,8 +65,8 @@ class RenderConfig:
     visibility: str = "surfels"
     #: Hit budget per ray. A ray that runs out keeps its remaining transmittance: the surfels
     #: look transparent there, and the gradients (which see only the hits within the budget) grow
-    #: them further. 32 on the chrome dimpled sphere: alpha 0.68 inside the mask after 600
-    #: iterations, 1.00 when the same surfels are rendered with 128.
+    #: them further. 32 on the chrome dimpled sphere (a run with lambda_mask = 1): alpha 0.68
+    #: inside the mask after 600 iterations, 1.00 when the same surfels are rendered with 128.
     max_hits: int = 128
     #: Samples per pixel per training render.
     spp: int = 1

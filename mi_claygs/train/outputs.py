@@ -87,6 +87,8 @@ def write_renders(trainer: Any, out: Path) -> int:
     ``test_<i>_alpha.png``, ``test_<i>_depth.exr`` and ``test_<i>_compare.png``
     (ground truth | RGB | normal | clay).
     """
+    import mitsuba as mi
+
     from ..evaluate import normal_render_path, rgb_render_path
     from ..imageio import srgb_to_linear
     from .trainer import prepare_views
@@ -102,8 +104,8 @@ def write_renders(trainer: Any, out: Path) -> int:
         rgb = linear_to_srgb(np.clip(r["rgb"] + (1 - alpha) * bg, 0, 1))
         if ds.test:
             gt = ds.test[i].rgb(linear=False, background=ds.background)
-        else:   # training views hold linear premultiplied colour: composite like the render
-            gt = linear_to_srgb(np.array(view.rgb_linear) + (1 - np.array(view.mask)) * bg)
+        else:   # a training view's target over the dataset's background, as the render
+            gt = np.array(view.target("rgb", mi.TensorXf(bg.reshape(1, 1, 3).astype(np.float32))))
         normal = _normal_picture(r["normal"], r["alpha"])
         clay = linear_to_srgb(np.clip(r["clay"], 0, 1))
         write_png(rgb_render_path(out, i), rgb)

@@ -129,7 +129,7 @@ def fresh_moments(index: np.ndarray) -> np.ndarray:
     A split child or a clone sits somewhere its parent did not and (with the revised opacity)
     is less opaque, so the parent's gradient history does not describe it (gsplat also starts
     densified Gaussians at zero moments). Measured on the default scene, 600 iterations:
-    test-view PSNR 25.3 dB with fresh moments, 25.0 dB with inherited ones.
+    PSNR over 12 training views 25.3 dB with fresh moments, 25.0 dB with inherited ones.
     """
     index = np.asarray(index)
     counts = np.bincount(index[index >= 0], minlength=1)

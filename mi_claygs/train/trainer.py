@@ -100,8 +100,8 @@ class TrainView:
     mask: Any         # mi.TensorXf [H, W, 1]
     clay: Any | None  # mi.TensorXf [H, W, 3], sRGB, premultiplied, or None
     has_mask: bool
-    rgb_linear: Any = None   # mi.TensorXf [H, W, 3], linear, premultiplied by the mask
-    clay_linear: Any = None  # the same for the clay image
+    rgb_linear: Any          # mi.TensorXf [H, W, 3], linear, premultiplied by the mask
+    clay_linear: Any | None  # the same for the clay image, or None
 
     def target(self, which: str, background: Any | None) -> Any:
         """The sRGB target of ``which`` (``"rgb"`` or ``"clay"``) over ``background``
@@ -184,6 +184,7 @@ class Trainer:
         self.iteration = 0
         self.history: list[dict[str, float]] = []
         self._build_scene()
+        self._budget_integrators: list | None = None   # of check_hit_budget
         self.strategy = DensifyStrategy(c.densify, self.radius)
         self.densify_state = self.strategy.initialize_state(self.surfel_count)
 
@@ -349,11 +350,16 @@ class Trainer:
 
         view = view if view is not None else next((v for v in self.views if v.has_mask), self.views[0])
         inside = np.array(view.mask)[..., 0] > 0.5
+        if not inside.any():
+            return 1.0, 1.0
+        if self._budget_integrators is None:   # built once, not at every check
+            hits = self.config.render.max_hits
+            self._budget_integrators = [mi.load_dict({"type": "claygs_clay", "aovs": "alpha", "max_hits": h})
+                                        for h in (hits, 4 * hits)]
         out = []
-        for hits in (self.config.render.max_hits, 4 * self.config.render.max_hits):
-            integ = mi.load_dict({"type": "claygs_clay", "aovs": "alpha", "max_hits": hits})
+        for integ in self._budget_integrators:
             img = np.array(mi.render(self.scene, sensor=view.sensor, integrator=integ, spp=1, seed=1))
-            out.append(float(img[..., 3][inside].mean()) if inside.any() else 1.0)
+            out.append(float(img[..., 3][inside].mean()))
         return out[0], out[1]
 
     def _warn_hit_budget(self, write: Callable[[str], None]) -> None:
