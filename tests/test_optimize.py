@@ -219,3 +219,53 @@ def test_warns_when_rays_run_out_of_the_hit_budget(tiny_dataset, tmp_path):
     ok = Trainer(tiny_config(tmp_path, max_hits=128), tiny_dataset, progress=False)
     ok._warn_hit_budget(msgs.append)
     assert len(msgs) == 1, msgs
+
+
+@pytest.mark.parametrize("phase", ["clay", "rgb"])
+def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, monkeypatch, phase):
+    """dr.backward of Trainer.objective is the gradient of that loss (same seed, 1 spp) in
+    both phases (of its non-detached terms in the clay phase); with mi.render's re-jittered
+    adjoint rays in the trainer's place it is not."""
+    import mi_claygs.render.differentiable as rd
+    from gradcheck import central_differences
+    from mi_claygs.train.trainer import Trainer
+
+    # Within the hit budget: at tiny_config's 24 hits 40% of the rays run out of it, and
+    # which surfel is the last one composited jumps under any step (measured), so finite
+    # differences see a different function than the gradient. Without the normal-consistency
+    # term: a pixel whose alpha crosses the depth AOV's 1e-4 threshold switches its
+    # neighbours' depth normals on or off, so that term jumps at every step size
+    # (finite differences of it at 1e-3 and 3e-4 disagree with each other).
+    tr = Trainer(tiny_config(tmp_path, spp=1, max_hits=128, lambda_normal=0.0), tiny_dataset,
+                 progress=False)
+    it = 5 if phase == "clay" else tr.config.schedule.clay_iters
+    view, seed, key = tr.views[3], 11, "surfels.centers"
+
+    def grad() -> np.ndarray:
+        tr.params.update(tr.opt)
+        loss = tr.objective(it, view, seed)[0]
+        dr.backward(loss)
+        g = np.array(dr.grad(tr.opt[key])).ravel()
+        dr.clear_grad(tr.opt[key])
+        return g
+
+    def loss() -> float:
+        total, terms, _, _ = tr.objective(it, view, seed)
+        if phase == "clay":   # the RGB term moves no centre then (detach "pts"), by design
+            total = total - terms["rgb"]
+        return float(np.array(total).ravel()[0])
+
+    g = grad()
+    picks = np.argsort(-np.abs(g))[:12]
+    fd = central_differences(tr.params, key, picks, 1e-3, loss)
+    errs = np.sort(np.abs(fd - g[picks]) / np.abs(fd).max())
+    # As in test_differentiable: a few entries sit within the step of a discontinuity.
+    assert errs[8] < 0.05, (errs, fd, g[picks])
+
+    monkeypatch.setattr(rd, "render", lambda scene, params, sensor, integ, sd, spp:
+                        mi.render(scene, params, sensor=sensor, integrator=integ, seed=sd, spp=spp))
+    g_mi = grad()
+    errs_mi = np.sort(np.abs(fd - g_mi[picks]) / np.abs(fd).max())
+    print(f"\n{phase} phase, median relative error of the 12 largest: trainer {errs[6]:.1e}, "
+          f"with mi.render {errs_mi[6]:.1e}")
+    assert errs_mi[6] > 3 * max(errs[6], 1e-3)

@@ -256,18 +256,22 @@ class Trainer:
             self.refl.options = replace(self.refl.options, detach=detach)
         return in_clay, lam, detach
 
-    def step(self) -> dict[str, float]:
-        """Runs one iteration; returns its loss terms."""
+    def objective(self, it: int, view: TrainView, seed: int,
+                  background: Any | None = None) -> tuple[Any, dict[str, Any], Any, Any]:
+        """The training loss of iteration ``it`` on ``view``: (loss, its terms, rgb, target).
+
+        Renders with ``seed`` through :func:`mi_claygs.render.differentiable.render`, so
+        ``dr.backward(loss)`` gives the gradient of exactly this loss (tests compare it with
+        finite differences). Sets the phase of ``it`` (detach set, N_smooth weight) first.
+        """
         import drjit as dr
 
         from ..render.differentiable import render
         from . import losses
 
-        c, it = self.config, self.iteration
-        in_clay, lam, _ = self._set_phase(it)
-        view = self.views[int(self.rng.integers(len(self.views)))]
-        seed = it + 1
-        bg = self._background() if view.has_mask else None
+        c = self.config
+        in_clay, _, _ = self._set_phase(it)
+        bg = background if view.has_mask else None
         # Not mi.render: its adjoint pass re-jitters the rays (see render.differentiable).
         img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
         target = view.target("rgb", bg)
@@ -298,6 +302,17 @@ class Trainer:
             loss_d = dr.mean(geo[:, :, 8], axis=None)
             loss = loss + c.loss.lambda_dist * loss_d
             terms["dist"] = loss_d
+        return loss, terms, rgb, target
+
+    def step(self) -> dict[str, float]:
+        """Runs one iteration; returns its loss terms."""
+        import drjit as dr
+
+        c, it = self.config, self.iteration
+        view = self.views[int(self.rng.integers(len(self.views)))]
+        bg = self._background() if view.has_mask else None
+        loss, terms, rgb, target = self.objective(it, view, it + 1, bg)
+        in_clay = "clay" in terms
         dr.backward(loss)
         dr.sync_thread()   # measured: the optimiser step must not race the backward pass
 
