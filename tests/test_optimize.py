@@ -125,6 +125,10 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"detach": "xyz"}, source="t").validate()
     with pytest.raises(ValueError, match="clay_iters=20 must lie in"):
         apply_overrides(Config(), {"iters": 10, "clay_iters": 20}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_branch='grey' is not one of colour, shaded"):
+        apply_overrides(Config(), {"clay_branch": "grey"}, source="t").validate()
+    with pytest.raises(ValueError, match="--clay-branch colour"):
+        apply_overrides(Config(), {"clay_branch": "shaded", "lambda_dist": 0.1}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
 
@@ -221,7 +225,7 @@ def test_warns_when_rays_run_out_of_the_hit_budget(tiny_dataset, tmp_path):
     assert len(msgs) == 1, msgs
 
 
-@pytest.mark.parametrize("phase", ["clay", "rgb"])
+@pytest.mark.parametrize("phase", ["clay", "rgb", "clay-shaded"])
 def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, monkeypatch, phase):
     """dr.backward of Trainer.objective is the gradient of that loss (same seed, 1 spp) in
     both phases (of its non-detached terms in the clay phase); with mi.render's re-jittered
@@ -236,9 +240,10 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
     # term: a pixel whose alpha crosses the depth AOV's 1e-4 threshold switches its
     # neighbours' depth normals on or off, so that term jumps at every step size
     # (finite differences of it at 1e-3 and 3e-4 disagree with each other).
-    tr = Trainer(tiny_config(tmp_path, spp=1, max_hits=128, lambda_normal=0.0), tiny_dataset,
-                 progress=False)
-    it = 5 if phase == "clay" else tr.config.schedule.clay_iters
+    branch = "shaded" if phase == "clay-shaded" else "colour"
+    tr = Trainer(tiny_config(tmp_path, spp=1, max_hits=128, lambda_normal=0.0, clay_branch=branch),
+                 tiny_dataset, progress=False)
+    it = tr.config.schedule.clay_iters if phase == "rgb" else 5
     view, seed, key = tr.views[3], 11, "surfels.centers"
 
     def grad() -> np.ndarray:
@@ -251,7 +256,7 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
 
     def loss() -> float:
         total, terms, _, _ = tr.objective(it, view, seed)
-        if phase == "clay":   # the RGB term moves no centre then (detach "pts"), by design
+        if phase != "rgb":   # the RGB term moves no centre then (detach "pts"), by design
             total = total - terms["rgb"]
         return float(np.array(total).ravel()[0])
 

@@ -232,3 +232,35 @@ def test_traced_indirect_light_and_its_gradient(variant):
     img = mi.render(scene, spp=1, seed=0)
     scene.integrator().render_backward(scene, params, mi.TensorXf(np.ones(img.shape, np.float32)), seed=0)
     assert np.abs(np.array(dr.grad(leaf))).max() > 0
+
+
+def test_shaded_clay(variant):
+    """clay_reflectance: Lambertian clay, rho x the irradiance at the normal (furnace: rho x L);
+    its gradients reach the rotations (normals) and the environment, checked against FD."""
+    sensor = perspective_sensor((0, -3.5, 0.5), fov=40, width=32)
+    clay = {"type": "claygs", "visibility": "off", "indirect": "off", "aovs": "alpha",
+            "clay_reflectance": 0.8}
+    s = sphere_surfels(8000, albedo=0.3, metallic=1.0, roughness=0.1)   # the material is ignored
+    scene = surfel_scene(s, integrator=clay, sensors=[sensor],
+                         extra={"env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.7}}})
+    ch = render_aovs(scene)
+    inside = ch["alpha"] > 0.99
+    np.testing.assert_allclose(ch["R"][inside] / ch["alpha"][inside], 0.8 * 0.7, rtol=1e-3)
+
+    # The surfels of test_gradients_match_central_differences (with seed 4, two discs swap
+    # order along some rays within the step, for the principled surface as well).
+    rng = np.random.default_rng(2)
+    n = 10
+    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (n, 3)), scales=rng.uniform(0.25, 0.45, (n, 2)),
+                         opacities=rng.uniform(0.5, 0.9, n), seed=2)
+    scene = surfel_scene(s, integrator=clay, sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
+                         extra={"env": envmap(smooth_env(8, 16))})
+    report = ad_vs_fd(scene, ["surfels.quaternions", "env.data"],
+                      lambda k: 0.1 if k == "env.data" else 1e-4,
+                      lambda k, ad, size: (np.argsort(-np.abs(ad))[:6] if k == "env.data" else
+                                           np.random.default_rng(0).choice(size, 6, replace=False)))
+    for k, err, mag in report:
+        assert mag > 1e-3, k
+        assert err < 2e-2, (k, err)
+    with pytest.raises(Exception, match="clay_reflectance"):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 1.5})

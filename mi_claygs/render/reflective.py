@@ -70,6 +70,13 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
    - |float|
    - lam of N_smooth = (1 - lam) sg(N) + lam N used in the environment
      lookup, in [0, 1]. (Default: 1)
+ * - clay_reflectance
+   - |float|
+   - If > 0, render *shaded clay* instead of the principled surface: a
+     Lambertian surface of this reflectance lit by the environment's
+     irradiance at the (smooth) normal, N_s. Unlike the ``claygs_clay``
+     colour, it depends on the normals, so clay images constrain them.
+     (Default: 0, off)
  * - energy_conserving
    - |bool|
    - Weight the diffuse term by 1 - S so that a white, non-metallic object in
@@ -174,6 +181,9 @@ def _make_class() -> type:
             self.smooth_normal = float(props.get("smooth_normal", 1.0))
             if not 0.0 <= self.smooth_normal <= 1.0:
                 raise ValueError(f"claygs: smooth_normal={self.smooth_normal} must lie in [0, 1]")
+            self.clay_reflectance = float(props.get("clay_reflectance", 0.0))
+            if not 0.0 <= self.clay_reflectance <= 1.0:
+                raise ValueError(f"claygs: clay_reflectance={self.clay_reflectance} must lie in [0, 1]")
             self.energy_conserving = bool(props.get("energy_conserving", True))
             self.env_levels = int(props.get("env_levels", 8))
             if self.env_levels < 2:
@@ -284,6 +294,8 @@ def _make_class() -> type:
             n_s = (1.0 - lam) * dr.detach(n) + lam * n
             n_s = dr.select(covered, n_s, v) * dr.rsqrt(dr.maximum(dr.squared_norm(n_s), 1e-20))
             n_s = dr.select(covered, n_s, v)
+            if self.clay_reflectance > 0.0:
+                return self._shade_clay(light, f, blend, alpha, inv, n, n_s, covered)
             n_dot_v = dr.clip(dr.dot(n_s, v), 1e-4, 1.0)
             wr = reflect(-v, n_s)
             f0 = 0.04 * (1.0 - metallic) + albedo * metallic
@@ -314,11 +326,28 @@ def _make_class() -> type:
                    "roughness": rough * alpha, "normal": n, "alpha": alpha, "depth": None}
             (bt,) = f.slice(blend, "t")
             out["depth"] = dr.select(alpha > 1e-4, bt * inv, 0.0)
+            return L, self._aov_list(out)
+
+        def _aov_list(self, out: dict) -> list:
+            """The requested AOVs' channels from the shading outputs ``out``."""
             aovs: list = []
             for name in self.names:
                 value = out[name]
                 aovs.extend([value] if len(AOV_CHANNELS[name]) == 1 else [value[0], value[1], value[2]])
-            return L, aovs
+            return aovs
+
+        def _shade_clay(self, light: Any, f: Any, blend: list, alpha: Any, inv: Any, n: Any,
+                        n_s: Any, covered: Any):
+            """Shaded clay: Lambertian ``clay_reflectance`` under the irradiance at N_s."""
+            diff = dr.select(covered, self.clay_reflectance * light.irradiance(n_s), 0.0)
+            L = diff * alpha
+            zero3 = mi.Color3f(0.0)
+            (bt,) = f.slice(blend, "t")
+            out = {"diffuse": L, "specular": zero3, "visibility": mi.Float(1.0), "indirect": zero3,
+                   "albedo": mi.Color3f(self.clay_reflectance) * alpha, "metallic": mi.Float(0.0),
+                   "roughness": alpha, "normal": n, "alpha": alpha,
+                   "depth": dr.select(alpha > 1e-4, bt * inv, 0.0)}
+            return L, self._aov_list(out)
 
         def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
                    δL: Any = None, δaovs: Any = None, state_in: Any = None,

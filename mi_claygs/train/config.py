@@ -87,6 +87,10 @@ class LossConfig:
     dssim_rgb: float = 0.2
     #: SSIM weight in the clay loss.
     dssim_clay: float = 0.8
+    #: What predicts the clay image: ``colour`` (the paper: each surfel's learned clay
+    #: colour, composited) or ``shaded`` (Lambertian white under the learned environment's
+    #: irradiance at the surfel normals, so clay shading constrains the normals).
+    clay_branch: str = "colour"
     #: Weight of the 2DGS normal-consistency loss.
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
@@ -196,6 +200,7 @@ class Config:
             ("render", "indirect"): ("sh", "traced", "off"),
             ("render", "visibility"): ("surfels", "mesh", "off"),
             ("render", "background"): ("random", "black", "white"),
+            ("loss", "clay_branch"): ("colour", "shaded"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
         }
@@ -217,6 +222,9 @@ class Config:
                 v = getattr(section, f.name)
                 if isinstance(v, float) and not v >= 0:
                     raise ValueError(f"config: {f.name}={v} must be >= 0 (--{f.name.replace('_', '-')})")
+        if self.loss.clay_branch == "shaded" and self.loss.lambda_dist > 0:
+            raise ValueError("config: the depth-distortion loss (--lambda-dist) needs the clay "
+                             "branch's distortion AOV; use --clay-branch colour with it")
         if self.model.ind_degree not in (0, 1, 2, 3):
             raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
         if not 0 < self.model.init_opacity < 1:

@@ -206,8 +206,17 @@ class Trainer:
                                   "indirect": c.render.indirect,
                                   "visibility": "off" if c.render.visibility == "mesh" else c.render.visibility,
                                   "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
-        self.clay = mi.load_dict({"type": "claygs_clay", "aovs": "alpha,depth,normal,distortion",
-                                  "max_hits": c.render.max_hits})
+        if c.loss.clay_branch == "shaded":
+            from ..synth.materials import CLAY_REFLECTANCE
+
+            # The same AOV layout up to the normal (channels 3..7) as the colour branch.
+            self.clay = mi.load_dict({"type": "claygs", "aovs": "alpha,depth,normal",
+                                      "indirect": "off", "visibility": "off",
+                                      "clay_reflectance": CLAY_REFLECTANCE,
+                                      "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
+        else:
+            self.clay = mi.load_dict({"type": "claygs_clay", "aovs": "alpha,depth,normal,distortion",
+                                      "max_hits": c.render.max_hits})
         self.scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=c.model.kappa),
                                    "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
                                    "integrator": self.refl})
@@ -217,7 +226,7 @@ class Trainer:
                "surfels.log_scales": o.lr_log_scales, "surfels.opacity_logits": o.lr_opacity,
                "surfels.albedo": o.lr_albedo, "surfels.metallic": o.lr_metallic,
                "surfels.roughness": o.lr_roughness, "surfels.ind_sh": o.lr_ind, "env.data": o.lr_env}
-        if c.clay_enabled and c.model.learn_clay:
+        if c.clay_enabled and c.model.learn_clay and c.loss.clay_branch == "colour":
             lrs["surfels.clay"] = o.lr_clay
         self.base_lr = lrs
         self.opt = mi.ad.Adam(lr=1e-3)
