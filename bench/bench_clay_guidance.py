@@ -7,7 +7,7 @@ branch). Chamfer (NeRO protocol), normal MAE and PSNR on the test views go to
 ``bench/results/clay_guidance.{json,md}``. ``--ablation SCENE`` adds the
 detaching ablation (none / p / pts without N_smooth / pts / ptsn).
 
-    python bench/bench_clay_guidance.py                 # 3 scenes x 2 runs (~25 min on 2 cores)
+    python bench/bench_clay_guidance.py                 # 4 scenes x 2 runs (~35 min on 2 cores)
     python bench/bench_clay_guidance.py --quick         # smaller, for a smoke test
     python bench/bench_clay_guidance.py --scenes "" --ablation chrome-dimpled --name ablation
 """
@@ -23,16 +23,25 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
 
-#: (name, mesh, material) of the evidence scenes.
-SCENES = (("gold-knot", "knot", "gold"), ("chrome-dimpled", "dimpled", "chrome"),
-          ("ceramic-torus", "torus", "dark-ceramic"))
+#: (name, mesh, material, environment) of the evidence scenes. The last one has reflections
+#: that mislead (a detailed courtyard in a mirror); it needs Blender's CC0 maps (see
+#: mi_claygs.synth.assets) and is skipped, with the command to get them, when they are absent.
+SCENES = (("gold-knot", "knot", "gold", "studio"), ("chrome-dimpled", "dimpled", "chrome", "studio"),
+          ("ceramic-torus", "torus", "dark-ceramic", "studio"),
+          ("chrome-dimpled-courtyard", "dimpled", "chrome", "courtyard"))
+
+#: The compared methods: overrides of the common settings, and their run folders.
+METHODS = {"clay-guided": {}, "RGS baseline": {"lambda_clay": 0.0},
+           "clay-guided (shaded clay)": {"clay_branch": "shaded"}}
+FOLDERS = {"clay-guided": "clay-guided", "RGS baseline": "RGS", "clay-guided (shaded clay)": "shaded"}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),
             ("p,t,s", "pts", True), ("p,t,s,N", "ptsn", True))
 
 
-def build_scene(name: str, mesh: str, material: str, *, res: int, views: int, spp: int) -> Path:
+def build_scene(name: str, mesh: str, material: str, env: str, *, res: int, views: int,
+                spp: int) -> Path:
     from mi_claygs.synth.materials import resolve_material
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
@@ -43,7 +52,7 @@ def build_scene(name: str, mesh: str, material: str, *, res: int, views: int, sp
         return out
     cfg = replace(default_scene_config(), mesh=mesh, material=resolve_material(material),
                   material_name=material, views=views, test_views=6, width=res, height=res,
-                  spp=spp, clay_spp=16 * spp, seed=7)
+                  spp=spp, clay_spp=16 * spp, seed=7, env=env)
     return render_dataset(cfg, out, progress=True)
 
 
@@ -73,6 +82,20 @@ def run(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: 
     metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0)
     return {k: metrics.get(k) for k in ("chamfer", "normal_mae_deg", "psnr", "ssim", "surfels",
                                          "wall_seconds")}
+
+
+def hull_chamfer(dataset_path: Path) -> float:
+    """Chamfer (NeRO protocol) of the visual hull every run starts from: the reference a
+    reconstruction has to beat (concavities are where it is wrong)."""
+    import trimesh
+
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.metrics import chamfer_nero
+    from mi_claygs.train.init import hull_mesh
+
+    ds = load_dataset(dataset_path)
+    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
+    return chamfer_nero(hull_mesh(ds), gt, [v.camera for v in ds.test]).chamfer
 
 
 def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
@@ -122,6 +145,11 @@ def main() -> None:
     p.add_argument("--clay-iters", type=int, default=200)
     p.add_argument("--surfels", type=int, default=6000)
     p.add_argument("--scenes", default=",".join(s[0] for s in SCENES))
+    p.add_argument("--methods", default="clay-guided,RGS baseline",
+                   help=f"comma-separated, of: {', '.join(METHODS)}")
+    p.add_argument("--baseline-from", default="",
+                   help="results stem whose RGS-baseline rows the averages compare against "
+                        "when --methods leaves the baseline out")
     p.add_argument("--ablation", default="", help="scene name for the detaching ablation")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--name", default="clay_guidance",
@@ -131,24 +159,41 @@ def main() -> None:
         args.res, args.iters, args.clay_iters, args.views = 64, 200, 70, 24
         args.scenes = args.scenes.split(",")[0]
 
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        p.error(f"--methods: unknown {unknown}; choose from {', '.join(METHODS)}")
+    # The default pair keeps the historical figure names; other selections get a suffix.
+    suffix = "" if methods == ["clay-guided", "RGS baseline"] else "_" + args.name
+
     import mi_claygs
 
     mi_claygs.set_variant(args.variant)
     RESULTS.mkdir(parents=True, exist_ok=True)
     common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels)
     rows = []
-    for name, mesh, material in SCENES:
+    for name, mesh, material, env in SCENES:
         if name not in args.scenes.split(","):
             continue
-        data = build_scene(name, mesh, material, res=args.res, views=args.views, spp=args.spp)
+        try:
+            data = build_scene(name, mesh, material, env, res=args.res, views=args.views,
+                               spp=args.spp)
+        except ValueError as e:   # an environment that is not installed
+            print(f"[{name}] skipped: {e}", flush=True)
+            continue
+        rows.append({"scene": name, "method": "visual hull (init)", "chamfer": hull_chamfer(data),
+                     "normal_mae_deg": None, "psnr": None, "ssim": None, "surfels": None,
+                     "wall_seconds": None})
         folders = {}
-        for method, extra in (("clay-guided", {}), ("RGS baseline", {"lambda_clay": 0.0})):
+        for method, extra in METHODS.items():
+            if method not in methods:
+                continue
             print(f"[{name}] {method} ...", flush=True)
-            folders[method] = RESULTS / "runs" / name / method.split()[0]
+            folders[method] = RESULTS / "runs" / name / FOLDERS[method]
             m = run(data, folders[method], **common, **extra)
             rows.append({"scene": name, "method": method, **m})
             print(f"   {m}", flush=True)
-        fig = depth_error_figure(data, folders, RESULTS / f"depth_error_{name}.png")
+        fig = depth_error_figure(data, folders, RESULTS / f"depth_error_{name}{suffix}.png")
         print(f"   depth error (clay | clay-guided | baseline): {fig}", flush=True)
     ablation = []
     if args.ablation:
@@ -164,19 +209,33 @@ def main() -> None:
     lines = ["| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s |", "|" + "---|" * 7]
     for r in rows:
         lines.append(f"| {r['scene']} | {r['method']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | "
-                     f"{fmt(r['psnr'])} | {r['surfels']} | {r['wall_seconds']:.0f} |")
+                     f"{fmt(r['psnr'])} | {r['surfels'] or '—'} | "
+                     f"{'—' if r['wall_seconds'] is None else round(r['wall_seconds'])} |")
     by = {}
     for r in rows:
         by.setdefault(r["method"], []).append(r)
-    if len(by) == 2:
-        import numpy as np
+    if args.baseline_from and "RGS baseline" not in by:
+        # The baseline rows of an earlier run of the same settings (same scenes only).
+        old = json.loads((RESULTS / f"{args.baseline_from}.json").read_text())
+        if any(old["args"].get(k) != getattr(args, k) for k in ("res", "iters", "clay_iters", "views", "surfels")):
+            p.error(f"--baseline-from {args.baseline_from}: its settings differ from this run's")
+        scenes = {r["scene"] for r in rows}
+        by["RGS baseline"] = [r for r in old["rows"] if r["method"] == "RGS baseline" and r["scene"] in scenes]
+        lines.append(f"\n(baseline rows from {args.baseline_from}.json)")
+    import numpy as np
 
-        a, b = by["clay-guided"], by["RGS baseline"]
-        for key, label in (("chamfer", "Chamfer"), ("normal_mae_deg", "normal MAE")):
-            va = np.mean([r[key] for r in a if r[key] is not None])
-            vb = np.mean([r[key] for r in b if r[key] is not None])
-            lines.append(f"\naverage {label}: clay-guided {va:.4f} vs baseline {vb:.4f} "
-                         f"({100 * (va - vb) / vb:+.1f}%)")
+    if "RGS baseline" in by:
+        b = by["RGS baseline"]
+        for method in (m for m in by if m in METHODS and m != "RGS baseline"):
+            a = by[method]
+            for key, label in (("chamfer", "Chamfer"), ("normal_mae_deg", "normal MAE")):
+                va = np.mean([r[key] for r in a if r[key] is not None])
+                vb = np.mean([r[key] for r in b if r[key] is not None])
+                lines.append(f"\naverage {label}: {method} {va:.4f} vs baseline {vb:.4f} "
+                             f"({100 * (va - vb) / vb:+.1f}%)")
+    hull = [r["chamfer"] for r in by.get("visual hull (init)", [])]
+    if hull:
+        lines.append(f"\naverage Chamfer of the visual hull (the initialisation): {np.mean(hull):.4f}")
     if ablation:
         lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ |", "|---|---|---|---|"]
         for r in ablation:
