@@ -281,11 +281,6 @@ def _make_class() -> type:
             f = self.gbuffer
             (alpha,) = f.slice(blend, "one")
             inv = dr.rcp(dr.maximum(alpha, 1e-4))
-            albedo = mi.Color3f(*f.slice(blend, "albedo")) * inv
-            (metallic,) = f.slice(blend, "metallic")
-            (rough,) = f.slice(blend, "roughness")
-            metallic = dr.clip(metallic * inv, 0.0, 1.0)
-            rough = dr.clip(rough * inv, 0.0, 1.0)
             n = mi.Vector3f(*f.slice(blend, "normal"))
             v = -mi.Vector3f(dr.detach(ray.d))
             covered = (alpha > 1e-4) & (dr.squared_norm(dr.detach(n)) > 1e-12)
@@ -295,7 +290,35 @@ def _make_class() -> type:
             n_s = dr.select(covered, n_s, v) * dr.rsqrt(dr.maximum(dr.squared_norm(n_s), 1e-20))
             n_s = dr.select(covered, n_s, v)
             if self.clay_reflectance > 0.0:
-                return self._shade_clay(light, f, blend, alpha, inv, n, n_s, covered)
+                # Shaded clay: white Lambertian under the irradiance at N_s; no material.
+                albedo, metallic, rough = mi.Color3f(self.clay_reflectance), mi.Float(0.0), mi.Float(1.0)
+                diff = albedo * light.irradiance(n_s)
+                spec, chi, l_ind = mi.Color3f(0.0), mi.Float(1.0), mi.Color3f(0.0)
+            else:
+                albedo = mi.Color3f(*f.slice(blend, "albedo")) * inv
+                (metallic,) = f.slice(blend, "metallic")
+                (rough,) = f.slice(blend, "roughness")
+                metallic = dr.clip(metallic * inv, 0.0, 1.0)
+                rough = dr.clip(rough * inv, 0.0, 1.0)
+                diff, spec, chi, l_ind = self._principled(light, f, blend, refl, inv, albedo,
+                                                          metallic, rough, n_s, v)
+            L = dr.select(covered, (diff + spec) * alpha, 0.0)
+            diff = dr.select(covered, diff, 0.0)
+            spec = dr.select(covered, spec, 0.0)
+            (bt,) = f.slice(blend, "t")
+            out = {"diffuse": diff * alpha, "specular": spec * alpha, "visibility": chi,
+                   "indirect": l_ind, "albedo": albedo * alpha, "metallic": metallic * alpha,
+                   "roughness": rough * alpha, "normal": n, "alpha": alpha,
+                   "depth": dr.select(alpha > 1e-4, bt * inv, 0.0)}
+            aovs: list = []
+            for name in self.names:
+                value = out[name]
+                aovs.extend([value] if len(AOV_CHANNELS[name]) == 1 else [value[0], value[1], value[2]])
+            return L, aovs
+
+        def _principled(self, light: Any, f: Any, blend: list, refl: list | None, inv: Any,
+                        albedo: Any, metallic: Any, rough: Any, n_s: Any, v: Any):
+            """Split-sum GGX: (diffuse, specular, visibility chi, indirect light) per lane."""
             n_dot_v = dr.clip(dr.dot(n_s, v), 1e-4, 1.0)
             wr = reflect(-v, n_s)
             f0 = 0.04 * (1.0 - metallic) + albedo * metallic
@@ -317,37 +340,7 @@ def _make_class() -> type:
                 l_ind = mi.Color3f(0.0)
             spec = S * (l_dir * chi + l_ind * (1.0 - chi))
             kd = (1.0 - metallic) * (1.0 - S if self.energy_conserving else 1.0)
-            diff = albedo * kd * light.irradiance(n_s)
-            L = dr.select(covered, (diff + spec) * alpha, 0.0)
-            diff = dr.select(covered, diff, 0.0)
-            spec = dr.select(covered, spec, 0.0)
-            out = {"diffuse": diff * alpha, "specular": spec * alpha, "visibility": chi,
-                   "indirect": l_ind, "albedo": albedo * alpha, "metallic": metallic * alpha,
-                   "roughness": rough * alpha, "normal": n, "alpha": alpha, "depth": None}
-            (bt,) = f.slice(blend, "t")
-            out["depth"] = dr.select(alpha > 1e-4, bt * inv, 0.0)
-            return L, self._aov_list(out)
-
-        def _aov_list(self, out: dict) -> list:
-            """The requested AOVs' channels from the shading outputs ``out``."""
-            aovs: list = []
-            for name in self.names:
-                value = out[name]
-                aovs.extend([value] if len(AOV_CHANNELS[name]) == 1 else [value[0], value[1], value[2]])
-            return aovs
-
-        def _shade_clay(self, light: Any, f: Any, blend: list, alpha: Any, inv: Any, n: Any,
-                        n_s: Any, covered: Any):
-            """Shaded clay: Lambertian ``clay_reflectance`` under the irradiance at N_s."""
-            diff = dr.select(covered, self.clay_reflectance * light.irradiance(n_s), 0.0)
-            L = diff * alpha
-            zero3 = mi.Color3f(0.0)
-            (bt,) = f.slice(blend, "t")
-            out = {"diffuse": L, "specular": zero3, "visibility": mi.Float(1.0), "indirect": zero3,
-                   "albedo": mi.Color3f(self.clay_reflectance) * alpha, "metallic": mi.Float(0.0),
-                   "roughness": alpha, "normal": n, "alpha": alpha,
-                   "depth": dr.select(alpha > 1e-4, bt * inv, 0.0)}
-            return L, self._aov_list(out)
+            return albedo * kd * light.irradiance(n_s), spec, chi, l_ind
 
         def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
                    δL: Any = None, δaovs: Any = None, state_in: Any = None,
