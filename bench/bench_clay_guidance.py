@@ -30,10 +30,9 @@ SCENES = (("gold-knot", "knot", "gold", "studio"), ("chrome-dimpled", "dimpled",
           ("ceramic-torus", "torus", "dark-ceramic", "studio"),
           ("chrome-dimpled-courtyard", "dimpled", "chrome", "courtyard"))
 
-#: The compared methods: overrides of the common settings, and their run folders.
-METHODS = {"clay-guided": {}, "RGS baseline": {"lambda_clay": 0.0},
-           "clay-guided (shaded clay)": {"clay_branch": "shaded"}}
-FOLDERS = {"clay-guided": "clay-guided", "RGS baseline": "RGS", "clay-guided (shaded clay)": "shaded"}
+#: The compared methods: (run folder, overrides of the common settings).
+METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_clay": 0.0}),
+           "clay-guided (shaded clay)": ("shaded", {"clay_branch": "shaded"})}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),
@@ -163,6 +162,17 @@ def main() -> None:
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         p.error(f"--methods: unknown {unknown}; choose from {', '.join(METHODS)}")
+    baseline_rows = None
+    if args.baseline_from:   # checked before any work: the baseline rows of an earlier run
+        path = RESULTS / f"{args.baseline_from}.json"
+        if not path.is_file():
+            p.error(f"--baseline-from {args.baseline_from}: no {path}; run the baseline first")
+        old = json.loads(path.read_text())
+        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels")
+                  if old["args"].get(k) != getattr(args, k)]
+        if differ:
+            p.error(f"--baseline-from {args.baseline_from}: its {', '.join(differ)} differ from this run's")
+        baseline_rows = [r for r in old["rows"] if r["method"] == "RGS baseline"]
     # The default pair keeps the historical figure names; other selections get a suffix.
     suffix = "" if methods == ["clay-guided", "RGS baseline"] else "_" + args.name
 
@@ -185,16 +195,16 @@ def main() -> None:
                      "normal_mae_deg": None, "psnr": None, "ssim": None, "surfels": None,
                      "wall_seconds": None})
         folders = {}
-        for method, extra in METHODS.items():
+        for method, (folder, extra) in METHODS.items():
             if method not in methods:
                 continue
             print(f"[{name}] {method} ...", flush=True)
-            folders[method] = RESULTS / "runs" / name / FOLDERS[method]
+            folders[method] = RESULTS / "runs" / name / folder
             m = run(data, folders[method], **common, **extra)
             rows.append({"scene": name, "method": method, **m})
             print(f"   {m}", flush=True)
         fig = depth_error_figure(data, folders, RESULTS / f"depth_error_{name}{suffix}.png")
-        print(f"   depth error (clay | clay-guided | baseline): {fig}", flush=True)
+        print(f"   depth error (clay | {' | '.join(folders)}): {fig}", flush=True)
     ablation = []
     if args.ablation:
         spec = next(s for s in SCENES if s[0] == args.ablation)
@@ -214,13 +224,9 @@ def main() -> None:
     by = {}
     for r in rows:
         by.setdefault(r["method"], []).append(r)
-    if args.baseline_from and "RGS baseline" not in by:
-        # The baseline rows of an earlier run of the same settings (same scenes only).
-        old = json.loads((RESULTS / f"{args.baseline_from}.json").read_text())
-        if any(old["args"].get(k) != getattr(args, k) for k in ("res", "iters", "clay_iters", "views", "surfels")):
-            p.error(f"--baseline-from {args.baseline_from}: its settings differ from this run's")
+    if baseline_rows is not None and "RGS baseline" not in by:
         scenes = {r["scene"] for r in rows}
-        by["RGS baseline"] = [r for r in old["rows"] if r["method"] == "RGS baseline" and r["scene"] in scenes]
+        by["RGS baseline"] = [r for r in baseline_rows if r["scene"] in scenes]
         lines.append(f"\n(baseline rows from {args.baseline_from}.json)")
     import numpy as np
 
