@@ -260,6 +260,14 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
             total = total - terms["rgb"]
         return float(np.array(total).ravel()[0])
 
+    if phase != "rgb":   # the trainer wires the chosen clay branch: only shaded clay sees the light
+        tr.params.update(tr.opt)
+        dr.backward(tr.objective(it, view, seed)[1]["clay"])
+        g_env = np.abs(np.array(dr.grad(tr.opt["env.data"]))).max()
+        for k in tr.opt.keys():
+            dr.clear_grad(tr.opt[k])
+        assert (g_env > 0) == (branch == "shaded"), g_env
+
     g = grad()
     picks = np.argsort(-np.abs(g))[:12]
     fd = central_differences(tr.params, key, picks, 1e-3, loss)

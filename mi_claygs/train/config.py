@@ -89,7 +89,8 @@ class LossConfig:
     dssim_clay: float = 0.8
     #: What predicts the clay image: ``colour`` (the paper: each surfel's learned clay
     #: colour, composited) or ``shaded`` (Lambertian white under the learned environment's
-    #: irradiance at the surfel normals, so clay shading constrains the normals).
+    #: irradiance at the surfel normals, so clay shading constrains the normals; the surfels'
+    #: clay colours are then not learned).
     clay_branch: str = "colour"
     #: Weight of the 2DGS normal-consistency loss.
     lambda_normal: float = 0.05
