@@ -282,3 +282,44 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
     print(f"\n{phase} phase, median relative error of the 12 largest: trainer {errs[6]:.1e}, "
           f"with mi.render {errs_mi[6]:.1e}")
     assert errs_mi[6] > 3 * max(errs[6], 1e-3)
+
+
+def test_fused_mesh_renders_finer_median_depth(tiny_dataset, tmp_path, monkeypatch):
+    """The output mesh fuses depth rendered at a multiple of the training resolution, median
+    (default) or mean; mean depth at 1x is exactly the trainer's clay depth render, and the
+    finer median depth of surfels on the true surface gives a closer mesh."""
+    import trimesh
+
+    import mi_claygs.geometry.tsdf as tsdf
+    from mi_claygs.metrics import chamfer_nero
+    from mi_claygs.train.outputs import fuse_mesh, mesh_supersample
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path, init="mesh", surfels=3000, max_hits=64), tiny_dataset,
+                 progress=False)
+    seen = {}
+    real = tsdf.extract_mesh
+
+    def spy(depths, alphas, cams, **kw):
+        seen.update(depths=depths, cams=cams)
+        return real(depths, alphas, cams, **kw)
+
+    monkeypatch.setattr(tsdf, "extract_mesh", spy)
+    gt = trimesh.load(tiny_dataset.mesh_path, force="mesh")
+    cams = [v.camera for v in tiny_dataset.test]
+    cd = {}
+    for k, depth in ((1, "mean"), (1, "median"), (3, "median")):
+        mesh = fuse_mesh(tr, resolution=96, supersample=k, depth=depth)
+        assert seen["depths"][0].shape == (32 * k, 32 * k)
+        assert seen["cams"][0].width == 32 * k
+        cd[k, depth] = chamfer_nero(mesh, gt, cams).chamfer
+        if (k, depth) == (1, "mean"):
+            ref = tr.render_view(tr.views[5], spp=1)["clay_depth"]
+            np.testing.assert_allclose(seen["depths"][5], ref, atol=1e-6)
+    print(f"\nChamfer of the fused mesh: {cd}")
+    assert cd[3, "median"] < cd[1, "mean"]
+    assert mesh_supersample(tr, 96) == 4 and mesh_supersample(tr, 24) == 1   # automatic: clipped
+    with pytest.raises(ValueError, match="mesh_depth='z' is not one of median, mean"):
+        tiny_config(tmp_path, mesh_depth="z").validate()
+    with pytest.raises(ValueError, match="mesh_supersample=9"):
+        tiny_config(tmp_path, mesh_supersample=9).validate()

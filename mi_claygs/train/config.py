@@ -179,6 +179,13 @@ class RunConfig:
     mesh_every: int = 500
     #: Resolution of the TSDF grid for the output mesh (voxels along the longest side).
     mesh_resolution: int = 192
+    #: Depth fused into the output mesh: ``median`` (2DGS's median depth, its choice for
+    #: bounded objects) or ``mean`` (the alpha-normalised expected depth).
+    mesh_depth: str = "median"
+    #: Render the depth for the output mesh at this multiple of the training resolution
+    #: (surfels are continuous, so finer depth is free detail); 0: automatic,
+    #: round(1.5 * mesh_resolution / image side), between 1 and 4.
+    mesh_supersample: int = 0
 
 
 @dataclass
@@ -204,6 +211,7 @@ class Config:
             ("loss", "clay_branch"): ("colour", "shaded"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
+            ("run", "mesh_depth"): ("median", "mean"),
         }
         for (section, name), allowed in choices.items():
             value = getattr(getattr(self, section), name)
@@ -226,6 +234,9 @@ class Config:
         if self.loss.clay_branch == "shaded" and self.loss.lambda_dist > 0:
             raise ValueError("config: the depth-distortion loss (--lambda-dist) needs the clay "
                              "branch's distortion AOV; use --clay-branch colour with it")
+        if not 0 <= self.run.mesh_supersample <= 8:
+            raise ValueError(f"config: mesh_supersample={self.run.mesh_supersample} must be 0 "
+                             f"(automatic) or 1..8 (--mesh-supersample)")
         if self.model.ind_degree not in (0, 1, 2, 3):
             raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
         if not 0 < self.model.init_opacity < 1:

@@ -118,20 +118,48 @@ def write_renders(trainer: Any, out: Path) -> int:
     return len(views)
 
 
-def fuse_mesh(trainer: Any, *, resolution: int | None = None):
-    """TSDF fusion of the rendered depth of the training views (the clay branch's geometry)."""
+def mesh_supersample(trainer: Any, resolution: int) -> int:
+    """The multiple of the training resolution at which :func:`fuse_mesh` renders depth."""
+    k = trainer.config.run.mesh_supersample
+    if k:
+        return k
+    side = min(min(v.camera.width, v.camera.height) for v in trainer.views)
+    return int(np.clip(round(1.5 * resolution / side), 1, 4))
+
+
+def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
+              depth: str | None = None):
+    """TSDF fusion of the surfels' depth seen from the training views.
+
+    Args:
+        trainer: whose surfels and training cameras are used.
+        resolution: voxels along the bounding cube's side (default ``run.mesh_resolution``).
+        supersample: render the depth at this multiple of the training resolution
+            (default ``run.mesh_supersample``, 0 = automatic, see :func:`mesh_supersample`).
+        depth: ``"median"`` or ``"mean"`` (default ``run.mesh_depth``).
+    """
+    import mitsuba as mi
+
     from ..geometry.tsdf import extract_mesh
     from .trainer import NEAR_CLIP
 
+    run = trainer.config.run
+    res = resolution or run.mesh_resolution
+    k = supersample or mesh_supersample(trainer, res)
+    aov = {"median": "median_depth", "mean": "depth"}[depth or run.mesh_depth]
+    integrator = mi.load_dict({"type": "claygs_clay", "aovs": f"alpha,{aov}",
+                               "max_hits": trainer.config.render.max_hits})
     depths, alphas, cams = [], [], []
     for view in trainer.views:
-        r = trainer.render_view(view, spp=1)
-        depths.append(r["clay_depth"])
-        alphas.append(r["clay_alpha"])
-        cams.append(view.camera)
+        cam = view.camera.resized(view.camera.width * k, view.camera.height * k) if k > 1 \
+            else view.camera
+        sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP) if k > 1 else view.sensor
+        img = np.array(mi.render(trainer.scene, sensor=sensor, integrator=integrator, spp=1))
+        alphas.append(img[..., 3])
+        depths.append(img[..., 4])
+        cams.append(cam)
     c, rad = trainer.center, trainer.radius
     bbox = (c - 1.1 * rad, c + 1.1 * rad)
-    res = resolution or trainer.config.run.mesh_resolution
     return extract_mesh(depths, alphas, cams, bbox=bbox, voxel_size=2.2 * rad / res,
                         near_clip=NEAR_CLIP)
 

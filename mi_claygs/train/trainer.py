@@ -397,7 +397,8 @@ class Trainer:
         """Extracts a mesh from the current surfels and traces visibility against it (as the paper)."""
         from .outputs import fuse_mesh
 
-        mesh = fuse_mesh(self, resolution=min(self.config.run.mesh_resolution, 128))
+        # Coarse and fast: during training it only decides visibility.
+        mesh = fuse_mesh(self, resolution=min(self.config.run.mesh_resolution, 128), supersample=1)
         self.refl.set_visibility_mesh(mesh)
         self.refl.visibility = "mesh"
 
