@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import drjit as dr
@@ -169,7 +169,9 @@ def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_datase
     a = src.mask()
     expect = cv2.resize(src.rgb(linear=True) * a[..., None], (16, 16), interpolation=cv2.INTER_AREA)
     np.testing.assert_allclose(np.array(views[0].rgb_linear), np.clip(expect, 0, 1), atol=1e-6)
-    np.testing.assert_allclose(np.array(views[0].rgb), linear_to_srgb(expect), atol=1e-6)
+    np.testing.assert_allclose(np.array(views[0].rgb), linear_to_srgb(np.clip(expect, 0, 1)), atol=1e-6)
+    # Only the linear targets are kept; the sRGB ones are encoded from them when asked for.
+    assert {f.name for f in fields(views[0])}.isdisjoint({"rgb", "clay"})
 
     colour = np.array([0.2, 0.5, 0.9], np.float32)
     bg = mi.TensorXf(colour.reshape(1, 1, 3))
@@ -181,7 +183,7 @@ def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_datase
                                    atol=1e-5)
         stored = np.array(views[0].rgb if which == "rgb" else views[0].clay)
         np.testing.assert_allclose(t[m == 1], stored[m == 1], atol=1e-5)
-    assert views[0].target("rgb", None) is views[0].rgb
+    np.testing.assert_array_equal(np.array(views[0].target("rgb", None)), np.array(views[0].rgb))
     # A render with alpha 0 shows exactly the background; with alpha 1, itself.
     img = np.zeros((2, 1, 4), np.float32)
     img[1] = [0.3, 0.3, 0.3, 1.0]

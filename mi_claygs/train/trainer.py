@@ -91,24 +91,36 @@ def _over(image: Any, background: Any | None) -> Any:
 
 @dataclass
 class TrainView:
-    """A training or test view, ready for rendering."""
+    """A training or test view, ready for rendering.
+
+    Only the linear targets are stored (premultiplied by the mask, clipped to [0, 1]); the
+    sRGB ones are encoded when asked for, which halves the image memory of a run.
+    """
 
     name: str
     camera: Camera
     sensor: Any
-    rgb: Any          # mi.TensorXf [H, W, 3], sRGB, premultiplied over black by the mask
     mask: Any         # mi.TensorXf [H, W, 1]
-    clay: Any | None  # mi.TensorXf [H, W, 3], sRGB, premultiplied, or None
     has_mask: bool
     rgb_linear: Any          # mi.TensorXf [H, W, 3], linear, premultiplied by the mask
     clay_linear: Any | None  # the same for the clay image, or None
 
+    @property
+    def rgb(self) -> Any:
+        """The sRGB target over black (mi.TensorXf [H, W, 3])."""
+        return srgb(self.rgb_linear)
+
+    @property
+    def clay(self) -> Any | None:
+        """The sRGB clay target over black, or ``None`` without clay."""
+        return None if self.clay_linear is None else srgb(self.clay_linear)
+
     def target(self, which: str, background: Any | None) -> Any:
         """The sRGB target of ``which`` (``"rgb"`` or ``"clay"``) over ``background``
         (a [1, 1, 3] linear colour tensor; ``None``: black, i.e. the stored image)."""
-        if background is None or not self.has_mask:
-            return self.rgb if which == "rgb" else self.clay
         lin = self.rgb_linear if which == "rgb" else self.clay_linear
+        if background is None or not self.has_mask:
+            return srgb(lin)
         return srgb(lin + (1.0 - self.mask) * background)
 
 
@@ -126,8 +138,6 @@ def prepare_views(dataset: Dataset, split: str, res: int, *, with_clay: bool,
     """Loads and downsamples the images of ``split`` into Dr.Jit tensors."""
     import mitsuba as mi
 
-    from ..imageio import linear_to_srgb
-
     views = list(dataset.views(split))
     if max_views:
         views = views[:: max(1, len(views) // max_views)][:max_views]
@@ -140,22 +150,19 @@ def prepare_views(dataset: Dataset, split: str, res: int, *, with_clay: bool,
         lin = _resize(v.rgb(linear=True) * full_mask[..., None], w, h)
         mask = _resize(full_mask, w, h)
         has_mask = bool(mask.min() < 1.0)
-        rgb = linear_to_srgb(np.clip(lin, 0.0, None))
-        clay = clay_lin = None
+        clay_lin = None
         if with_clay:
             if not v.has_clay:
                 raise TrainingError(f"view {v.name!r} has no clay image; use --clay rendered, "
                                     f"--clay folder:PATH or --clay none")
             c = _resize(v.clay(linear=True) * full_mask[..., None], w, h)
-            clay = mi.TensorXf(linear_to_srgb(c).astype(np.float32))
             clay_lin = mi.TensorXf(np.clip(c, 0.0, 1.0).astype(np.float32))
         for arr, what in ((lin, "image"), (mask, "mask")):
             if not np.isfinite(arr).all():
                 raise TrainingError(f"view {v.name!r}: the {what} has NaN/inf values ({v.image_path})")
         sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)
-        out.append(TrainView(v.name, cam, sensor, mi.TensorXf(rgb.astype(np.float32)),
-                             mi.TensorXf(mask[..., None].astype(np.float32)), clay, has_mask,
-                             mi.TensorXf(np.clip(lin, 0.0, 1.0).astype(np.float32)),
+        out.append(TrainView(v.name, cam, sensor, mi.TensorXf(mask[..., None].astype(np.float32)),
+                             has_mask, mi.TensorXf(np.clip(lin, 0.0, 1.0).astype(np.float32)),
                              clay_lin))
     return out
 
