@@ -84,8 +84,8 @@ def run(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: 
 
 
 def hull_chamfer(dataset_path: Path) -> float:
-    """Chamfer (NeRO protocol) of the visual hull every run starts from: the reference a
-    reconstruction has to beat (concavities are where it is wrong)."""
+    """Chamfer (NeRO protocol) of the visual hull (what ``--init hull`` starts from): the
+    reference a reconstruction has to beat (concavities are where it is wrong)."""
     import trimesh
 
     from mi_claygs.data.loaders import load_dataset
@@ -143,6 +143,9 @@ def main() -> None:
     p.add_argument("--iters", type=int, default=600)
     p.add_argument("--clay-iters", type=int, default=200)
     p.add_argument("--surfels", type=int, default=6000)
+    p.add_argument("--init", default="hull", choices=("hull", "sphere"),
+                   help="initial surfels: the visual hull (ours) or random in the bounding sphere "
+                        "(as 3DGS-based codes, Ref-Gaussian's among them, start Blender-format scenes)")
     p.add_argument("--scenes", default=",".join(s[0] for s in SCENES))
     p.add_argument("--methods", default="clay-guided,RGS baseline",
                    help=f"comma-separated, of: {', '.join(METHODS)}")
@@ -168,8 +171,8 @@ def main() -> None:
         if not path.is_file():
             p.error(f"--baseline-from {args.baseline_from}: no {path}; run the baseline first")
         old = json.loads(path.read_text())
-        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels")
-                  if old["args"].get(k) != getattr(args, k)]
+        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels", "init")
+                  if old["args"].get(k, "hull" if k == "init" else None) != getattr(args, k)]
         if differ:
             p.error(f"--baseline-from {args.baseline_from}: its {', '.join(differ)} differ from this run's")
         baseline_rows = [r for r in old["rows"] if r["method"] == "RGS baseline"]
@@ -180,7 +183,8 @@ def main() -> None:
 
     mi_claygs.set_variant(args.variant)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels)
+    common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels, init=args.init)
+    runs = RESULTS / "runs" / ("" if args.init == "hull" else f"init-{args.init}")
     rows = []
     for name, mesh, material, env in SCENES:
         if name not in args.scenes.split(","):
@@ -191,7 +195,7 @@ def main() -> None:
         except ValueError as e:   # an environment that is not installed
             print(f"[{name}] skipped: {e}", flush=True)
             continue
-        rows.append({"scene": name, "method": "visual hull (init)", "chamfer": hull_chamfer(data),
+        rows.append({"scene": name, "method": "visual hull", "chamfer": hull_chamfer(data),
                      "normal_mae_deg": None, "psnr": None, "ssim": None, "surfels": None,
                      "wall_seconds": None})
         folders = {}
@@ -199,7 +203,7 @@ def main() -> None:
             if method not in methods:
                 continue
             print(f"[{name}] {method} ...", flush=True)
-            folders[method] = RESULTS / "runs" / name / folder
+            folders[method] = runs / name / folder
             m = run(data, folders[method], **common, **extra)
             rows.append({"scene": name, "method": method, **m})
             print(f"   {m}", flush=True)
@@ -211,7 +215,7 @@ def main() -> None:
         data = build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
         for label, detach, smooth in ABLATION:
             print(f"[ablation {label}] ...", flush=True)
-            m = run(data, RESULTS / "runs" / f"ablation-{detach}-{int(smooth)}", **common,
+            m = run(data, runs / f"ablation-{detach}-{int(smooth)}", **common,
                     detach=detach, smooth_normal=smooth)
             ablation.append({"detach": label, **m})
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
@@ -239,9 +243,10 @@ def main() -> None:
                 vb = np.mean([r[key] for r in b if r[key] is not None])
                 lines.append(f"\naverage {label}: {method} {va:.4f} vs baseline {vb:.4f} "
                              f"({100 * (va - vb) / vb:+.1f}%)")
-    hull = [r["chamfer"] for r in by.get("visual hull (init)", [])]
+    hull = [r["chamfer"] for r in by.get("visual hull", [])]
     if hull:
-        lines.append(f"\naverage Chamfer of the visual hull (the initialisation): {np.mean(hull):.4f}")
+        start = " (the initialisation)" if args.init == "hull" else ""
+        lines.append(f"\naverage Chamfer of the visual hull{start}: {np.mean(hull):.4f}")
     if ablation:
         lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ |", "|---|---|---|---|"]
         for r in ablation:
