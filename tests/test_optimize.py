@@ -57,31 +57,30 @@ def test_loss_decreases(tiny_dataset, tmp_path):
     assert hist[-1]["surfels"] != hist[0]["surfels"]     # densification ran
 
 
-def test_detach_policy(tiny_dataset, tmp_path):
-    """During the clay phase the RGB loss moves no centre; after it, it does; opacity always learns."""
-    from mi_claygs.render.differentiable import render
-    from mi_claygs.train import losses
-    from mi_claygs.train.trainer import Trainer, srgb
+@pytest.mark.parametrize("detach", ["none", "p", "pts", "ptsn"])
+def test_detach_policy(tiny_dataset, tmp_path, detach):
+    """The RGB term of Trainer.objective: during the clay phase it moves none of the detached
+    geometry (p centres, t rotations as tangents, s scales, n the shading normal, which
+    also comes from the rotation); after it, it moves all of it; opacity always learns."""
+    from mi_claygs.train.trainer import Trainer
 
-    tr = Trainer(tiny_config(tmp_path, detach="pts"), tiny_dataset, progress=False)
+    tr = Trainer(tiny_config(tmp_path, detach=detach), tiny_dataset, progress=False)
     view = tr.views[0]
-    for it, expect_zero in ((5, True), (tr.config.schedule.clay_iters, False)):
-        tr._set_phase(it)
-        img = render(tr.scene, tr.params, view.sensor, tr.refl, 1, 1)
-        loss = losses.dssim_l1(srgb(img[:, :, 0:3]), view.rgb, 0.2)
-        dr.backward(loss)
-        g_p = np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max()
-        g_s = np.abs(np.array(dr.grad(tr.opt["surfels.log_scales"]))).max()
-        g_o = np.abs(np.array(dr.grad(tr.opt["surfels.opacity_logits"]))).max()
-        g_q = np.abs(np.array(dr.grad(tr.opt["surfels.quaternions"]))).max()
-        for k in ("centers", "log_scales", "opacity_logits", "quaternions"):
-            dr.clear_grad(tr.opt[f"surfels.{k}"])
-        assert g_o > 0
-        if expect_zero:
-            assert g_p == 0.0 and g_s == 0.0
-            assert g_q > 0          # the normal still learns from the BRDF branch ("pts")
+    detached = set() if detach == "none" else set(detach)
+    names = {"p": "centers", "s": "log_scales", "t": "quaternions", "o": "opacity_logits"}
+    for it in (5, tr.config.schedule.clay_iters):
+        tr.params.update(tr.opt)
+        dr.backward(tr.objective(it, view, 1)[1]["rgb"])
+        g = {k: np.abs(np.array(dr.grad(tr.opt[f"surfels.{n}"]))).max() for k, n in names.items()}
+        for n in names.values():
+            dr.clear_grad(tr.opt[f"surfels.{n}"])
+        assert g["o"] > 0
+        if it == 5:     # the clay phase
+            assert (g["p"] == 0) == ("p" in detached) and (g["s"] == 0) == ("s" in detached), g
+            # The rotation is free unless both its roles (tangents, normal) are detached.
+            assert (g["t"] == 0) == ("n" in detached), g
         else:
-            assert g_p > 0 and g_s > 0
+            assert min(g.values()) > 0, g
 
 
 def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
