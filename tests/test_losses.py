@@ -230,7 +230,8 @@ def test_normal_consistency_value_and_gradient(variant):
     value, grad = _grad(loss, depth.astype(np.float32))
     dn = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam))
     v = np.linalg.norm(dn, axis=2) > 0.5
-    want = (alpha * v * (1 - (rn * dn).sum(2))).sum() / (alpha * v).sum()
+    a = _stencil_min(alpha)
+    want = (a * v * (1 - (rn * dn).sum(2))).sum() / (a * v).sum()
     assert value == pytest.approx(want, rel=1e-5)
     eps = 1e-3
     for (i, j) in [(3, 4), (6, 6), (10, 1), (1, 10)]:
@@ -243,6 +244,36 @@ def test_normal_consistency_value_and_gradient(variant):
     # Rendered normals = depth normals * alpha-free: zero loss.
     same = losses.normal_consistency(mi.TensorXf(dn), mi.TensorXf(dn), mi.TensorXf(alpha))
     assert float(same[0]) == pytest.approx(0.0, abs=1e-6)
+
+
+def _stencil_min(alpha: np.ndarray) -> np.ndarray:
+    """The pixel's alpha or its 4 neighbours', whichever is least (0 on the border)."""
+    a = np.zeros_like(alpha)
+    a[1:-1, 1:-1] = np.minimum.reduce([alpha[1:-1, 1:-1], alpha[:-2, 1:-1], alpha[2:, 1:-1],
+                                       alpha[1:-1, :-2], alpha[1:-1, 2:]])
+    return a
+
+
+def test_normal_consistency_is_continuous_where_a_depth_switches_on(variant):
+    """A pixel whose alpha is at the depth AOV's threshold (1e-4) turns its neighbours' depth
+    normals on or off; the loss must barely change (the weights are the stencil's least
+    alpha), not jump by the neighbours' full weight."""
+    cam = _camera(12)
+    n = np.array([0.3, -1.0, 0.1])
+    depth = _plane_depth(cam, n / np.linalg.norm(n), 0.0).astype(np.float32)
+    rng = np.random.default_rng(3)
+    rn = rng.standard_normal((12, 12, 3))
+    rn = (rn / np.linalg.norm(rn, axis=2, keepdims=True)).astype(np.float32)
+    alpha = np.full((12, 12), 0.9, np.float32)
+    alpha[6, 6] = 1e-4
+    on = depth.copy()
+    off = depth.copy()
+    off[6, 6] = 0.0     # the AOV's "no surface" below the threshold
+
+    def loss(d):
+        return float(losses.normal_consistency(mi.TensorXf(rn), losses.depth_to_normal(mi.TensorXf(d), cam),
+                                               mi.TensorXf(alpha))[0])
+    assert abs(loss(on) - loss(off)) < 1e-4
 
 
 def test_srgb_for_loss_pulls_over_exposed_pixels_back(variant):

@@ -239,9 +239,10 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
     # Within the hit budget: at tiny_config's 24 hits 40% of the rays run out of it, and
     # which surfel is the last one composited jumps under any step (measured), so finite
     # differences see a different function than the gradient. Without the normal-consistency
-    # term: a pixel whose alpha crosses the depth AOV's 1e-4 threshold switches its
-    # neighbours' depth normals on or off, so that term jumps at every step size
-    # (finite differences of it at 1e-3 and 3e-4 disagree with each other).
+    # term: it differences depth between pixels, so each surfel's cut-off at kappa sigma
+    # (where its G drops from e^-4.5 to 0) is amplified by 1/pixel; with it, 4-7 of the 12
+    # largest centre gradients sit within a 1e-3 step of such a jump (measured; the jump
+    # where a neighbour's alpha crosses the depth threshold is gone, see test_losses).
     branch = "shaded" if phase == "clay-shaded" else "colour"
     tr = Trainer(tiny_config(tmp_path, spp=1, max_hits=128, lambda_normal=0.0, clay_branch=branch),
                  tiny_dataset, progress=False)

@@ -407,11 +407,15 @@ def normal_consistency(rendered_normal: mi.TensorXf, depth_normal: mi.TensorXf,
                        alpha: mi.TensorXf) -> mi.Float:
     """2DGS's normal consistency ``1 - <n_rendered, n_depth>``, alpha-weighted.
 
-    ``L = sum_p a_p v_p (1 - <N_p, n_p>) / sum_p a_p v_p`` with ``a = sg(alpha)``
-    (detached, as 2DGS), ``v`` = 1 where ``depth_normal`` is defined (non-zero).
-    ``rendered_normal`` is used as rendered: alpha-blended and *not*
-    renormalised, so a partly transparent pixel also pays for its missing opacity,
-    as in 2DGS.
+    ``L = sum_p a_p v_p (1 - <N_p, n_p>) / sum_p a_p v_p`` with ``v`` = 1 where
+    ``depth_normal`` is defined (non-zero) and ``a_p = sg(min alpha)`` over the pixel and
+    the four neighbours its depth normal differences (detached, as 2DGS weights by the
+    pixel's alpha). The minimum makes the loss continuous: a depth normal switches on
+    when a neighbour's alpha crosses the depth AOV's threshold, and at that moment its
+    weight is that small alpha, not the pixel's own (with the pixel's alpha alone,
+    finite differences of the loss jump at silhouettes). ``rendered_normal`` is used as
+    rendered: alpha-blended and *not* renormalised, so a partly transparent pixel also
+    pays for its missing opacity, as in 2DGS.
 
     Args:
         rendered_normal: ``[H, W, 3]`` alpha-blended surfel normals.
@@ -426,12 +430,17 @@ def normal_consistency(rendered_normal: mi.TensorXf, depth_normal: mi.TensorXf,
         raise ValueError(f"normal_consistency(): normals have {c} channels; expected 3")
     a = dr.detach(_pixel_weights(alpha, h, w, "normal_consistency"))
     pix = dr.arange(mi.UInt32, h * w)
+    x, y = pix % w, pix // w
+    inner = (x > 0) & (x < w - 1) & (y > 0) & (y < h - 1)
+    a_min = mi.Float(a)
+    for off in (-1, 1, -w, w):
+        a_min = dr.minimum(a_min, dr.gather(mi.Float, a, mi.UInt32(mi.Int32(pix) + off), inner))
 
     def comp(t: mi.TensorXf, i: int) -> mi.Float:
         return dr.gather(mi.Float, t.array, pix * 3 + i)
     dot = sum(comp(rendered_normal, i) * comp(depth_normal, i) for i in range(3))
     nd2 = sum(dr.square(comp(depth_normal, i)) for i in range(3))
-    wgt = dr.select(dr.detach(nd2) > 0.25, a, 0.0)
+    wgt = dr.select(inner & (dr.detach(nd2) > 0.25), a_min, 0.0)
     return dr.sum(wgt * (1.0 - dot)) / dr.maximum(dr.sum(wgt), 1e-12)
 
 
