@@ -32,7 +32,9 @@ SCENES = (("gold-knot", "knot", "gold", "studio"), ("chrome-dimpled", "dimpled",
 
 #: The compared methods: (run folder, overrides of the common settings).
 METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_clay": 0.0}),
-           "clay-guided (shaded clay)": ("shaded", {"clay_branch": "shaded"})}
+           "clay-guided (shaded clay)": ("shaded", {"clay_branch": "shaded"}),
+           "clay-guided (shaded clay, environment light)": (
+               "shaded-env", {"clay_branch": "shaded", "clay_light": "environment"})}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),

@@ -69,7 +69,7 @@ def test_detach_policy(tiny_dataset, tmp_path, detach):
     detached = set() if detach == "none" else set(detach)
     names = {"p": "centers", "s": "log_scales", "t": "quaternions", "o": "opacity_logits"}
     for it in (5, tr.config.schedule.clay_iters):
-        tr.params.update(tr.opt)
+        tr.update_params()
         dr.backward(tr.objective(it, view, 1)[1]["rgb"])
         g = {k: np.abs(np.array(dr.grad(tr.opt[f"surfels.{n}"]))).max() for k, n in names.items()}
         for n in names.values():
@@ -83,20 +83,22 @@ def test_detach_policy(tiny_dataset, tmp_path, detach):
             assert min(g.values()) > 0, g
 
 
-def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
+@pytest.mark.parametrize("branch", ["colour", "shaded"])
+def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch):
     from mi_claygs.train.trainer import Trainer
 
     threads = dr.thread_count()
     dr.set_thread_count(1)  # atomics in the adjoint are order-dependent with several threads
     try:
         cfg = tiny_config(tmp_path / "a", iters=24, clay_iters=12, densify_from=8, densify_every=8,
-                          densify_until=20)
+                          densify_until=20, clay_branch=branch)
         full = Trainer(cfg, tiny_dataset, progress=False)
         full.train()
         half_cfg = tiny_config(tmp_path / "b", iters=24, clay_iters=12, densify_from=8, densify_every=8,
-                               densify_until=20)
+                               densify_until=20, clay_branch=branch)
         a = Trainer(half_cfg, tiny_dataset, progress=False)
-        while a.iteration < 13:
+        # Shaded clay: stop inside the clay phase, whose SH light the checkpoint must carry.
+        while a.iteration < (13 if branch == "colour" else 6):
             a.step()
         a.save_checkpoint(tmp_path / "b" / "checkpoint.npz")
         b = Trainer(half_cfg, tiny_dataset, progress=False)
@@ -109,6 +111,9 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
     for name, arr in s_full.as_dict().items():
         np.testing.assert_allclose(getattr(s_res, name), arr, rtol=0, atol=1e-6, err_msg=name)
     np.testing.assert_allclose(full.environment(), b.environment(), atol=1e-6)
+    if branch == "shaded":
+        np.testing.assert_allclose(np.array(full.clay_params["clay_light_sh"]),
+                                   np.array(b.clay_params["clay_light_sh"]), atol=1e-6)
 
 
 def test_config_round_trip_and_errors(tmp_path):
@@ -128,6 +133,8 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_branch": "grey"}, source="t").validate()
     with pytest.raises(ValueError, match="--clay-branch colour"):
         apply_overrides(Config(), {"clay_branch": "shaded", "lambda_dist": 0.1}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_light='sun' is not one of sh, environment"):
+        apply_overrides(Config(), {"clay_light": "sun"}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
 
@@ -226,7 +233,7 @@ def test_warns_when_rays_run_out_of_the_hit_budget(tiny_dataset, tmp_path):
     assert len(msgs) == 1, msgs
 
 
-@pytest.mark.parametrize("phase", ["clay", "rgb", "clay-shaded"])
+@pytest.mark.parametrize("phase", ["clay", "rgb", "clay-shaded", "clay-shaded-env"])
 def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, monkeypatch, phase):
     """dr.backward of Trainer.objective is the gradient of that loss (same seed, 1 spp) in
     both phases (of its non-detached terms in the clay phase); with mi.render's re-jittered
@@ -242,14 +249,15 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
     # (where its G drops from e^-4.5 to 0) is amplified by 1/pixel; with it, 4-7 of the 12
     # largest centre gradients sit within a 1e-3 step of such a jump (measured; the jump
     # where a neighbour's alpha crosses the depth threshold is gone, see test_losses).
-    branch = "shaded" if phase == "clay-shaded" else "colour"
-    tr = Trainer(tiny_config(tmp_path, spp=1, max_hits=128, lambda_normal=0.0, clay_branch=branch),
-                 tiny_dataset, progress=False)
+    branch = "shaded" if phase.startswith("clay-shaded") else "colour"
+    light = "environment" if phase == "clay-shaded-env" else "sh"
+    tr = Trainer(tiny_config(tmp_path, spp=1, max_hits=128, lambda_normal=0.0, clay_branch=branch,
+                             clay_light=light), tiny_dataset, progress=False)
     it = tr.config.schedule.clay_iters if phase == "rgb" else 5
     view, seed, key = tr.views[3], 11, "surfels.centers"
 
     def grad() -> np.ndarray:
-        tr.params.update(tr.opt)
+        tr.update_params()
         loss = tr.objective(it, view, seed)[0]
         dr.backward(loss)
         g = np.array(dr.grad(tr.opt[key])).ravel()
@@ -262,13 +270,16 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
             total = total - terms["rgb"]
         return float(np.array(total).ravel()[0])
 
-    if phase != "rgb":   # the trainer wires the chosen clay branch: only shaded clay sees the light
-        tr.params.update(tr.opt)
+    if phase != "rgb":   # the trainer wires the chosen clay branch and light
+        tr.update_params()
         dr.backward(tr.objective(it, view, seed)[1]["clay"])
         g_env = np.abs(np.array(dr.grad(tr.opt["env.data"]))).max()
+        g_sh = np.abs(np.array(dr.grad(tr.opt["clay_light_sh"]))).max() if "clay_light_sh" in tr.opt else 0
         for k in tr.opt.keys():
             dr.clear_grad(tr.opt[k])
-        assert (g_env > 0) == (branch == "shaded"), g_env
+        # Only shaded clay sees a light: the environment, or its own SH.
+        assert (g_env > 0) == (phase == "clay-shaded-env"), g_env
+        assert (g_sh > 0) == (phase == "clay-shaded"), g_sh
 
     g = grad()
     picks = np.argsort(-np.abs(g))[:12]

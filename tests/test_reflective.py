@@ -264,3 +264,56 @@ def test_shaded_clay(variant):
         assert err < 2e-2, (k, err)
     with pytest.raises(Exception, match="clay_reflectance"):
         mi.load_dict({"type": "claygs", "clay_reflectance": 1.5})
+
+
+def test_shaded_clay_with_its_own_sh_light(variant):
+    """clay_light="sh": the shaded clay ignores the scene's light and is rho x max(SH(N_s), 0)
+    (NumPy twin at the rendered normals); the SH coefficients are traversed and their
+    gradients (and the rotations') match finite differences."""
+    from mi_claygs.shading.sh import sh_eval_rgb
+
+    clay = {"type": "claygs", "visibility": "off", "indirect": "off", "aovs": "alpha,normal",
+            "clay_reflectance": 0.8, "clay_light": "sh", "clay_light_init": 0.7}
+    s = sphere_surfels(8000, albedo=0.3, metallic=1.0, roughness=0.1)
+    scene = surfel_scene(s, integrator=clay, sensors=[perspective_sensor((0, -3.5, 0.5), fov=40, width=32)],
+                         extra={"env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.2}}})
+    ch = render_aovs(scene)
+    inside = ch["alpha"] > 0.99
+    np.testing.assert_allclose(ch["R"][inside] / ch["alpha"][inside], 0.8 * 0.7, rtol=1e-3)
+
+    params = mi.traverse(scene)
+    coeffs = np.random.default_rng(1).normal(0, 0.3, (9, 3)).astype(np.float32)
+    coeffs[0] = 2.0
+    params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
+    params.update()
+    ch = render_aovs(scene)
+    n = np.stack([ch["normal.X"], ch["normal.Y"], ch["normal.Z"]], -1)[inside]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    want = 0.8 * np.maximum(np.stack(sh_eval_rgb(coeffs.ravel(), 2, n[:, 0], n[:, 1], n[:, 2]), -1), 0)
+    got = np.stack([ch["R"], ch["G"], ch["B"]], -1)[inside] / ch["alpha"][inside][:, None]
+    np.testing.assert_allclose(got, want, atol=2e-3)
+
+    rng = np.random.default_rng(2)
+    m = 10
+    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (m, 3)), scales=rng.uniform(0.25, 0.45, (m, 2)),
+                         opacities=rng.uniform(0.5, 0.9, m), seed=2)
+    scene = surfel_scene(s, integrator={**clay, "aovs": "alpha"},
+                         sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
+                         extra={"env": envmap(smooth_env(8, 16))})
+    params = mi.traverse(scene)
+    params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
+    params.update()
+    report = ad_vs_fd(scene, ["surfels.quaternions", "integrator.clay_light_sh"],
+                      lambda k: 1e-2 if k.startswith("integrator") else 1e-4,
+                      lambda k, ad, size: (np.arange(size) if k.startswith("integrator") else
+                                           np.random.default_rng(0).choice(size, 6, replace=False)))
+    for k, err, mag in report:
+        assert mag > 1e-3, k
+        assert err < 2e-2, (k, err)
+    with pytest.raises(Exception, match='clay_light="sh" lights the shaded clay'):
+        mi.load_dict({"type": "claygs", "clay_light": "sh"})
+    with pytest.raises(Exception, match="clay_light='lamp' is not one of environment, sh"):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_light": "lamp"})
+    params["integrator.clay_light_sh"] = mi.TensorXf(np.zeros((4, 3), np.float32))
+    with pytest.raises(Exception, match=r"clay_light_sh has shape \(4, 3\); expected \(9, 3\)"):
+        params.update()

@@ -25,8 +25,13 @@ import mitsuba as mi
 
 from ..shape import find_surfels
 from .base import backward_outputs, integrator_base, leaves, read_march_options
+from ..shading.sh import C0 as SH_C0
+from ..shading.sh import sh_eval_rgb
 from .features import Features, gather_rows, sh_colour
 from .traversal import MarchOptions, MarchResult, march
+
+#: Values of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
+CLAY_LIGHT_SIZE = 27
 
 _DOC = r"""
 Reflective surfels (:monosp:`claygs`)
@@ -77,6 +82,18 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
      irradiance at the (smooth) normal, N_s. Unlike the ``claygs_clay``
      colour, it depends on the normals, so clay images constrain them.
      (Default: 0, off)
+ * - clay_light
+   - |string|
+   - The light of the shaded clay: ``environment`` (the scene's environment,
+     shared with the reflective branch: right when the clay images were
+     rendered under the same light) or ``sh`` (its own irradiance, a
+     learnable degree-2 SH ``clay_light_sh`` of E/pi, [9, 3], traversed by
+     ``mi.traverse(integrator)``: for clay images from a translation model,
+     whose light is not the scene's). (Default: ``environment``)
+ * - clay_light_init
+   - |float|
+   - The uniform radiance the ``sh`` clay light starts as; ignored with
+     ``environment``. (Default: 1)
  * - energy_conserving
    - |bool|
    - Weight the diffuse term by 1 - S so that a white, non-metallic object in
@@ -111,7 +128,8 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
     "depth": ("depth",),
 }
 
-_CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off")}
+_CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off"),
+            "clay_light": ("environment", "sh")}
 
 
 def _choice(props: mi.Properties, name: str, default: str) -> str:
@@ -184,6 +202,16 @@ def _make_class() -> type:
             self.clay_reflectance = float(props.get("clay_reflectance", 0.0))
             if not 0.0 <= self.clay_reflectance <= 1.0:
                 raise ValueError(f"claygs: clay_reflectance={self.clay_reflectance} must lie in [0, 1]")
+            self.clay_light = _choice(props, "clay_light", "environment")
+            init = float(props.get("clay_light_init", 1.0))
+            if self.clay_light == "sh":
+                if self.clay_reflectance == 0.0:
+                    raise ValueError('claygs: clay_light="sh" lights the shaded clay; set clay_reflectance > 0')
+                if not init >= 0.0:
+                    raise ValueError(f"claygs: clay_light_init={init} must be >= 0")
+                coeffs = [0.0] * CLAY_LIGHT_SIZE
+                coeffs[0:3] = [init / SH_C0] * 3
+                self.clay_light_sh = mi.TensorXf(mi.Float(coeffs), (9, 3))
             self.energy_conserving = bool(props.get("energy_conserving", True))
             self.env_levels = int(props.get("env_levels", 8))
             if self.env_levels < 2:
@@ -213,6 +241,25 @@ def _make_class() -> type:
 
         def aov_names(self) -> list[str]:
             return list(self.channels)
+
+        def traverse(self, cb: Any) -> None:
+            if self.clay_light == "sh":
+                cb.put("clay_light_sh", self.clay_light_sh, mi.ParamFlags.Differentiable)
+
+        def parameters_changed(self, keys: list[str] = []) -> None:
+            if self.clay_light == "sh":
+                shape = tuple(getattr(self.clay_light_sh, "shape", ()))
+                if shape != (9, 3):
+                    raise ValueError(f"claygs: clay_light_sh has shape {shape}; expected (9, 3) "
+                                     f"(degree-2 SH coefficients x RGB)")
+
+        def clay_irradiance(self, light: Any, n: Any) -> Any:
+            """E/pi at unit normals ``n``: the shaded clay's light (see ``clay_light``)."""
+            if self.clay_light == "environment":
+                return light.irradiance(n)
+            coeffs = [dr.gather(mi.Float, self.clay_light_sh.array, k) for k in range(CLAY_LIGHT_SIZE)]
+            rgb = sh_eval_rgb(coeffs, 2, n.x, n.y, n.z)
+            return dr.maximum(mi.Color3f(*rgb), 0.0)
 
         def set_visibility_mesh(self, mesh: Any) -> None:
             """Uses ``mesh`` (a Mitsuba mesh, a trimesh mesh or a file) for ``visibility="mesh"``."""
@@ -292,7 +339,7 @@ def _make_class() -> type:
             if self.clay_reflectance > 0.0:
                 # Shaded clay: white Lambertian under the irradiance at N_s; no material.
                 albedo, metallic, rough = mi.Color3f(self.clay_reflectance), mi.Float(0.0), mi.Float(1.0)
-                diff = albedo * light.irradiance(n_s)
+                diff = albedo * self.clay_irradiance(light, n_s)
                 spec, chi, l_ind = mi.Color3f(0.0), mi.Float(1.0), mi.Color3f(0.0)
             else:
                 albedo = mi.Color3f(*f.slice(blend, "albedo")) * inv

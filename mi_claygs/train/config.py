@@ -92,6 +92,11 @@ class LossConfig:
     #: irradiance at the surfel normals, so clay shading constrains the normals; the surfels'
     #: clay colours are then not learned).
     clay_branch: str = "colour"
+    #: The light of the shaded clay: ``sh`` (its own learned degree-2 SH irradiance: a
+    #: translation model's clay is not lit by the scene's environment) or ``environment``
+    #: (the learned environment, shared with the reflective branch: exact for clay
+    #: rendered under the same light, and the clay loss then also trains the environment).
+    clay_light: str = "sh"
     #: Weight of the 2DGS normal-consistency loss.
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
@@ -209,6 +214,7 @@ class Config:
             ("render", "visibility"): ("surfels", "mesh", "off"),
             ("render", "background"): ("random", "black", "white"),
             ("loss", "clay_branch"): ("colour", "shaded"),
+            ("loss", "clay_light"): ("sh", "environment"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),

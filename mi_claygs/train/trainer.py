@@ -220,6 +220,8 @@ class Trainer:
             self.clay = mi.load_dict({"type": "claygs", "aovs": "alpha,depth,normal",
                                       "indirect": "off", "visibility": "off",
                                       "clay_reflectance": CLAY_REFLECTANCE,
+                                      "clay_light": c.loss.clay_light,
+                                      "clay_light_init": c.model.env_init,
                                       "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
         else:
             self.clay = mi.load_dict({"type": "claygs_clay", "aovs": "alpha,depth,normal,distortion",
@@ -228,6 +230,8 @@ class Trainer:
                                    "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
                                    "integrator": self.refl})
         self.params = mi.traverse(self.scene)
+        # The clay integrator's own parameters (the shaded clay's SH light), if any.
+        self.clay_params = mi.traverse(self.clay)
         o = c.optim
         lrs = {"surfels.centers": o.lr_centers * self.radius, "surfels.quaternions": o.lr_quaternions,
                "surfels.log_scales": o.lr_log_scales, "surfels.opacity_logits": o.lr_opacity,
@@ -235,12 +239,19 @@ class Trainer:
                "surfels.roughness": o.lr_roughness, "surfels.ind_sh": o.lr_ind, "env.data": o.lr_env}
         if c.clay_enabled and c.model.learn_clay and c.loss.clay_branch == "colour":
             lrs["surfels.clay"] = o.lr_clay
+        if c.clay_enabled and "clay_light_sh" in self.clay_params:
+            lrs["clay_light_sh"] = o.lr_env
         self.base_lr = lrs
         self.opt = mi.ad.Adam(lr=1e-3)
         for key, lr in lrs.items():
-            self.opt[key] = self.params[key]
+            self.opt[key] = self.clay_params[key] if key == "clay_light_sh" else self.params[key]
         self.opt.set_learning_rate(lrs)
+        self.update_params()
+
+    def update_params(self) -> None:
+        """Writes the optimiser's values into the scene and the clay integrator."""
         self.params.update(self.opt)
+        self.clay_params.update(self.opt)
 
     @property
     def shape(self) -> Any:
@@ -345,7 +356,7 @@ class Trainer:
             if key in self.opt:
                 self.opt[key] = dr.clip(self.opt[key], 0.0, 1.0)
         self.opt["env.data"] = dr.maximum(self.opt["env.data"], 0.0)
-        self.params.update(self.opt)
+        self.update_params()
         done = self.strategy.step_post_update(it + 1, self.densify_state, self.params, self.opt, self.rng)
         if done["cloned"] or done["split"] or done["pruned"]:
             self.densify_state = self.strategy.initialize_state(self.surfel_count)
@@ -520,7 +531,7 @@ class Trainer:
                 mi.Float(data[f"m/{key}"].ravel()), mi.Float(data[f"v/{key}"].ravel()), None))
             if not math.isnan(lr_val):
                 self.opt.set_learning_rate({key: lr_val})
-        self.params.update(self.opt)
+        self.update_params()
         self.densify_state = {k[len("densify/"):]: data[k].copy() for k in data if k.startswith("densify/")}
         self.iteration = int(meta["iteration"])
         self.rng.bit_generator.state = meta["rng"]
