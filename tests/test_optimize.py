@@ -42,18 +42,22 @@ def tiny_config(out: Path, **overrides) -> Config:
 
 
 def test_loss_decreases(tiny_dataset, tmp_path):
+    """The data terms fall: clay and mask in the clay phase, RGB over the run. (Not the total:
+    in the first 30 iterations the 2DGS normal-consistency term rises, 0.38 -> 0.49 measured,
+    while the clay and mask losses shape the surfels; at weight 0.05 that cancels their gain.)"""
     from mi_claygs.train.trainer import Trainer
 
     tr = Trainer(tiny_config(tmp_path), tiny_dataset, progress=False)
     hist = tr.train()
-    first = np.mean([h["loss"] for h in hist[:10]])
-    clay_last = np.mean([h["loss"] for h in hist[20:30]])
-    rgb_first = np.mean([h["rgb"] for h in hist[:10]])
-    rgb_last = np.mean([h["rgb"] for h in hist[-10:]])
-    print(f"\nloss {first:.4f} -> {clay_last:.4f} (clay phase); rgb {rgb_first:.4f} -> {rgb_last:.4f}; "
+
+    def mean(key, a, b):
+        return float(np.mean([h[key] for h in hist[a:b]]))
+    print(f"\nclay {mean('clay', 0, 10):.4f} -> {mean('clay', 20, 30):.4f}, mask {mean('mask', 0, 10):.4f} -> "
+          f"{mean('mask', 20, 30):.4f} (clay phase); rgb {mean('rgb', 0, 10):.4f} -> {mean('rgb', 50, 60):.4f}; "
           f"surfels {int(hist[0]['surfels'])} -> {int(hist[-1]['surfels'])}")
-    assert clay_last < first
-    assert rgb_last < 0.9 * rgb_first
+    assert mean("clay", 20, 30) < mean("clay", 0, 10)
+    assert mean("mask", 20, 30) < 0.97 * mean("mask", 0, 10)
+    assert mean("rgb", 50, 60) < 0.9 * mean("rgb", 0, 10)
     assert hist[-1]["surfels"] != hist[0]["surfels"]     # densification ran
 
 
