@@ -23,15 +23,15 @@ from typing import Any
 import drjit as dr
 import mitsuba as mi
 
-from ..shape import find_surfels
-from .base import backward_outputs, integrator_base, leaves, read_march_options
 from ..shading.sh import C0 as SH_C0
 from ..shading.sh import sh_eval_rgb
+from ..shape import find_surfels
+from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import Features, gather_rows, sh_colour
 from .traversal import MarchOptions, MarchResult, march
 
-#: Values of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
-CLAY_LIGHT_SIZE = 27
+#: Shape of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
+CLAY_LIGHT_SHAPE = (9, 3)
 
 _DOC = r"""
 Reflective surfels (:monosp:`claygs`)
@@ -209,9 +209,9 @@ def _make_class() -> type:
                     raise ValueError('claygs: clay_light="sh" lights the shaded clay; set clay_reflectance > 0')
                 if not init >= 0.0:
                     raise ValueError(f"claygs: clay_light_init={init} must be >= 0")
-                coeffs = [0.0] * CLAY_LIGHT_SIZE
+                coeffs = [0.0] * (CLAY_LIGHT_SHAPE[0] * 3)
                 coeffs[0:3] = [init / SH_C0] * 3
-                self.clay_light_sh = mi.TensorXf(mi.Float(coeffs), (9, 3))
+                self.clay_light_sh = mi.TensorXf(mi.Float(coeffs), CLAY_LIGHT_SHAPE)
             self.energy_conserving = bool(props.get("energy_conserving", True))
             self.env_levels = int(props.get("env_levels", 8))
             if self.env_levels < 2:
@@ -249,15 +249,16 @@ def _make_class() -> type:
         def parameters_changed(self, keys: list[str] = []) -> None:
             if self.clay_light == "sh":
                 shape = tuple(getattr(self.clay_light_sh, "shape", ()))
-                if shape != (9, 3):
-                    raise ValueError(f"claygs: clay_light_sh has shape {shape}; expected (9, 3) "
+                if shape != CLAY_LIGHT_SHAPE:
+                    raise ValueError(f"claygs: clay_light_sh has shape {shape}; expected {CLAY_LIGHT_SHAPE} "
                                      f"(degree-2 SH coefficients x RGB)")
 
         def clay_irradiance(self, light: Any, n: Any) -> Any:
             """E/pi at unit normals ``n``: the shaded clay's light (see ``clay_light``)."""
             if self.clay_light == "environment":
                 return light.irradiance(n)
-            coeffs = [dr.gather(mi.Float, self.clay_light_sh.array, k) for k in range(CLAY_LIGHT_SIZE)]
+            coeffs = [dr.gather(mi.Float, self.clay_light_sh.array, k)
+                      for k in range(CLAY_LIGHT_SHAPE[0] * 3)]
             rgb = sh_eval_rgb(coeffs, 2, n.x, n.y, n.z)
             return dr.maximum(mi.Color3f(*rgb), 0.0)
 

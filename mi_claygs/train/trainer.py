@@ -244,7 +244,7 @@ class Trainer:
         self.base_lr = lrs
         self.opt = mi.ad.Adam(lr=1e-3)
         for key, lr in lrs.items():
-            self.opt[key] = self.clay_params[key] if key == "clay_light_sh" else self.params[key]
+            self.opt[key] = (self.clay_params if key in self.clay_params else self.params)[key]
         self.opt.set_learning_rate(lrs)
         self.update_params()
 
