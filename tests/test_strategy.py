@@ -7,7 +7,8 @@ import mitsuba as mi
 import numpy as np
 
 from mi_claygs.surfels import SurfelSet, quat_to_matrix
-from mi_claygs.train.strategy import (clone, fresh_moments, remove, resize_optimizer,
+from mi_claygs.data.cameras import Camera
+from mi_claygs.train.strategy import (clone, fresh_moments, ndc_gradient, remove, resize_optimizer,
                                       revised_opacity_logits, split)
 
 
@@ -123,7 +124,7 @@ def test_densify_clones_small_and_splits_large_surfels(variant):
                         split_size=0.02, opacity_reset_every=0)
     strat = DensifyStrategy(cfg, scene_radius=1.0)
     state = strat.initialize_state(4)
-    strat.step_post_backward(state, np.ones((4, 3)), np.full(4, 100.0))
+    strat.step_post_backward(state, np.full((4, 2), 1e-3))
     done = strat.step_post_update(1, state, params, opt, np.random.default_rng(0))
     assert (done["split"], done["cloned"], done["pruned"]) == (2, 2, 0)
     assert len(np.array(params["surfels.centers"])) == 4 - 2 + 2 * 2 + 2
@@ -140,3 +141,45 @@ def test_fresh_moments_only_for_rows_whose_parent_is_shared():
     index = np.array([0, 3, 3, 5, -1, 2, 2, 2, 7])
     np.testing.assert_array_equal(fresh_moments(index), [0, -1, -1, 5, -1, -1, -1, -1, 7])
     np.testing.assert_array_equal(fresh_moments(np.arange(4)), np.arange(4))
+
+
+def test_ndc_gradient_matches_finite_differences_on_screen_at_fixed_depth():
+    """dL/d(x_ndc, y_ndc) of a world-space loss, against moving each point across the screen at
+    its depth (the slow twin); the part of dL/dp along the viewing axis is left out, points behind
+    the camera get zero, and the value does not change with the image resolution."""
+    cam = Camera.look_at(np.array([0.3, -2.5, 0.8]), np.zeros(3), np.array([0, 0, 1.0]),
+                         fov_deg=45.0, width=80, height=60)
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-0.5, 0.5, (6, 3))
+    target = rng.uniform(-0.5, 0.5, (6, 3))
+
+    def loss(p: np.ndarray) -> float:
+        return float(np.sum(np.sin(3 * p) * target) + np.sum((p - target) ** 2))
+
+    grad = 3 * np.cos(3 * pts) * target + 2 * (pts - target)
+    got = ndc_gradient(grad, pts, cam)
+
+    def point_at(ndc: np.ndarray, z: float) -> np.ndarray:
+        u = (ndc[0] + 1) * 0.5 * cam.width
+        v = (ndc[1] + 1) * 0.5 * cam.height
+        pc = np.array([(u - cam.K[0, 2]) / cam.K[0, 0] * z, (v - cam.K[1, 2]) / cam.K[1, 1] * z, z])
+        return cam.c2w[:3, :3] @ pc + cam.c2w[:3, 3]
+
+    uv, z = cam.project(pts)
+    h = 1e-6
+    for i in range(len(pts)):
+        ndc = np.array([uv[i, 0] / cam.width * 2 - 1, uv[i, 1] / cam.height * 2 - 1])
+        np.testing.assert_allclose(point_at(ndc, z[i]), pts[i], atol=1e-9)
+        for a in range(2):
+            e = np.zeros(2)
+            e[a] = h
+            p_plus, p_minus = pts.copy(), pts.copy()
+            p_plus[i], p_minus[i] = point_at(ndc + e, z[i]), point_at(ndc - e, z[i])
+            fd = (loss(p_plus) - loss(p_minus)) / (2 * h)
+            np.testing.assert_allclose(got[i, a], fd, rtol=1e-5, atol=1e-8)
+
+    along_view = cam.c2w[:3, 2][None].repeat(6, 0)      # dL/dp along the optical axis only
+    np.testing.assert_allclose(ndc_gradient(along_view, pts, cam), 0, atol=1e-12)
+    behind = cam.center + 2 * (cam.center - pts)
+    np.testing.assert_array_equal(ndc_gradient(grad, behind, cam), 0)
+    np.testing.assert_allclose(ndc_gradient(grad, pts, cam.resized(160, 120)), got, rtol=1e-12)

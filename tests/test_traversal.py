@@ -78,7 +78,8 @@ def test_matches_brute_force_twin(variant):
     # the traversal's module doc. Such rays are rare; leave them out.
     t, alpha, _ = intersect_all(s, o, d)
     t = np.where(alpha > 0, t, np.inf)
-    gaps = np.diff(np.sort(t, axis=1), axis=1)
+    with np.errstate(invalid="ignore"):   # inf - inf past a ray's last hit: nan, not a tie
+        gaps = np.diff(np.sort(t, axis=1), axis=1)
     tie = (np.isfinite(gaps) & (gaps < 5e-7)).any(axis=1)
     assert tie.mean() < 0.01
     got, o, d = got[~tie], o[~tie], d[~tie]

@@ -149,7 +149,10 @@ class DensifyConfig:
     densify_from: int = 200
     densify_until: int = 2000
     densify_every: int = 100
-    #: Image-space gradient threshold (pixels) to densify a surfel.
+    #: Densify a surfel whose screen-space centre gradient |dL/dx_ndc|, averaged over the views
+    #: that saw it since the last densification, reaches this. NDC units as in 3DGS/2DGS
+    #: (x, y in [-1, 1] across the image; their default is 2e-4), so the value does not
+    #: depend on the training resolution.
     grad_threshold: float = 2e-4
     #: Surfels larger than this fraction of the scene radius are split, smaller ones cloned.
     split_size: float = 0.01

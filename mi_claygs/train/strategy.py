@@ -145,9 +145,37 @@ def remove(arrays: dict[str, np.ndarray], mask: np.ndarray) -> tuple[dict[str, n
     return {k: a[keep] for k, a in arrays.items()}, keep
 
 
+def ndc_gradient(center_grad: np.ndarray, centers: np.ndarray, camera: Any) -> np.ndarray:
+    """The gradient of the loss with respect to each surfel centre's projected position, in
+    normalised device coordinates (x and y in [-1, 1] across the image), as 3DGS and 2DGS
+    accumulate it for densification: their ``densify_grad_threshold`` (2e-4) means the same here.
+
+    Moving a centre by du pixels at fixed depth z moves it z/f_x * du along the camera's x axis, so
+    dL/du = (dL/dp . x_cam) z / f_x, and one NDC unit is W/2 pixels. The component of dL/dp along
+    the viewing axis (which no screen motion produces) is left out. Unlike a per-pixel gradient,
+    this is independent of the image resolution: a surfel's gradient is a sum over the pixels it
+    covers, each weighted 1/(W H) by the mean over the image.
+
+    Args:
+        center_grad: [N, 3] dL/dp in world space.
+        centers: [N, 3] surfel centres.
+        camera: a :class:`~mi_claygs.data.cameras.Camera` (the view rendered).
+
+    Returns:
+        [N, 2] dL/d(x_ndc, y_ndc); zero for surfels behind the camera.
+    """
+    w2c = camera.w2c
+    g_cam = np.asarray(center_grad, np.float64) @ w2c[:3, :3].T
+    _, z = camera.project(centers)
+    z = np.where(z > 0, z, 0.0)
+    out = np.stack([g_cam[:, 0] * z / camera.K[0, 0] * (0.5 * camera.width),
+                    g_cam[:, 1] * z / camera.K[1, 1] * (0.5 * camera.height)], axis=1)
+    return out
+
+
 @dataclass
 class DensifyStrategy:
-    """Clone/split by accumulated image-space gradient, prune by opacity and size, reset opacity.
+    """Clone/split by accumulated screen-space (NDC) gradient, prune by opacity and size, reset opacity.
 
     Args:
         config: the thresholds and schedule.
@@ -161,17 +189,15 @@ class DensifyStrategy:
         """The running statistics, a plain dict the caller owns (and checkpoints)."""
         return {"grad": np.zeros(count, np.float64), "count": np.zeros(count, np.int64)}
 
-    def step_post_backward(self, state: dict[str, Any], center_grad: np.ndarray,
-                           px_per_unit: np.ndarray) -> None:
-        """Accumulates the image-space gradient magnitude of each surfel's centre.
+    def step_post_backward(self, state: dict[str, Any], ndc_grad: np.ndarray) -> None:
+        """Accumulates the screen-space gradient magnitude of each surfel's centre.
 
         Args:
-            center_grad: [N, 3] dL/dp of this iteration.
-            px_per_unit: [N] pixels per world unit at each surfel in this view
-                (focal / depth; 0 for surfels behind the camera).
+            ndc_grad: [N, 2] dL/d(NDC position) of this iteration, from :func:`ndc_gradient`
+                (zero rows for surfels this view did not see).
         """
-        g = np.linalg.norm(center_grad, axis=1) / np.maximum(px_per_unit, 1e-12)
-        seen = (px_per_unit > 0) & (np.abs(center_grad).sum(1) > 0)
+        g = np.hypot(ndc_grad[:, 0], ndc_grad[:, 1])
+        seen = g > 0
         state["grad"][seen] += g[seen]
         state["count"][seen] += 1
 

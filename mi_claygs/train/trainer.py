@@ -26,7 +26,7 @@ import numpy as np
 from ..data.cameras import Camera
 from ..data.dataset import Dataset
 from .config import Config
-from .strategy import SURFEL_KEYS, DensifyStrategy
+from .strategy import SURFEL_KEYS, DensifyStrategy, ndc_gradient
 
 #: Parameter groups that must stay in [0, 1].
 UNIT_PARAMS = ("albedo", "metallic", "roughness", "clay")
@@ -345,9 +345,7 @@ class Trainer:
 
         grad_p = np.array(dr.grad(self.opt["surfels.centers"]))
         centers = np.array(self.opt["surfels.centers"])
-        _, z = view.camera.project(centers)
-        px = np.where(z > 0, view.camera.K[0, 0] / np.maximum(z, 1e-9), 0.0)
-        self.strategy.step_post_backward(self.densify_state, grad_p, px)
+        self.strategy.step_post_backward(self.densify_state, ndc_gradient(grad_p, centers, view.camera))
 
         self._schedule_lr(it)
         self.opt.step()
