@@ -120,6 +120,25 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch):
                                    np.array(b.clay_params["clay_light_sh"]), atol=1e-6)
 
 
+def test_checkpoint_of_another_format_is_refused(tiny_dataset, tmp_path):
+    """A checkpoint without the current format (format 1 held per-pixel densification
+    gradients) is refused with the fix, not resumed with statistics in the wrong units."""
+    import json
+
+    from mi_claygs.train.trainer import CHECKPOINT_FORMAT, Trainer, TrainingError
+
+    tr = Trainer(tiny_config(tmp_path), tiny_dataset, progress=False)
+    path = tr.save_checkpoint(tmp_path / "checkpoint.npz")
+    tr.load_checkpoint(path)      # the current format reads back
+    data = dict(np.load(path))
+    meta = json.loads(bytes(data["meta"]).decode())
+    assert meta.pop("format") == CHECKPOINT_FORMAT
+    data["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "old.npz", **data)
+    with pytest.raises(TrainingError, match=r"has format 1; .*per pixel.*--force"):
+        tr.load_checkpoint(tmp_path / "old.npz")
+
+
 def test_config_round_trip_and_errors(tmp_path):
     c = preset("paper")
     assert (c.schedule.iters, c.schedule.clay_iters) == (50000, 10000)

@@ -36,6 +36,10 @@ DETACH_SETS = {"none": frozenset(), "p": frozenset("p"), "pts": frozenset("pts")
                "ptsn": frozenset("ptsn")}
 
 CHECKPOINT = "checkpoint.npz"
+#: Version of what a checkpoint holds. 2: the densification statistics are screen-space
+#: gradients in NDC units (``strategy.ndc_gradient``); format 1 (no ``format`` key) held them
+#: per pixel, so resuming one would densify by the wrong measure.
+CHECKPOINT_FORMAT = 2
 
 #: Iterations between checks that rays do not run out of the hit budget.
 BUDGET_CHECK_EVERY = 100
@@ -480,8 +484,8 @@ class Trainer:
             arrays[f"param/surfels.{name}"] = np.array(self.params[f"surfels.{name}"])
         for k, v in self.densify_state.items():
             arrays[f"densify/{k}"] = np.asarray(v)
-        meta = {"iteration": self.iteration, "rng": self.rng.bit_generator.state,
-                "history": self.history}
+        meta = {"format": CHECKPOINT_FORMAT, "iteration": self.iteration,
+                "rng": self.rng.bit_generator.state, "history": self.history}
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         return arrays
 
@@ -507,6 +511,12 @@ class Trainer:
         except Exception as e:
             raise TrainingError(f"checkpoint {str(path)!r} is unreadable ({e}); delete it or start "
                                 f"without --resume") from None
+        fmt = meta.get("format", 1)
+        if fmt != CHECKPOINT_FORMAT:
+            raise TrainingError(
+                f"checkpoint {str(path)!r} has format {fmt}; this mi_claygs reads format "
+                f"{CHECKPOINT_FORMAT} (format 1 accumulated the densification gradient per pixel, "
+                f"format 2 in NDC units): start the run afresh (--force) instead of --resume")
         keys = [k[len("value/"):] for k in data if k.startswith("value/")]
         missing = set(self.opt.state) - set(keys)
         if missing:
