@@ -155,6 +155,9 @@ def main() -> None:
                    help="results stem whose RGS-baseline rows the averages compare against "
                         "when --methods leaves the baseline out")
     p.add_argument("--ablation", default="", help="scene name for the detaching ablation")
+    p.add_argument("--seed", type=int, default=0,
+                   help="training seed (initialisation, view order); repeat a run with others to "
+                        "measure the run-to-run spread (runs in results/runs/.../seed-N)")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--name", default="clay_guidance",
                    help="results file stem in bench/results (run the ablation apart with another name)")
@@ -173,8 +176,9 @@ def main() -> None:
         if not path.is_file():
             p.error(f"--baseline-from {args.baseline_from}: no {path}; run the baseline first")
         old = json.loads(path.read_text())
-        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels", "init")
-                  if old["args"].get(k, "hull" if k == "init" else None) != getattr(args, k)]
+        was = {"init": "hull", "seed": 0}   # settings older results files do not record
+        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels", "init", "seed")
+                  if old["args"].get(k, was.get(k)) != getattr(args, k)]
         if differ:
             p.error(f"--baseline-from {args.baseline_from}: its {', '.join(differ)} differ from this run's")
         baseline_rows = [r for r in old["rows"] if r["method"] == "RGS baseline"]
@@ -185,8 +189,11 @@ def main() -> None:
 
     mi_claygs.set_variant(args.variant)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels, init=args.init)
+    common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels, init=args.init,
+                  seed=args.seed)
     runs = RESULTS / "runs" / ("" if args.init == "hull" else f"init-{args.init}")
+    if args.seed:
+        runs = runs / f"seed-{args.seed}"
     rows = []
     for name, mesh, material, env in SCENES:
         if name not in args.scenes.split(","):
