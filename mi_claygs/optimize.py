@@ -88,7 +88,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--resume: {str(out / 'checkpoint.npz')!r} does not exist")
 
     from .train.outputs import write_outputs
-    from .train.trainer import Trainer, TrainingError
+    from .train.trainer import Trainer, TrainingError, checkpoint_meta
+
+    if args.resume:   # an unreadable or old checkpoint fails before any work or any write
+        try:
+            checkpoint_meta(out / "checkpoint.npz")
+        except TrainingError as e:
+            parser.error(f"--resume: {e}")
 
     t0 = time.perf_counter()
     try:

@@ -182,6 +182,18 @@ def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path / "done")])
     assert "already holds results" in capsys.readouterr().err
+    # --resume from an old-format checkpoint fails before the dataset is read and before the
+    # folder's config.toml is rewritten.
+    import json
+
+    (tmp_path / "done" / "config.toml").write_text("# the user's")
+    meta = np.frombuffer(json.dumps({"iteration": 3}).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "done" / "checkpoint.npz", meta=meta)
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing"), "--out", str(tmp_path / "done"), "--resume"])
+    err = capsys.readouterr().err
+    assert "--resume: checkpoint" in err and "has format 1" in err
+    assert (tmp_path / "done" / "config.toml").read_text() == "# the user's"
 
 
 def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_dataset):

@@ -52,6 +52,32 @@ class TrainingError(RuntimeError):
     """The optimisation cannot start or continue (bad data, diverged, ...)."""
 
 
+def _unreadable(path: Path, e: Exception) -> TrainingError:
+    return TrainingError(f"checkpoint {str(path)!r} is unreadable ({e}); delete it or start "
+                         f"without --resume")
+
+
+def checkpoint_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """The metadata of a checkpoint written by :meth:`Trainer.save_checkpoint` (reads only that
+    entry, so ``--resume`` can check it before any work); raises :class:`TrainingError` naming
+    the fix when the file is missing, unreadable or of another format."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrainingError(f"checkpoint {str(path)!r} does not exist; start without --resume")
+    try:
+        with np.load(path) as z:
+            meta = json.loads(bytes(z["meta"]).decode())
+    except Exception as e:
+        raise _unreadable(path, e) from None
+    fmt = meta.get("format", 1)
+    if fmt != CHECKPOINT_FORMAT:
+        raise TrainingError(
+            f"checkpoint {str(path)!r} has format {fmt}; this mi_claygs reads format "
+            f"{CHECKPOINT_FORMAT} (format 1 accumulated the densification gradient per pixel, "
+            f"format 2 in NDC units): start the run afresh (--force) instead of --resume")
+    return meta
+
+
 #: Target values at or above this (8-bit 255) are saturated: the true value may be brighter.
 SATURATED = 254.5 / 255.0
 
@@ -503,20 +529,12 @@ class Trainer:
         import mitsuba as mi
 
         path = Path(path)
-        if not path.is_file():
-            raise TrainingError(f"checkpoint {str(path)!r} does not exist; start without --resume")
+        meta = checkpoint_meta(path)
         try:
             data = dict(np.load(path))
-            meta = json.loads(bytes(data.pop("meta")).decode())
         except Exception as e:
-            raise TrainingError(f"checkpoint {str(path)!r} is unreadable ({e}); delete it or start "
-                                f"without --resume") from None
-        fmt = meta.get("format", 1)
-        if fmt != CHECKPOINT_FORMAT:
-            raise TrainingError(
-                f"checkpoint {str(path)!r} has format {fmt}; this mi_claygs reads format "
-                f"{CHECKPOINT_FORMAT} (format 1 accumulated the densification gradient per pixel, "
-                f"format 2 in NDC units): start the run afresh (--force) instead of --resume")
+            raise _unreadable(path, e) from None
+        del data["meta"]
         keys = [k[len("value/"):] for k in data if k.startswith("value/")]
         missing = set(self.opt.state) - set(keys)
         if missing:
