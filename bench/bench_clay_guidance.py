@@ -57,12 +57,12 @@ def build_scene(name: str, mesh: str, material: str, env: str, *, res: int, view
     return render_dataset(cfg, out, progress=True)
 
 
-def run(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: int,
-        **overrides) -> dict:
+def make_trainer(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: int,
+                 **overrides):
+    """The trainer of one run: the fast preset at full resolution with these settings."""
     from mi_claygs.clay.registry import attach_clay
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.train.config import apply_overrides, preset
-    from mi_claygs.train.outputs import write_outputs
     from mi_claygs.train.trainer import Trainer
 
     c = preset("fast")
@@ -77,8 +77,14 @@ def run(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: 
     ds = load_dataset(dataset_path)
     if c.clay_enabled:
         ds = attach_clay(ds, "rendered")
+    return Trainer(c, ds, progress=False)
+
+
+def run(dataset_path: Path, out: Path, **settings) -> dict:
+    from mi_claygs.train.outputs import write_outputs
+
     t0 = time.perf_counter()
-    trainer = Trainer(c, ds, progress=False)
+    trainer = make_trainer(dataset_path, out, **settings)
     trainer.train()
     metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0)
     return {k: metrics.get(k) for k in ("chamfer", "normal_mae_deg", "psnr", "ssim", "surfels",
@@ -97,6 +103,53 @@ def hull_chamfer(dataset_path: Path) -> float:
     ds = load_dataset(dataset_path)
     gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
     return chamfer_nero(hull_mesh(ds), gt, [v.camera for v in ds.test]).chamfer
+
+
+def start_chamfer(dataset_path: Path, **settings) -> float:
+    """Chamfer (NeRO protocol) of the untrained surfels' fused mesh: for ``--init mesh``, the
+    score of surfels lying on the true surface, which training should keep."""
+    import trimesh
+
+    from mi_claygs.metrics import chamfer_nero
+    from mi_claygs.train.outputs import fuse_mesh
+
+    trainer = make_trainer(dataset_path, RESULTS / "runs" / "unused", **settings)
+    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
+    return chamfer_nero(fuse_mesh(trainer), gt, [v.camera for v in trainer.dataset.test]).chamfer
+
+
+def floor_chamfer(dataset_path: Path, **settings) -> float:
+    """Chamfer (NeRO protocol) of the true surface's own depth, rendered from the training
+    views and fused exactly as a run's ``mesh.ply`` is (same grid, supersampling, truncation):
+    the floor that the mesh extraction leaves, below which no run can score."""
+    import mitsuba as mi
+    import numpy as np
+    import trimesh
+
+    from mi_claygs.geometry.tsdf import extract_mesh
+    from mi_claygs.metrics import chamfer_nero
+    from mi_claygs.train.outputs import mesh_supersample
+    from mi_claygs.train.trainer import NEAR_CLIP
+
+    trainer = make_trainer(dataset_path, RESULTS / "runs" / "unused", **settings)
+    res = trainer.config.run.mesh_resolution
+    k = mesh_supersample(trainer, res)
+    scene = mi.load_dict({"type": "scene", "gt": {"type": "ply",
+                                                  "filename": str(dataset_path / "mesh_gt.ply")}})
+    integrator = mi.load_dict({"type": "aov", "aovs": "t:depth"})
+    depths, cams = [], []
+    for view in trainer.views:
+        cam = view.camera.resized(view.camera.width * k, view.camera.height * k)
+        img = np.array(mi.render(scene, sensor=cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP),
+                                 integrator=integrator, spp=1))
+        depths.append(img[..., -1])
+        cams.append(cam)
+    c, rad = trainer.center, trainer.radius
+    mesh = extract_mesh(depths, [(d > 0).astype(np.float32) for d in depths], cams,
+                        bbox=(c - 1.1 * rad, c + 1.1 * rad), voxel_size=2.2 * rad / res,
+                        near_clip=NEAR_CLIP)
+    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
+    return chamfer_nero(mesh, gt, [v.camera for v in trainer.dataset.test]).chamfer
 
 
 def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
@@ -145,9 +198,11 @@ def main() -> None:
     p.add_argument("--iters", type=int, default=600)
     p.add_argument("--clay-iters", type=int, default=200)
     p.add_argument("--surfels", type=int, default=6000)
-    p.add_argument("--init", default="hull", choices=("hull", "sphere"),
-                   help="initial surfels: the visual hull (ours) or random in the bounding sphere "
-                        "(as 3DGS-based codes, Ref-Gaussian's among them, start Blender-format scenes)")
+    p.add_argument("--init", default="hull", choices=("hull", "sphere", "mesh"),
+                   help="initial surfels: the visual hull (ours), random in the bounding sphere "
+                        "(as 3DGS-based codes, Ref-Gaussian's among them, start Blender-format "
+                        "scenes) or on the ground-truth mesh (a diagnostic: does the training "
+                        "pull a correct surface away from the truth?)")
     p.add_argument("--scenes", default=",".join(s[0] for s in SCENES))
     p.add_argument("--methods", default="clay-guided,RGS baseline",
                    help=f"comma-separated, of: {', '.join(METHODS)}")
@@ -207,6 +262,13 @@ def main() -> None:
         rows.append({"scene": name, "method": "visual hull", "chamfer": hull_chamfer(data),
                      "normal_mae_deg": None, "psnr": None, "ssim": None, "surfels": None,
                      "wall_seconds": None})
+        rows.append({"scene": name, "method": "true surface, fused (the floor)",
+                     "chamfer": floor_chamfer(data, **common), "normal_mae_deg": None,
+                     "psnr": None, "ssim": None, "surfels": None, "wall_seconds": None})
+        if args.init == "mesh":
+            rows.append({"scene": name, "method": "untrained surfels on the true surface",
+                         "chamfer": start_chamfer(data, **common), "normal_mae_deg": None,
+                         "psnr": None, "ssim": None, "surfels": args.surfels, "wall_seconds": None})
         folders = {}
         for method, (folder, extra) in METHODS.items():
             if method not in methods:
@@ -256,6 +318,14 @@ def main() -> None:
     if hull:
         start = " (the initialisation)" if args.init == "hull" else ""
         lines.append(f"\naverage Chamfer of the visual hull{start}: {np.mean(hull):.4f}")
+    floor = [r["chamfer"] for r in by.get("true surface, fused (the floor)", [])]
+    if floor:
+        lines.append(f"\naverage Chamfer of the true surface's depth fused as a run's mesh (the "
+                     f"floor of the mesh extraction): {np.mean(floor):.4f}")
+    true = [r["chamfer"] for r in by.get("untrained surfels on the true surface", [])]
+    if true:
+        lines.append(f"\naverage Chamfer of the untrained surfels on the true surface (the "
+                     f"initialisation): {np.mean(true):.4f}")
     if ablation:
         lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ |", "|---|---|---|---|"]
         for r in ablation:
