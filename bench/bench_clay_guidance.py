@@ -152,6 +152,35 @@ def floor_chamfer(dataset_path: Path, **settings) -> float:
     return chamfer_nero(mesh, gt, [v.camera for v in trainer.dataset.test]).chamfer
 
 
+def surfel_distances(dataset_path: Path, run_folder: Path, *, samples: int = 2_000_000) -> dict:
+    """Where a run's surfels ended: the median distance of the opaque surfels' centres (opacity
+    above 0.5) from the visual hull and from the true surface, in units of the bounding radius.
+
+    A run whose surfels sit nearer the hull than the truth has not moved its geometry off its
+    start. Each surface is represented by ``samples`` points (on these scenes 0.0025 radii
+    apart, so a distance is overstated by about 0.001 at most).
+    """
+    import numpy as np
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.surfels import SurfelSet
+    from mi_claygs.train.init import hull_mesh
+
+    ds = load_dataset(dataset_path)
+    _, radius = ds.bounding_sphere()
+    s = SurfelSet.load_ply(run_folder / "surfels.ply")
+    opaque = 1.0 / (1.0 + np.exp(-np.asarray(s.opacity_logits).ravel())) > 0.5
+    p = np.asarray(s.centers)[opaque]
+    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
+    out = {}
+    for key, mesh in (("from_hull", hull_mesh(ds)), ("from_truth", gt)):
+        pts, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
+        out[key] = float(np.median(cKDTree(pts).query(p)[0]) / radius)
+    return out
+
+
 def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
                        view: int = 0, scale: float = 0.2) -> Path:
     """Ground-truth clay | signed depth error of each run on test view ``view``.
@@ -237,8 +266,9 @@ def main() -> None:
         if differ:
             p.error(f"--baseline-from {args.baseline_from}: its {', '.join(differ)} differ from this run's")
         baseline_rows = [r for r in old["rows"] if r["method"] == "RGS baseline"]
-    # The default pair keeps the historical figure names; other selections get a suffix.
-    suffix = "" if methods == ["clay-guided", "RGS baseline"] else "_" + args.name
+    # The default run keeps the historical figure names; any other gets its name as a suffix.
+    suffix = "" if methods == ["clay-guided", "RGS baseline"] and args.name == "clay_guidance" \
+        else "_" + args.name
 
     import mi_claygs
 
@@ -276,6 +306,7 @@ def main() -> None:
             print(f"[{name}] {method} ...", flush=True)
             folders[method] = runs / name / folder
             m = run(data, folders[method], **common, **extra)
+            m.update(surfel_distances(data, folders[method]))
             rows.append({"scene": name, "method": method, **m})
             print(f"   {m}", flush=True)
         fig = depth_error_figure(data, folders, RESULTS / f"depth_error_{name}{suffix}.png")
@@ -286,16 +317,20 @@ def main() -> None:
         data = build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
         for label, detach, smooth in ABLATION:
             print(f"[ablation {label}] ...", flush=True)
-            m = run(data, runs / f"ablation-{detach}-{int(smooth)}", **common,
-                    detach=detach, smooth_normal=smooth)
+            folder = runs / f"ablation-{detach}-{int(smooth)}"
+            m = run(data, folder, **common, detach=detach, smooth_normal=smooth)
+            m.update(surfel_distances(data, folder))
             ablation.append({"detach": label, **m})
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
                                                             "ablation": ablation}, indent=2))
-    lines = ["| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s |", "|" + "---|" * 7]
+    lines = ["| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s | "
+             "opaque surfels from the hull / from the truth (median, radii) |", "|" + "---|" * 8]
     for r in rows:
+        where = (f"{r['from_hull']:.4f} / {r['from_truth']:.4f}" if r.get("from_hull") is not None
+                 else "—")
         lines.append(f"| {r['scene']} | {r['method']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | "
                      f"{fmt(r['psnr'])} | {r['surfels'] or '—'} | "
-                     f"{'—' if r['wall_seconds'] is None else round(r['wall_seconds'])} |")
+                     f"{'—' if r['wall_seconds'] is None else round(r['wall_seconds'])} | {where} |")
     by = {}
     for r in rows:
         by.setdefault(r["method"], []).append(r)
@@ -327,9 +362,11 @@ def main() -> None:
         lines.append(f"\naverage Chamfer of the untrained surfels on the true surface (the "
                      f"initialisation): {np.mean(true):.4f}")
     if ablation:
-        lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ |", "|---|---|---|---|"]
+        lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | "
+                  "opaque surfels from the hull / from the truth |", "|---|---|---|---|---|"]
         for r in ablation:
-            lines.append(f"| {r['detach']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | {fmt(r['psnr'])} |")
+            lines.append(f"| {r['detach']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | "
+                         f"{fmt(r['psnr'])} | {r['from_hull']:.4f} / {r['from_truth']:.4f} |")
     text = "\n".join(lines) + "\n"
     (RESULTS / f"{args.name}.md").write_text(text)
     print(text)
