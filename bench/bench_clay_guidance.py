@@ -242,6 +242,10 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0,
                    help="training seed (initialisation, view order); repeat a run with others to "
                         "measure the run-to-run spread (runs in results/runs/.../seed-N)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a configuration field for every run (any option of python -m "
+                        "mi_claygs.optimize, with underscores), e.g. --set lr_centers=1.6e-3; "
+                        "repeatable (runs in results/runs/.../KEY-VALUE)")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--name", default="clay_guidance",
                    help="results file stem in bench/results (run the ablation apart with another name)")
@@ -250,6 +254,22 @@ def main() -> None:
         args.res, args.iters, args.clay_iters, args.views = 64, 200, 70, 24
         args.scenes = args.scenes.split(",")[0]
 
+    settings = {}
+    for item in args.set:   # checked before any work, against a configuration
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            p.error(f"--set {item!r}: write KEY=VALUE, e.g. --set lr_centers=1.6e-3")
+        if key.strip() in ("iters", "clay_iters", "surfels", "init", "seed", "res", "variant"):
+            p.error(f"--set {key.strip()}: the bench has its own option for that; use "
+                    f"--{key.strip().replace('_', '-')}")
+        settings[key.strip()] = value.strip()
+    if settings:
+        from mi_claygs.train.config import apply_overrides, preset
+
+        try:
+            apply_overrides(preset("fast"), settings, source="--set")
+        except ValueError as e:
+            p.error(str(e))
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -260,8 +280,9 @@ def main() -> None:
         if not path.is_file():
             p.error(f"--baseline-from {args.baseline_from}: no {path}; run the baseline first")
         old = json.loads(path.read_text())
-        was = {"init": "hull", "seed": 0}   # settings older results files do not record
-        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels", "init", "seed")
+        was = {"init": "hull", "seed": 0, "set": []}   # settings older results files do not record
+        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels", "init", "seed",
+                              "set")
                   if old["args"].get(k, was.get(k)) != getattr(args, k)]
         if differ:
             p.error(f"--baseline-from {args.baseline_from}: its {', '.join(differ)} differ from this run's")
@@ -275,10 +296,12 @@ def main() -> None:
     mi_claygs.set_variant(args.variant)
     RESULTS.mkdir(parents=True, exist_ok=True)
     common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels, init=args.init,
-                  seed=args.seed)
+                  seed=args.seed, **settings)
     runs = RESULTS / "runs" / ("" if args.init == "hull" else f"init-{args.init}")
     if args.seed:
         runs = runs / f"seed-{args.seed}"
+    for key, value in settings.items():
+        runs = runs / f"{key}-{value}"
     rows = []
     for name, mesh, material, env in SCENES:
         if name not in args.scenes.split(","):
@@ -305,7 +328,7 @@ def main() -> None:
                 continue
             print(f"[{name}] {method} ...", flush=True)
             folders[method] = runs / name / folder
-            m = run(data, folders[method], **common, **extra)
+            m = run(data, folders[method], **{**common, **extra})
             m.update(surfel_distances(data, folders[method]))
             rows.append({"scene": name, "method": method, **m})
             print(f"   {m}", flush=True)
@@ -318,7 +341,7 @@ def main() -> None:
         for label, detach, smooth in ABLATION:
             print(f"[ablation {label}] ...", flush=True)
             folder = runs / f"ablation-{detach}-{int(smooth)}"
-            m = run(data, folder, **common, detach=detach, smooth_normal=smooth)
+            m = run(data, folder, **{**common, "detach": detach, "smooth_normal": smooth})
             m.update(surfel_distances(data, folder))
             ablation.append({"detach": label, **m})
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
