@@ -57,9 +57,10 @@ def build_scene(name: str, mesh: str, material: str, env: str, *, res: int, view
     return render_dataset(cfg, out, progress=True)
 
 
-def make_trainer(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, surfels: int,
-                 **overrides):
-    """The trainer of one run: the fast preset at full resolution with these settings."""
+def make_trainer(dataset_path: Path, out: Path | None, *, iters: int, clay_iters: int,
+                 surfels: int, **overrides):
+    """The trainer of one run: the fast preset at full resolution with these settings (``out``:
+    the run's folder, ``None`` for a trainer that is only looked at)."""
     from mi_claygs.clay.registry import attach_clay
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.train.config import apply_overrides, preset
@@ -71,7 +72,8 @@ def make_trainer(dataset_path: Path, out: Path, *, iters: int, clay_iters: int, 
     c.schedule.iters, c.schedule.clay_iters = iters, clay_iters
     c.densify = replace(c.densify, densify_from=iters // 10, densify_until=int(iters * 0.8),
                         densify_every=max(iters // 10, 1), max_surfels=4 * surfels)
-    c.run.out = str(out)
+    if out is not None:
+        c.run.out = str(out)
     c.run.checkpoint_every = 0
     apply_overrides(c, overrides, source="bench")
     ds = load_dataset(dataset_path)
@@ -91,94 +93,85 @@ def run(dataset_path: Path, out: Path, **settings) -> dict:
                                          "wall_seconds")}
 
 
-def hull_chamfer(dataset_path: Path) -> float:
-    """Chamfer (NeRO protocol) of the visual hull (what ``--init hull`` starts from): the
-    reference a reconstruction has to beat (concavities are where it is wrong)."""
-    import trimesh
+class Reference:
+    """What every row of one scene is scored against, loaded once: the dataset, the true mesh,
+    the visual hull (what ``--init hull`` starts from) and dense point samples of both surfaces.
 
-    from mi_claygs.data.loaders import load_dataset
-    from mi_claygs.metrics import chamfer_nero
-    from mi_claygs.train.init import hull_mesh
+    Each surface is represented by ``samples`` points for the distances of
+    :meth:`surfel_distances` (on these scenes about 0.0025 radii apart).
+    """
 
-    ds = load_dataset(dataset_path)
-    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
-    return chamfer_nero(hull_mesh(ds), gt, [v.camera for v in ds.test]).chamfer
+    def __init__(self, dataset_path: Path, *, samples: int = 2_000_000):
+        import trimesh
+
+        from mi_claygs.data.loaders import load_dataset
+        from mi_claygs.train.init import hull_mesh
+
+        self.path = dataset_path
+        self.dataset = load_dataset(dataset_path)
+        self.radius = float(self.dataset.bounding_sphere()[1])
+        self.truth = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
+        self.hull = hull_mesh(self.dataset)
+        self.samples = samples
+        self._trees: dict = {}
+
+    def chamfer(self, mesh) -> float:
+        """Chamfer (NeRO protocol) of ``mesh`` on the test views."""
+        from mi_claygs.metrics import chamfer_nero
+
+        return chamfer_nero(mesh, self.truth, [v.camera for v in self.dataset.test]).chamfer
+
+    def _tree(self, which: str):
+        """(samples, KD-tree) of the ``"hull"`` or ``"truth"`` surface, built once."""
+        if which not in self._trees:
+            import trimesh
+            from scipy.spatial import cKDTree
+
+            pts, _ = trimesh.sample.sample_surface(getattr(self, which), self.samples, seed=0)
+            self._trees[which] = (pts, cKDTree(pts))
+        return self._trees[which]
+
+    def surfel_distances(self, run_folder: Path) -> dict:
+        """Where a run's surfels ended: the median distance of the opaque surfels' centres
+        (opacity above 0.5) from the visual hull and from the true surface, in bounding radii.
+
+        A run whose surfels sit nearer the hull than the truth has not moved its geometry off
+        its start.
+        """
+        import numpy as np
+
+        from mi_claygs.surfels import SurfelSet
+
+        s = SurfelSet.load_ply(run_folder / "surfels.ply")
+        p = np.asarray(s.centers)[np.asarray(s.opacities).ravel() > 0.5]
+        return {f"from_{w}": float(np.median(self._tree(w)[1].query(p)[0]) / self.radius)
+                for w in ("hull", "truth")}
+
+    def hull_from_truth(self) -> float:
+        """The visual hull's own surface: the median distance of its samples from the truth,
+        in bounding radii (what a run that stays on the hull scores in ``from_truth``)."""
+        import numpy as np
+
+        return float(np.median(self._tree("truth")[1].query(self._tree("hull")[0])[0]) / self.radius)
 
 
-def start_chamfer(dataset_path: Path, **settings) -> float:
-    """Chamfer (NeRO protocol) of the untrained surfels' fused mesh: for ``--init mesh``, the
-    score of surfels lying on the true surface, which training should keep."""
-    import trimesh
-
-    from mi_claygs.metrics import chamfer_nero
-    from mi_claygs.train.outputs import fuse_mesh
-
-    trainer = make_trainer(dataset_path, RESULTS / "runs" / "unused", **settings)
-    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
-    return chamfer_nero(fuse_mesh(trainer), gt, [v.camera for v in trainer.dataset.test]).chamfer
-
-
-def floor_chamfer(dataset_path: Path, **settings) -> float:
+def floor_chamfer(trainer, ref: Reference) -> float:
     """Chamfer (NeRO protocol) of the true surface's own depth, rendered from the training
-    views and fused exactly as a run's ``mesh.ply`` is (same grid, supersampling, truncation):
+    views and fused as a run's ``mesh.ply`` is (:func:`mi_claygs.train.outputs.fuse_depth_maps`):
     the floor that the mesh extraction leaves, below which no run can score."""
     import mitsuba as mi
     import numpy as np
-    import trimesh
 
-    from mi_claygs.geometry.tsdf import extract_mesh
-    from mi_claygs.metrics import chamfer_nero
-    from mi_claygs.train.outputs import mesh_supersample
-    from mi_claygs.train.trainer import NEAR_CLIP
+    from mi_claygs.train.outputs import fuse_depth_maps
 
-    trainer = make_trainer(dataset_path, RESULTS / "runs" / "unused", **settings)
-    res = trainer.config.run.mesh_resolution
-    k = mesh_supersample(trainer, res)
-    scene = mi.load_dict({"type": "scene", "gt": {"type": "ply",
-                                                  "filename": str(dataset_path / "mesh_gt.ply")}})
+    scene = mi.load_dict({"type": "scene", "gt": {"type": "ply", "filename": str(ref.path / "mesh_gt.ply")}})
     integrator = mi.load_dict({"type": "aov", "aovs": "t:depth"})
-    depths, cams = [], []
-    for view in trainer.views:
-        cam = view.camera.resized(view.camera.width * k, view.camera.height * k)
-        img = np.array(mi.render(scene, sensor=cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP),
-                                 integrator=integrator, spp=1))
-        depths.append(img[..., -1])
-        cams.append(cam)
-    c, rad = trainer.center, trainer.radius
-    mesh = extract_mesh(depths, [(d > 0).astype(np.float32) for d in depths], cams,
-                        bbox=(c - 1.1 * rad, c + 1.1 * rad), voxel_size=2.2 * rad / res,
-                        near_clip=NEAR_CLIP)
-    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
-    return chamfer_nero(mesh, gt, [v.camera for v in trainer.dataset.test]).chamfer
 
+    def render(sensor):
+        depth = np.array(mi.render(scene, sensor=sensor, integrator=integrator, spp=1))[..., -1]
+        return depth, (depth > 0).astype(np.float32)
 
-def surfel_distances(dataset_path: Path, run_folder: Path, *, samples: int = 2_000_000) -> dict:
-    """Where a run's surfels ended: the median distance of the opaque surfels' centres (opacity
-    above 0.5) from the visual hull and from the true surface, in units of the bounding radius.
-
-    A run whose surfels sit nearer the hull than the truth has not moved its geometry off its
-    start. Each surface is represented by ``samples`` points (on these scenes 0.0025 radii
-    apart, so a distance is overstated by about 0.001 at most).
-    """
-    import numpy as np
-    import trimesh
-    from scipy.spatial import cKDTree
-
-    from mi_claygs.data.loaders import load_dataset
-    from mi_claygs.surfels import SurfelSet
-    from mi_claygs.train.init import hull_mesh
-
-    ds = load_dataset(dataset_path)
-    _, radius = ds.bounding_sphere()
-    s = SurfelSet.load_ply(run_folder / "surfels.ply")
-    opaque = 1.0 / (1.0 + np.exp(-np.asarray(s.opacity_logits).ravel())) > 0.5
-    p = np.asarray(s.centers)[opaque]
-    gt = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
-    out = {}
-    for key, mesh in (("from_hull", hull_mesh(ds)), ("from_truth", gt)):
-        pts, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
-        out[key] = float(np.median(cKDTree(pts).query(p)[0]) / radius)
-    return out
+    return ref.chamfer(fuse_depth_maps(trainer, render))
 
 
 def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
@@ -312,16 +305,21 @@ def main() -> None:
         except ValueError as e:   # an environment that is not installed
             print(f"[{name}] skipped: {e}", flush=True)
             continue
-        rows.append({"scene": name, "method": "visual hull", "chamfer": hull_chamfer(data),
+        ref = Reference(data)
+        untrained = make_trainer(data, None, **common)   # the start of every run of this scene
+        rows.append({"scene": name, "method": "visual hull", "chamfer": ref.chamfer(ref.hull),
                      "normal_mae_deg": None, "psnr": None, "ssim": None, "surfels": None,
-                     "wall_seconds": None})
+                     "wall_seconds": None, "from_hull": 0.0, "from_truth": ref.hull_from_truth()})
         rows.append({"scene": name, "method": "true surface, fused (the floor)",
-                     "chamfer": floor_chamfer(data, **common), "normal_mae_deg": None,
+                     "chamfer": floor_chamfer(untrained, ref), "normal_mae_deg": None,
                      "psnr": None, "ssim": None, "surfels": None, "wall_seconds": None})
-        if args.init == "mesh":
+        if args.init == "mesh":   # the untrained surfels on the true surface, fused
+            from mi_claygs.train.outputs import fuse_mesh
+
             rows.append({"scene": name, "method": "untrained surfels on the true surface",
-                         "chamfer": start_chamfer(data, **common), "normal_mae_deg": None,
+                         "chamfer": ref.chamfer(fuse_mesh(untrained)), "normal_mae_deg": None,
                          "psnr": None, "ssim": None, "surfels": args.surfels, "wall_seconds": None})
+        del untrained
         folders = {}
         for method, (folder, extra) in METHODS.items():
             if method not in methods:
@@ -329,7 +327,7 @@ def main() -> None:
             print(f"[{name}] {method} ...", flush=True)
             folders[method] = runs / name / folder
             m = run(data, folders[method], **{**common, **extra})
-            m.update(surfel_distances(data, folders[method]))
+            m.update(ref.surfel_distances(folders[method]))
             rows.append({"scene": name, "method": method, **m})
             print(f"   {m}", flush=True)
         fig = depth_error_figure(data, folders, RESULTS / f"depth_error_{name}{suffix}.png")
@@ -338,11 +336,12 @@ def main() -> None:
     if args.ablation:
         spec = next(s for s in SCENES if s[0] == args.ablation)
         data = build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
+        ref = Reference(data)
         for label, detach, smooth in ABLATION:
             print(f"[ablation {label}] ...", flush=True)
             folder = runs / f"ablation-{detach}-{int(smooth)}"
             m = run(data, folder, **{**common, "detach": detach, "smooth_normal": smooth})
-            m.update(surfel_distances(data, folder))
+            m.update(ref.surfel_distances(folder))
             ablation.append({"detach": label, **m})
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
                                                             "ablation": ablation}, indent=2))

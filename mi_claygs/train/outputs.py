@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -127,6 +127,39 @@ def mesh_supersample(trainer: Any, resolution: int) -> int:
     return int(np.clip(round(1.5 * resolution / side), 1, 4))
 
 
+def fuse_depth_maps(trainer: Any, render: Callable[[Any], tuple[np.ndarray, np.ndarray]], *,
+                    resolution: int | None = None, supersample: int | None = None):
+    """TSDF fusion of depth maps rendered from the trainer's training views, on the grid that
+    :func:`fuse_mesh` uses (the bounding cube of the scene, ``resolution`` voxels a side).
+
+    Args:
+        trainer: whose training cameras, scene bounds and run settings are used.
+        render: ``render(sensor) -> (depth, alpha)``, each ``[H, W]``: the ray distance
+            from the sensor's near plane (0 where nothing is hit) and the coverage.
+        resolution: voxels along the bounding cube's side (default ``run.mesh_resolution``).
+        supersample: render at this multiple of the training resolution (default
+            ``run.mesh_supersample``, 0 = automatic, see :func:`mesh_supersample`).
+    """
+    from ..geometry.tsdf import extract_mesh
+    from .trainer import NEAR_CLIP
+
+    res = resolution or trainer.config.run.mesh_resolution
+    k = supersample or mesh_supersample(trainer, res)
+    depths, alphas, cams = [], [], []
+    for view in trainer.views:
+        cam = view.camera.resized(view.camera.width * k, view.camera.height * k) if k > 1 \
+            else view.camera
+        sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP) if k > 1 else view.sensor
+        depth, alpha = render(sensor)
+        depths.append(depth)
+        alphas.append(alpha)
+        cams.append(cam)
+    c, rad = trainer.center, trainer.radius
+    bbox = (c - 1.1 * rad, c + 1.1 * rad)
+    return extract_mesh(depths, alphas, cams, bbox=bbox, voxel_size=2.2 * rad / res,
+                        near_clip=NEAR_CLIP)
+
+
 def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
               depth: str | None = None):
     """TSDF fusion of the surfels' depth seen from the training views.
@@ -140,28 +173,15 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
     """
     import mitsuba as mi
 
-    from ..geometry.tsdf import extract_mesh
-    from .trainer import NEAR_CLIP
-
-    run = trainer.config.run
-    res = resolution or run.mesh_resolution
-    k = supersample or mesh_supersample(trainer, res)
-    aov = {"median": "median_depth", "mean": "depth"}[depth or run.mesh_depth]
+    aov = {"median": "median_depth", "mean": "depth"}[depth or trainer.config.run.mesh_depth]
     integrator = mi.load_dict({"type": "claygs_clay", "aovs": f"alpha,{aov}",
                                "max_hits": trainer.config.render.max_hits})
-    depths, alphas, cams = [], [], []
-    for view in trainer.views:
-        cam = view.camera.resized(view.camera.width * k, view.camera.height * k) if k > 1 \
-            else view.camera
-        sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP) if k > 1 else view.sensor
+
+    def render(sensor):
         img = np.array(mi.render(trainer.scene, sensor=sensor, integrator=integrator, spp=1))
-        alphas.append(img[..., 3])
-        depths.append(img[..., 4])
-        cams.append(cam)
-    c, rad = trainer.center, trainer.radius
-    bbox = (c - 1.1 * rad, c + 1.1 * rad)
-    return extract_mesh(depths, alphas, cams, bbox=bbox, voxel_size=2.2 * rad / res,
-                        near_clip=NEAR_CLIP)
+        return img[..., 4], img[..., 3]
+
+    return fuse_depth_maps(trainer, render, resolution=resolution, supersample=supersample)
 
 
 def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float) -> dict[str, Any]:
