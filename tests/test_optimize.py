@@ -87,19 +87,69 @@ def test_detach_policy(tiny_dataset, tmp_path, detach):
             assert min(g.values()) > 0, g
 
 
-@pytest.mark.parametrize("branch", ["colour", "shaded"])
-def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch):
+def test_a_batch_of_views_averages_their_gradients(tiny_dataset, tmp_path):
+    """Trainer.backward over a batch (fast path: one accumulating backward pass per view) against
+    its slow twin (each view's loss differentiated alone, the gradients averaged), and each
+    view's own centre gradient in the densification statistics."""
+    from mi_claygs.train.strategy import ndc_gradient
+    from mi_claygs.train.trainer import Trainer
+
+    threads = dr.thread_count()
+    dr.set_thread_count(1)  # atomics in the adjoint are order-dependent with several threads
+    try:
+        tr = Trainer(tiny_config(tmp_path, batch_views=3), tiny_dataset, progress=False)
+        it = 4
+        batch = tr.draw_views()
+        assert len({v.name for v, _ in batch}) == 3
+        keys = ("centers", "log_scales", "opacity_logits", "clay")
+        single, ndc = [], []
+        for k, (view, bg) in enumerate(batch):
+            tr.update_params()
+            loss = tr.objective(it, view, it * 3 + k + 1, bg)[0]
+            dr.backward(loss)
+            g = {n: np.array(dr.grad(tr.opt[f"surfels.{n}"])) for n in keys}
+            single.append(g)
+            ndc.append(np.hypot(*ndc_gradient(g["centers"], np.array(tr.opt["surfels.centers"]),
+                                              view.camera).T))
+            for n in keys:
+                dr.clear_grad(tr.opt[f"surfels.{n}"])
+        tr.densify_state = tr.strategy.initialize_state(tr.surfel_count)
+        tr.update_params()
+        terms = tr.backward(it, batch)
+    finally:
+        dr.set_thread_count(threads)
+    assert "clay" in terms and np.isfinite(terms["psnr"])
+    for n in keys:
+        want = np.mean([g[n] for g in single], axis=0)
+        got = np.array(dr.grad(tr.opt[f"surfels.{n}"]))
+        assert np.abs(want).max() > 0, n
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6 * np.abs(want).max(), err_msg=n)
+    seen = sum((g > 0).astype(int) for g in ndc)
+    np.testing.assert_array_equal(tr.densify_state["count"], seen)
+    np.testing.assert_allclose(tr.densify_state["grad"], sum(ndc), rtol=1e-3,
+                               atol=1e-6 * max(g.max() for g in ndc))
+
+
+def test_a_batch_larger_than_the_training_views_is_refused(tiny_dataset, tmp_path):
+    from mi_claygs.train.trainer import Trainer, TrainingError
+
+    with pytest.raises(TrainingError, match="batch_views=17 exceeds the 16 training views"):
+        Trainer(tiny_config(tmp_path, batch_views=17), tiny_dataset, progress=False)
+
+
+@pytest.mark.parametrize("branch,batch", [("colour", 1), ("shaded", 1), ("colour", 2)])
+def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch, batch):
     from mi_claygs.train.trainer import Trainer
 
     threads = dr.thread_count()
     dr.set_thread_count(1)  # atomics in the adjoint are order-dependent with several threads
     try:
         cfg = tiny_config(tmp_path / "a", iters=24, clay_iters=12, densify_from=8, densify_every=8,
-                          densify_until=20, clay_branch=branch)
+                          densify_until=20, clay_branch=branch, batch_views=batch)
         full = Trainer(cfg, tiny_dataset, progress=False)
         full.train()
         half_cfg = tiny_config(tmp_path / "b", iters=24, clay_iters=12, densify_from=8, densify_every=8,
-                               densify_until=20, clay_branch=branch)
+                               densify_until=20, clay_branch=branch, batch_views=batch)
         a = Trainer(half_cfg, tiny_dataset, progress=False)
         # Shaded clay: stop inside the clay phase, whose SH light the checkpoint must carry.
         while a.iteration < (13 if branch == "colour" else 6):

@@ -115,6 +115,10 @@ class ScheduleConfig:
 
     #: Total iterations.
     iters: int = 3000
+    #: Training views per iteration (drawn without repetition): their losses are averaged into
+    #: one gradient and one Adam step. Less gradient noise per step, at that many renders per
+    #: iteration.
+    batch_views: int = 1
     #: T_clay: iterations of the clay phase (the paper: 10k of 50k).
     clay_iters: int = 600
     #: Geometry the RGB loss may not move during the clay phase: ``none``, ``p``, ``pts``, ``ptsn``.
@@ -227,7 +231,8 @@ class Config:
             if value not in allowed:
                 raise ValueError(f"config: {name}={value!r} is not one of {', '.join(allowed)} "
                                  f"(--{name.replace('_', '-')})")
-        positive = [("data", "res"), ("model", "surfels"), ("schedule", "iters"), ("render", "spp"),
+        positive = [("data", "res"), ("model", "surfels"), ("schedule", "iters"),
+                ("schedule", "batch_views"), ("render", "spp"),
                     ("render", "max_hits"), ("model", "env_height"), ("run", "mesh_resolution")]
         for section, name in positive:
             if getattr(getattr(self, section), name) < 1:

@@ -1,9 +1,10 @@
 """The clay-guided joint optimisation loop (usable from Python and by ``mi_claygs.optimize``).
 
-One iteration: pick a training view, render the reflective branch (``claygs``)
+One iteration: pick a training view (or ``batch_views`` of them, whose losses
+are averaged into one gradient), render the reflective branch (``claygs``)
 and, during the clay phase, the clay branch (``claygs_clay``) of the same
 surfels; L = L_rgb + lambda_clay L_clay (+ mask, normal-consistency and
-distortion regularisers); one ``dr.backward``; Adam; constraints; the
+distortion regularisers); ``dr.backward``; Adam; constraints; the
 densification strategy. During the clay phase the RGB render treats the
 geometry in ``--detach`` as constants (see
 :class:`~mi_claygs.render.traversal.MarchOptions`), so only the clay branch
@@ -217,6 +218,9 @@ class Trainer:
         self.center, self.radius = dataset.bounding_sphere()
         self.views = prepare_views(dataset, "train", c.data.res, with_clay=c.clay_enabled,
                                    max_views=c.data.max_views)
+        if c.schedule.batch_views > len(self.views):
+            raise TrainingError(f"batch_views={c.schedule.batch_views} exceeds the {len(self.views)} "
+                                f"training views; lower --batch-views (or --max-views=0 for all views)")
         self.rng = np.random.default_rng(c.run.seed)
         self.iteration = 0
         self.history: list[dict[str, float]] = []
@@ -361,21 +365,53 @@ class Trainer:
             terms["dist"] = loss_d
         return loss, terms, rgb, target
 
+    def draw_views(self) -> list[tuple[TrainView, Any | None]]:
+        """This iteration's training views (``batch_views`` distinct ones) and, for each, the
+        background of its losses (None: black). Draws from the run's random generator, so a
+        resumed run draws the same."""
+        b = self.config.schedule.batch_views
+        if b == 1:   # one draw, as before batching existed: runs and checkpoints stay comparable
+            picks = [int(self.rng.integers(len(self.views)))]
+        else:
+            picks = [int(i) for i in self.rng.choice(len(self.views), size=b, replace=False)]
+        return [(self.views[i], self._background() if self.views[i].has_mask else None) for i in picks]
+
+    def backward(self, it: int, batch: list[tuple[TrainView, Any | None]]) -> dict[str, float]:
+        """Accumulates the gradient of iteration ``it``'s loss, the mean over ``batch`` (from
+        :meth:`draw_views`), into the optimiser's parameters, and each view's screen-space centre
+        gradient into the densification statistics. View k renders with seed ``it * len(batch) +
+        k + 1``. Returns the loss terms and PSNR averaged over the views."""
+        import drjit as dr
+
+        n = len(batch)
+        out: dict[str, float] = {}
+        centers = np.array(self.opt["surfels.centers"])
+        before = np.zeros_like(centers)
+        for k, (view, bg) in enumerate(batch):
+            loss, terms, rgb, target = self.objective(it, view, it * n + k + 1, bg)
+            dr.backward(loss / n if n > 1 else loss)
+            dr.sync_thread()   # measured: the optimiser step must not race the backward pass
+            grad_p = np.array(dr.grad(self.opt["surfels.centers"]))
+            # This view's own gradient of its loss (the accumulated one is the batch mean), so the
+            # densification threshold means the same at any batch size.
+            own = (grad_p - before) * n
+            before = grad_p
+            self.strategy.step_post_backward(self.densify_state, ndc_gradient(own, centers, view.camera))
+            mse = float(np.mean((np.clip(np.array(rgb), 0.0, 1.0) - np.array(target)) ** 2))
+            values = {key: float(np.array(v).ravel()[0]) for key, v in terms.items()}
+            values["loss"] = float(np.array(loss).ravel()[0])
+            values["psnr"] = -10.0 * math.log10(max(mse, 1e-12))
+            for key, v in values.items():
+                out[key] = out.get(key, 0.0) + v / n
+        return out
+
     def step(self) -> dict[str, float]:
-        """Runs one iteration; returns its loss terms."""
+        """Runs one iteration; returns its loss terms (averaged over the iteration's views)."""
         import drjit as dr
 
         c, it = self.config, self.iteration
-        view = self.views[int(self.rng.integers(len(self.views)))]
-        bg = self._background() if view.has_mask else None
-        loss, terms, rgb, target = self.objective(it, view, it + 1, bg)
-        in_clay = "clay" in terms
-        dr.backward(loss)
-        dr.sync_thread()   # measured: the optimiser step must not race the backward pass
-
-        grad_p = np.array(dr.grad(self.opt["surfels.centers"]))
-        centers = np.array(self.opt["surfels.centers"])
-        self.strategy.step_post_backward(self.densify_state, ndc_gradient(grad_p, centers, view.camera))
+        out = self.backward(it, self.draw_views())
+        in_clay = "clay" in out
 
         self._schedule_lr(it)
         self.opt.step()
@@ -391,10 +427,6 @@ class Trainer:
         if c.render.visibility == "mesh" and (it + 1) % max(c.run.mesh_every, 1) == 0:
             self.update_visibility_mesh()
 
-        out = {k: float(np.array(v).ravel()[0]) for k, v in terms.items()}
-        out["loss"] = float(np.array(loss).ravel()[0])
-        mse = float(np.mean((np.clip(np.array(rgb), 0.0, 1.0) - np.array(target)) ** 2))
-        out["psnr"] = -10.0 * math.log10(max(mse, 1e-12))
         out["surfels"] = float(self.surfel_count)
         out["phase"] = 1.0 if in_clay else 0.0
         if not math.isfinite(out["loss"]):
