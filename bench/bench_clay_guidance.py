@@ -213,7 +213,9 @@ def fmt(v) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--quick", action="store_true", help="64 px, 200 iterations, 1 scene")
+    p.add_argument("--quick", action="store_true",
+                   help="64 px, 24 views, 200 iterations (clay 70), the first scene; options given "
+                        "with it override these")
     p.add_argument("--res", type=int, default=96)
     p.add_argument("--views", type=int, default=32)
     p.add_argument("--spp", type=int, default=32)
@@ -234,18 +236,18 @@ def main() -> None:
     p.add_argument("--ablation", default="", help="scene name for the detaching ablation")
     p.add_argument("--seed", type=int, default=0,
                    help="training seed (initialisation, view order); repeat a run with others to "
-                        "measure the run-to-run spread (runs in results/runs/.../seed-N)")
+                        "measure the run-to-run spread (runs in results/runs/<sizes>/.../seed-N)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a configuration field for every run (any option of python -m "
                         "mi_claygs.optimize, with underscores), e.g. --set lr_centers=1.6e-3; "
-                        "repeatable (runs in results/runs/.../KEY-VALUE)")
+                        "repeatable (runs in results/runs/<sizes>/.../KEY-VALUE)")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--name", default="clay_guidance",
                    help="results file stem in bench/results (run the ablation apart with another name)")
+    quick = {"res": 64, "iters": 200, "clay_iters": 70, "views": 24}
+    if p.parse_known_args()[0].quick:   # its sizes are defaults: an option given with it counts
+        p.set_defaults(**quick, scenes=SCENES[0][0])
     args = p.parse_args()
-    if args.quick:
-        args.res, args.iters, args.clay_iters, args.views = 64, 200, 70, 24
-        args.scenes = args.scenes.split(",")[0]
 
     settings = {}
     for item in args.set:   # checked before any work, against a configuration
@@ -290,7 +292,10 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     common = dict(iters=args.iters, clay_iters=args.clay_iters, surfels=args.surfels, init=args.init,
                   seed=args.seed, **settings)
-    runs = RESULTS / "runs" / ("" if args.init == "hull" else f"init-{args.init}")
+    # One folder per set of sizes: a --quick run must not replace a full run's outputs.
+    sizes = (f"{args.res}px-{args.views}v-{args.spp}spp-{args.surfels}s-{args.iters}it-"
+             f"{args.clay_iters}clay")
+    runs = RESULTS / "runs" / sizes / ("" if args.init == "hull" else f"init-{args.init}")
     if args.seed:
         runs = runs / f"seed-{args.seed}"
     for key, value in settings.items():
