@@ -56,15 +56,18 @@ def hull_field(dataset: Dataset, *, resolution: int = 96,
     X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
     pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1) + origin
     field = np.ones(len(pts), np.float32)
+    alive = np.arange(len(pts))   # voxels not yet carved to 0 (the only ones a view can change)
     views = dataset.train[:: max(1, len(dataset.train) // max_views)]
     for view in views:
         mask = np.asarray(view.mask(), np.float32)
         if mask.min() >= 1.0:
             continue
-        uv, z = view.camera.project(pts)
+        uv, z = view.camera.project(pts[alive])
         inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < mask.shape[1]) \
             & (uv[:, 1] < mask.shape[0])
-        field[inside] = np.minimum(field[inside], _bilinear(mask, uv[inside]))
+        idx = alive[inside]
+        field[idx] = np.minimum(field[idx], _bilinear(mask, uv[inside]))
+        alive = alive[field[alive] > 0]
     return field.reshape(resolution, resolution, resolution), origin, voxel
 
 
