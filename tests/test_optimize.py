@@ -41,23 +41,43 @@ def tiny_config(out: Path, **overrides) -> Config:
     return apply_overrides(c, overrides, source="test")
 
 
+def _terms_over_views(tr) -> dict[str, float]:
+    """Trainer.objective's terms of the clay phase over every training view (black background,
+    one seed), so that before and after compare the same images."""
+    out: dict[str, float] = {}
+    with dr.suspend_grad():
+        for v in tr.views:
+            for key, value in tr.objective(0, v, 1)[1].items():
+                out[key] = out.get(key, 0.0) + float(np.array(value).ravel()[0]) / len(tr.views)
+    return out
+
+
 def test_loss_decreases(tiny_dataset, tmp_path):
-    """The data terms fall: clay and mask in the clay phase, RGB over the run. (Not the total:
-    in the first 30 iterations the 2DGS normal-consistency term rises, 0.38 -> 0.49 measured,
-    while the clay and mask losses shape the surfels; at weight 0.05 that cancels their gain.)"""
+    """The data terms fall on the same images (every training view): the clay and mask losses
+    across the clay phase, the RGB loss across the run. (Not the total: the 2DGS
+    normal-consistency term can rise while the clay and mask losses shape the surfels, and at
+    weight 0.05 that cancels their gain. Nor the terms of the training iterations themselves: their
+    spread over random views and backgrounds, 0.25-0.45 for the clay term, hides a fall of a few
+    percent from the soft visual hull, which starts close to the clay term's minimum.)"""
     from mi_claygs.train.trainer import Trainer
 
-    tr = Trainer(tiny_config(tmp_path), tiny_dataset, progress=False)
-    hist = tr.train()
+    # Densify once, after the clay phase: a densification raises the clay loss for a while
+    # (over all views 0.366 -> 0.409 at iteration 20 of this scene, measured).
+    tr = Trainer(tiny_config(tmp_path, densify_from=40), tiny_dataset, progress=False)
+    seen = [_terms_over_views(tr)]
 
-    def mean(key, a, b):
-        return float(np.mean([h[key] for h in hist[a:b]]))
-    print(f"\nclay {mean('clay', 0, 10):.4f} -> {mean('clay', 20, 30):.4f}, mask {mean('mask', 0, 10):.4f} -> "
-          f"{mean('mask', 20, 30):.4f} (clay phase); rgb {mean('rgb', 0, 10):.4f} -> {mean('rgb', 50, 60):.4f}; "
-          f"surfels {int(hist[0]['surfels'])} -> {int(hist[-1]['surfels'])}")
-    assert mean("clay", 20, 30) < mean("clay", 0, 10)
-    assert mean("mask", 20, 30) < 0.97 * mean("mask", 0, 10)
-    assert mean("rgb", 50, 60) < 0.9 * mean("rgb", 0, 10)
+    def at_the_end_of_the_clay_phase(it, _terms):
+        if it == tr.config.schedule.clay_iters:
+            seen.append(_terms_over_views(tr))
+    hist = tr.train(callback=at_the_end_of_the_clay_phase)
+    seen.append(_terms_over_views(tr))
+    (start, clay_end, end) = seen
+    print(f"\nover all views: clay {start['clay']:.4f} -> {clay_end['clay']:.4f}, mask "
+          f"{start['mask']:.4f} -> {clay_end['mask']:.4f} (clay phase); rgb {start['rgb']:.4f} -> "
+          f"{end['rgb']:.4f}; surfels {int(hist[0]['surfels'])} -> {int(hist[-1]['surfels'])}")
+    assert clay_end["clay"] < 0.95 * start["clay"]
+    assert clay_end["mask"] < 0.99 * start["mask"]
+    assert end["rgb"] < 0.85 * start["rgb"]
     assert hist[-1]["surfels"] != hist[0]["surfels"]     # densification ran
 
 
