@@ -207,6 +207,10 @@ def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
     return write_png(out, np.clip(img, 0, 1))
 
 
+#: Where ``--init`` puts the surfels, as the rows of their untrained state say it.
+START = {"hull": "on the visual hull", "mesh": "on the true surface", "sphere": "in the bounding sphere"}
+
+
 def fmt(v) -> str:
     return "—" if v is None else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
 
@@ -318,12 +322,18 @@ def main() -> None:
         rows.append({"scene": name, "method": "true surface, fused (the floor)",
                      "chamfer": floor_chamfer(untrained, ref), "normal_mae_deg": None,
                      "psnr": None, "ssim": None, "surfels": None, "wall_seconds": None})
-        if args.init == "mesh":   # the untrained surfels on the true surface, fused
-            from mi_claygs.train.outputs import fuse_mesh
+        # The untrained surfels, fused as a run's mesh: what training starts from.
+        from mi_claygs.geometry import FusionError
+        from mi_claygs.train.outputs import fuse_mesh
 
-            rows.append({"scene": name, "method": "untrained surfels on the true surface",
-                         "chamfer": ref.chamfer(fuse_mesh(untrained)), "normal_mae_deg": None,
-                         "psnr": None, "ssim": None, "surfels": args.surfels, "wall_seconds": None})
+        try:
+            start_chamfer = ref.chamfer(fuse_mesh(untrained))
+        except FusionError as e:   # random surfels may fuse to nothing
+            print(f"[{name}] the untrained surfels give no mesh: {e}", flush=True)
+            start_chamfer = None
+        rows.append({"scene": name, "method": f"untrained surfels {START[args.init]}",
+                     "chamfer": start_chamfer, "normal_mae_deg": None,
+                     "psnr": None, "ssim": None, "surfels": args.surfels, "wall_seconds": None})
         del untrained
         folders = {}
         for method, (folder, extra) in METHODS.items():
@@ -384,10 +394,11 @@ def main() -> None:
     if floor:
         lines.append(f"\naverage Chamfer of the true surface's depth fused as a run's mesh (the "
                      f"floor of the mesh extraction): {np.mean(floor):.4f}")
-    true = [r["chamfer"] for r in by.get("untrained surfels on the true surface", [])]
-    if true:
-        lines.append(f"\naverage Chamfer of the untrained surfels on the true surface (the "
-                     f"initialisation): {np.mean(true):.4f}")
+    untrained = [r["chamfer"] for r in by.get(f"untrained surfels {START[args.init]}", [])
+                 if r["chamfer"] is not None]
+    if untrained:
+        lines.append(f"\naverage Chamfer of the untrained surfels {START[args.init]} (where every "
+                     f"run starts): {np.mean(untrained):.4f}")
     if ablation:
         lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | "
                   "opaque surfels from the hull / from the truth |", "|---|---|---|---|---|"]
