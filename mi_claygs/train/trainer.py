@@ -380,11 +380,12 @@ class Trainer:
         """Accumulates the gradient of iteration ``it``'s loss, the mean over ``batch`` (from
         :meth:`draw_views`), into the optimiser's parameters, and each view's screen-space centre
         gradient into the densification statistics. View k renders with seed ``it * len(batch) +
-        k + 1``. Returns the loss terms and PSNR averaged over the views."""
+        k + 1``. Returns the loss terms and PSNR, each averaged over the views that have it."""
         import drjit as dr
 
         n = len(batch)
         out: dict[str, float] = {}
+        counts: dict[str, int] = {}
         centers = np.array(self.opt["surfels.centers"])
         before = np.zeros_like(centers)
         for k, (view, bg) in enumerate(batch):
@@ -402,8 +403,10 @@ class Trainer:
             values["loss"] = float(np.array(loss).ravel()[0])
             values["psnr"] = -10.0 * math.log10(max(mse, 1e-12))
             for key, v in values.items():
-                out[key] = out.get(key, 0.0) + v / n
-        return out
+                out[key] = out.get(key, 0.0) + v
+                counts[key] = counts.get(key, 0) + 1
+        # Each term over the views that have it (a view without a mask has no mask term).
+        return {key: v / counts[key] for key, v in out.items()}
 
     def step(self) -> dict[str, float]:
         """Runs one iteration; returns its loss terms (averaged over the iteration's views)."""
