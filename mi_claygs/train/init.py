@@ -71,17 +71,6 @@ def hull_field(dataset: Dataset, *, resolution: int = 96,
     return field.reshape(resolution, resolution, resolution), origin, voxel
 
 
-def visual_hull(dataset: Dataset, *, resolution: int = 96, threshold: float = 0.5,
-                max_views: int = 64) -> tuple[np.ndarray, np.ndarray, float]:
-    """The voxels inside the soft visual hull (:func:`hull_field` above ``threshold``).
-
-    Returns:
-        ``(occupancy [R, R, R] bool, origin [3], voxel size)``.
-    """
-    field, origin, voxel = hull_field(dataset, resolution=resolution, max_views=max_views)
-    return field > threshold, origin, voxel
-
-
 def hull_mesh(dataset: Dataset, *, resolution: int = 96, level: float = 0.5):
     """The visual hull as a triangle mesh: the ``level`` set of :func:`hull_field` (marching
     cubes, so the surface lies between voxel centres), largest component."""

@@ -390,7 +390,7 @@ class Trainer:
         before = np.zeros_like(centers)
         for k, (view, bg) in enumerate(batch):
             loss, terms, rgb, target = self.objective(it, view, it * n + k + 1, bg)
-            dr.backward(loss / n if n > 1 else loss)
+            dr.backward(loss / n)   # x / 1 is exact: batch 1 trains as before batching existed
             dr.sync_thread()   # measured: the optimiser step must not race the backward pass
             grad_p = np.array(dr.grad(self.opt["surfels.centers"]))
             # This view's own gradient of its loss (the accumulated one is the batch mean), so the
