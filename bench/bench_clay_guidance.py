@@ -122,21 +122,32 @@ class Reference:
         return chamfer_nero(mesh, self.truth, [v.camera for v in self.dataset.test]).chamfer
 
     def _tree(self, which: str):
-        """(samples, KD-tree) of the ``"hull"`` or ``"truth"`` surface, built once."""
+        """(samples, KD-tree, the samples' outward face normals) of the ``"hull"`` or ``"truth"``
+        surface, built once."""
         if which not in self._trees:
             import trimesh
             from scipy.spatial import cKDTree
 
-            pts, _ = trimesh.sample.sample_surface(getattr(self, which), self.samples, seed=0)
-            self._trees[which] = (pts, cKDTree(pts))
+            mesh = getattr(self, which)
+            pts, faces = trimesh.sample.sample_surface(mesh, self.samples, seed=0)
+            self._trees[which] = (pts, cKDTree(pts), mesh.face_normals[faces])
         return self._trees[which]
+
+    def signed_from_truth(self, points) -> float:
+        """Median signed distance of ``points`` from the true surface, in bounding radii:
+        the offset along the outward normal of the nearest surface sample, negative inside."""
+        import numpy as np
+
+        pts, tree, normals = self._tree("truth")
+        _, i = tree.query(points)
+        return float(np.median(np.einsum("ij,ij->i", points - pts[i], normals[i])) / self.radius)
 
     def surfel_distances(self, run_folder: Path) -> dict:
         """Where a run's surfels ended: the median distance of the opaque surfels' centres
         (opacity above 0.5) from the visual hull and from the true surface, in bounding radii.
 
         A run whose surfels sit nearer the hull than the truth has not moved its geometry off
-        its start.
+        its start. ``signed_truth`` says on which side of the truth they sit (negative: inside).
         """
         import numpy as np
 
@@ -144,8 +155,9 @@ class Reference:
 
         s = SurfelSet.load_ply(run_folder / "surfels.ply")
         p = np.asarray(s.centers)[np.asarray(s.opacities).ravel() > 0.5]
-        return {f"from_{w}": float(np.median(self._tree(w)[1].query(p)[0]) / self.radius)
-                for w in ("hull", "truth")}
+        out = {f"from_{w}": float(np.median(self._tree(w)[1].query(p)[0]) / self.radius)
+               for w in ("hull", "truth")}
+        return {**out, "signed_truth": self.signed_from_truth(p)}
 
     def hull_from_truth(self) -> float:
         """The visual hull's own surface: the median distance of its samples from the truth,
@@ -153,6 +165,10 @@ class Reference:
         import numpy as np
 
         return float(np.median(self._tree("truth")[1].query(self._tree("hull")[0])[0]) / self.radius)
+
+    def hull_signed_from_truth(self) -> float:
+        """The visual hull's surface samples' median signed distance from the truth (radii)."""
+        return self.signed_from_truth(self._tree("hull")[0])
 
 
 def floor_chamfer(trainer, ref: Reference) -> float:
@@ -209,6 +225,15 @@ def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
 
 #: Where ``--init`` puts the surfels, as the rows of their untrained state say it.
 START = {"hull": "on the visual hull", "mesh": "on the true surface", "sphere": "in the bounding sphere"}
+
+
+def where_cell(r: dict) -> str:
+    """The table cell of where a row's surfels (or the hull's surface) sit, in radii."""
+    if r.get("from_hull") is None:
+        return "—"
+    signed = r.get("signed_truth")
+    return (f"{r['from_hull']:.4f} / {r['from_truth']:.4f} / "
+            f"{'—' if signed is None else f'{signed:+.4f}'}")
 
 
 def fmt(v) -> str:
@@ -318,7 +343,8 @@ def main() -> None:
         untrained = make_trainer(data, None, **common)   # the start of every run of this scene
         rows.append({"scene": name, "method": "visual hull", "chamfer": ref.chamfer(ref.hull),
                      "normal_mae_deg": None, "psnr": None, "ssim": None, "surfels": None,
-                     "wall_seconds": None, "from_hull": 0.0, "from_truth": ref.hull_from_truth()})
+                     "wall_seconds": None, "from_hull": 0.0, "from_truth": ref.hull_from_truth(),
+                     "signed_truth": ref.hull_signed_from_truth()})
         rows.append({"scene": name, "method": "true surface, fused (the floor)",
                      "chamfer": floor_chamfer(untrained, ref), "normal_mae_deg": None,
                      "psnr": None, "ssim": None, "surfels": None, "wall_seconds": None})
@@ -361,10 +387,10 @@ def main() -> None:
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
                                                             "ablation": ablation}, indent=2))
     lines = ["| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s | "
-             "opaque surfels from the hull / from the truth (median, radii) |", "|" + "---|" * 8]
+             "opaque surfels from the hull / from the truth / signed from the truth (median, radii; "
+             "− inside) |", "|" + "---|" * 8]
     for r in rows:
-        where = (f"{r['from_hull']:.4f} / {r['from_truth']:.4f}" if r.get("from_hull") is not None
-                 else "—")
+        where = where_cell(r)
         lines.append(f"| {r['scene']} | {r['method']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | "
                      f"{fmt(r['psnr'])} | {r['surfels'] or '—'} | "
                      f"{'—' if r['wall_seconds'] is None else round(r['wall_seconds'])} | {where} |")
@@ -401,10 +427,10 @@ def main() -> None:
                      f"run starts): {np.mean(untrained):.4f}")
     if ablation:
         lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | "
-                  "opaque surfels from the hull / from the truth |", "|---|---|---|---|---|"]
+                  "opaque surfels from the hull / from the truth / signed |", "|---|---|---|---|---|"]
         for r in ablation:
             lines.append(f"| {r['detach']} | {fmt(r['chamfer'])} | {fmt(r['normal_mae_deg'])} | "
-                         f"{fmt(r['psnr'])} | {r['from_hull']:.4f} / {r['from_truth']:.4f} |")
+                         f"{fmt(r['psnr'])} | {where_cell(r)} |")
     text = "\n".join(lines) + "\n"
     (RESULTS / f"{args.name}.md").write_text(text)
     print(text)
