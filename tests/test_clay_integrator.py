@@ -103,6 +103,11 @@ def test_depth_median_and_distortion_on_two_parallel_surfels(variant):
     assert img[5] == pytest.approx(t2, abs=1e-3)      # T before the back surfel is 0.7 > 0.5
     m = lambda t: 10.0 / 9.5 * (1 - 0.5 / t)  # noqa: E731
     assert img[6] == pytest.approx(w1 * w2 * (m(t1) - m(t2)) ** 2, rel=2e-2)
+    # The reflective branch's distortion AOV is the same quantity (one implementation).
+    refl = {**integ, "type": "claygs", "aovs": "alpha,depth,distortion"}
+    scene = surfel_scene(s, integrator=refl, sensors=[perspective_sensor((0, 0, 4.0), up=(0, 1, 0), fov=2.0, width=3)],
+                         extra={"env": {"type": "constant"}})
+    assert np.array(mi.render(scene))[1, 1, 5] == pytest.approx(img[6], rel=1e-5)
 
 
 def test_example_xml_scene_renders_clay_normal_depth(variant):

@@ -81,6 +81,32 @@ def test_loss_decreases(tiny_dataset, tmp_path):
     assert hist[-1]["surfels"] != hist[0]["surfels"]     # densification ran
 
 
+@pytest.mark.parametrize("case", ["clay-colour", "clay-shaded", "rgb", "baseline"])
+def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
+    """--lambda-dist acts on the render that moves the geometry in every phase and branch (it
+    had acted only in the clay phase of the colour branch): the term is the mean of the 2DGS
+    distortion of the same rays as claygs_clay computes it, and it moves the centres."""
+    from mi_claygs.render.differentiable import render
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path, lambda_dist=100.0, clay_branch="shaded" if case == "clay-shaded"
+                             else "colour", lambda_clay=0.0 if case == "baseline" else 1.0),
+                 tiny_dataset, progress=False)
+    it = 5 if case.startswith("clay") else tr.config.schedule.clay_iters
+    view, seed = tr.views[2], 7
+    loss, terms, _, _ = tr.objective(it, view, seed)
+    assert ("clay" in terms) == case.startswith("clay")
+    ref_integrator = mi.load_dict({"type": "claygs_clay", "aovs": "distortion",
+                                   "max_hits": tr.config.render.max_hits})
+    with dr.suspend_grad():
+        ref = float(np.mean(np.array(render(tr.scene, tr.params, view.sensor, ref_integrator, seed,
+                                            tr.config.render.spp))[..., 3]))
+    dist = float(np.array(terms["dist"]).ravel()[0])
+    assert ref > 0 and dist == pytest.approx(ref, rel=1e-4), (dist, ref)
+    dr.backward(100.0 * terms["dist"])
+    assert np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max() > 0
+
+
 @pytest.mark.parametrize("detach", ["none", "p", "pts", "ptsn"])
 def test_detach_policy(tiny_dataset, tmp_path, detach):
     """The RGB term of Trainer.objective: during the clay phase it moves none of the detached
@@ -224,8 +250,6 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"iters": 10, "clay_iters": 20}, source="t").validate()
     with pytest.raises(ValueError, match="clay_branch='grey' is not one of colour, shaded"):
         apply_overrides(Config(), {"clay_branch": "grey"}, source="t").validate()
-    with pytest.raises(ValueError, match="--clay-branch colour"):
-        apply_overrides(Config(), {"clay_branch": "shaded", "lambda_dist": 0.1}, source="t").validate()
     with pytest.raises(ValueError, match="clay_light='sun' is not one of sh, environment"):
         apply_overrides(Config(), {"clay_light": "sun"}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):

@@ -9,7 +9,8 @@ import mitsuba as mi
 
 from ..shape import find_surfels
 from .base import backward_outputs, integrator_base, leaves, read_march_options
-from .features import Features, gather_rows, sh_colour
+from .features import (Features, add_distortion_feature, distortion, gather_rows,
+                       read_depth_planes, sh_colour)
 from .traversal import MarchResult, march
 
 _DOC = r"""
@@ -114,14 +115,8 @@ def standard_features(names: list[str], *, near: float, far: float) -> Features:
         if name == "color":
             f.add("color", 3, lambda h: sh_colour(h.shape.sh, h, h.d))
         if name == "distortion":
-            scale = far / (far - near)
-            f.add("m", 2, lambda h: _ndc_moments(h.t, near, scale))
+            add_distortion_feature(f, near, far)
     return f
-
-
-def _ndc_moments(t: mi.Float, near: float, scale: float) -> list:
-    m = scale * (1.0 - near / dr.maximum(t, 1e-6))
-    return [m, m * m]
 
 
 def clay_outputs(features: Features, names: list[str], blend: list,
@@ -140,8 +135,7 @@ def clay_outputs(features: Features, names: list[str], blend: list,
         elif name == "median_depth":
             aovs.append(median_t)
         elif name == "distortion":
-            (alpha,), (m1, m2) = features.slice(blend, "one"), features.slice(blend, "m")
-            aovs.append(alpha * m2 - m1 * m1)
+            aovs.append(distortion(features, blend))
     return mi.Color3f(*clay), aovs
 
 
@@ -163,10 +157,7 @@ def _make_class() -> type:
         def __init__(self, props: mi.Properties) -> None:
             super().__init__(props)
             self.names = parse_aovs(props.get("aovs", "alpha,depth,normal"))
-            self.near = float(props.get("near", 0.2))
-            self.far = float(props.get("far", 100.0))
-            if not 0 < self.near < self.far:
-                raise ValueError(f"claygs_clay: need 0 < near < far, got near={self.near}, far={self.far}")
+            self.near, self.far = read_depth_planes(props, "claygs_clay")
             self.options = read_march_options(props, "claygs_clay",
                                               median="median_depth" in self.names)
             self.features = standard_features(self.names, near=self.near, far=self.far)

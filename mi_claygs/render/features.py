@@ -56,3 +56,32 @@ def sh_colour(tensor: mi.TensorXf, h: Hit, direction: Any) -> list:
     coeffs = gather_rows(tensor, h.index, 3 * k, h.valid)
     rgb = sh_eval_rgb(coeffs, degree, direction.x, direction.y, direction.z)
     return [dr.maximum(c + 0.5, 0.0) for c in rgb]
+
+
+def read_depth_planes(props: mi.Properties, plugin: str) -> tuple[float, float]:
+    """The ``near``/``far`` planes of the distortion's NDC depth mapping (2DGS: 0.2, 100)."""
+    near, far = float(props.get("near", 0.2)), float(props.get("far", 100.0))
+    if not 0 < near < far:
+        raise ValueError(f"{plugin}: need 0 < near < far, got near={near}, far={far}")
+    return near, far
+
+
+def add_distortion_feature(f: Features, near: float, far: float) -> None:
+    """The per-hit channels of the 2DGS depth distortion: 1 and the NDC depth m with m^2, where
+    m = far/(far-near) (1 - near/t)."""
+    scale = far / (far - near)
+
+    def moments(h: Hit) -> list:
+        m = scale * (1.0 - near / dr.maximum(h.t, 1e-6))
+        return [m, m * m]
+
+    f.add("one", 1, lambda h: [mi.Float(1.0)])
+    f.add("m", 2, moments)
+
+
+def distortion(f: Features, blend: list) -> Any:
+    """The 2DGS depth distortion sum_ij w_i w_j (m_i - m_j)^2 / 2 = alpha M2 - M1^2 of a blend
+    whose features include :func:`add_distortion_feature`'s."""
+    (alpha,), (m1, m2) = f.slice(blend, "one"), f.slice(blend, "m")
+    return alpha * m2 - m1 * m1
+

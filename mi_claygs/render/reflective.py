@@ -27,7 +27,8 @@ from ..shading.sh import C0 as SH_C0
 from ..shading.sh import sh_eval_rgb
 from ..shape import find_surfels
 from .base import backward_outputs, integrator_base, leaves, read_march_options
-from .features import Features, gather_rows, sh_colour
+from .features import (Features, add_distortion_feature, distortion, gather_rows,
+                       read_depth_planes, sh_colour)
 from .traversal import MarchOptions, MarchResult, march
 
 #: Shape of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
@@ -47,7 +48,8 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
    - Extra AOVs, comma separated (Default: none): ``diffuse``, ``specular``
      (RGB), ``visibility`` (chi), ``indirect`` (L_ind, RGB), and the
      G-buffer ``albedo``, ``metallic``, ``roughness``, ``normal`` (blended),
-     ``alpha``, ``depth`` (expected).
+     ``alpha``, ``depth`` (expected), and ``distortion`` (the 2DGS depth
+     distortion, as ``claygs_clay`` computes it).
  * - indirect
    - |string|
    - ``sh`` (per-surfel indirect SH ``ind_sh`` evaluated at each surfel's
@@ -105,6 +107,10 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
  * - max_hits, min_transmittance, alpha_max
    - |int|, |float|, |float|
    - Traversal options, as for ``claygs_clay``.
+ * - near, far
+   - |float|
+   - Planes of the ``distortion`` AOV's depth mapping, as for ``claygs_clay``.
+     (Default: 0.2, 100)
 
 .. code-block:: xml
 
@@ -126,6 +132,7 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
     "normal": ("normal.X", "normal.Y", "normal.Z"),
     "alpha": ("alpha",),
     "depth": ("depth",),
+    "distortion": ("distortion",),
 }
 
 _CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off"),
@@ -144,8 +151,9 @@ def reflect(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
     return d - 2.0 * dr.dot(d, n) * n
 
 
-def gbuffer_features(indirect: str) -> Features:
-    """Per-hit G-buffer channels (plus indirect SH colours in ``sh`` mode)."""
+def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None) -> Features:
+    """Per-hit G-buffer channels (plus indirect SH colours in ``sh`` mode, and the depth
+    distortion's channels when ``planes`` = (near, far) is given)."""
     f = Features()
     f.add("albedo", 3, lambda h: gather_rows(h.shape.albedo, h.index, 3, h.valid))
     f.add("metallic", 1, lambda h: gather_rows(h.shape.metallic, h.index, 1, h.valid))
@@ -155,6 +163,8 @@ def gbuffer_features(indirect: str) -> Features:
     f.add("t", 1, lambda h: [h.t])
     if indirect == "sh":
         f.add("ind", 3, lambda h: sh_colour(h.shape.ind_sh, h, reflect(h.d, h.shading_normal)))
+    if planes is not None:
+        add_distortion_feature(f, *planes)
     return f
 
 
@@ -225,7 +235,8 @@ def _make_class() -> type:
             self.reflected_options = MarchOptions(
                 max_hits=min(self.options.max_hits, 64), min_transmittance=self.options.min_transmittance,
                 alpha_max=self.options.alpha_max)
-            self.gbuffer = gbuffer_features(self.indirect)
+            planes = read_depth_planes(props, "claygs")
+            self.gbuffer = gbuffer_features(self.indirect, planes if "distortion" in names else None)
             self.reflected = reflected_features(self.indirect)
             self.dfg = DFG()
             self._light: Any = None
@@ -358,6 +369,8 @@ def _make_class() -> type:
                    "indirect": l_ind, "albedo": albedo * alpha, "metallic": metallic * alpha,
                    "roughness": rough * alpha, "normal": n, "alpha": alpha,
                    "depth": dr.select(alpha > 1e-4, bt * inv, 0.0)}
+            if "distortion" in self.names:
+                out["distortion"] = distortion(f, blend)
             aovs: list = []
             for name in self.names:
                 value = out[name]

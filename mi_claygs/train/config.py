@@ -101,7 +101,8 @@ class LossConfig:
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
     normal_from: int = 0
-    #: Weight of the 2DGS depth-distortion loss.
+    #: Weight of the 2DGS depth-distortion loss (on the render that moves the geometry: the clay
+    #: branch's in the clay phase, the reflective branch's after it and without clay).
     lambda_dist: float = 0.0
     #: Iteration from which the distortion loss is on.
     dist_from: int = 0
@@ -245,9 +246,6 @@ class Config:
                 v = getattr(section, f.name)
                 if isinstance(v, float) and not v >= 0:
                     raise ValueError(f"config: {f.name}={v} must be >= 0 (--{f.name.replace('_', '-')})")
-        if self.loss.clay_branch == "shaded" and self.loss.lambda_dist > 0:
-            raise ValueError("config: the depth-distortion loss (--lambda-dist) needs the clay "
-                             "branch's distortion AOV; use --clay-branch colour with it")
         if not 0 <= self.run.mesh_supersample <= 8:
             raise ValueError(f"config: mesh_supersample={self.run.mesh_supersample} must be 0 "
                              f"(automatic) or 1..8 (--mesh-supersample)")

@@ -243,22 +243,24 @@ class Trainer:
                                   seed=c.run.seed)
         h = c.model.env_height
         env = np.full((h, 2 * h, 3), c.model.env_init, np.float32)
-        self.refl = mi.load_dict({"type": "claygs", "aovs": "alpha,depth,normal",
+        # The geometry AOVs every branch renders (channels 3..7, and 8 with the distortion term),
+        # so that the regularisers act on whichever render moves the geometry in each phase.
+        geometry = "alpha,depth,normal" + (",distortion" if c.loss.lambda_dist > 0 else "")
+        self.refl = mi.load_dict({"type": "claygs", "aovs": geometry,
                                   "indirect": c.render.indirect,
                                   "visibility": "off" if c.render.visibility == "mesh" else c.render.visibility,
                                   "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
         if c.loss.clay_branch == "shaded":
             from ..synth.materials import CLAY_REFLECTANCE
 
-            # The same AOV layout up to the normal (channels 3..7) as the colour branch.
-            self.clay = mi.load_dict({"type": "claygs", "aovs": "alpha,depth,normal",
+            self.clay = mi.load_dict({"type": "claygs", "aovs": geometry,
                                       "indirect": "off", "visibility": "off",
                                       "clay_reflectance": CLAY_REFLECTANCE,
                                       "clay_light": c.loss.clay_light,
                                       "clay_light_init": c.model.env_init,
                                       "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
         else:
-            self.clay = mi.load_dict({"type": "claygs_clay", "aovs": "alpha,depth,normal,distortion",
+            self.clay = mi.load_dict({"type": "claygs_clay", "aovs": geometry,
                                       "max_hits": c.render.max_hits})
         self.scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=c.model.kappa),
                                    "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
@@ -359,7 +361,7 @@ class Trainer:
             loss_n = losses.normal_consistency(geo[:, :, 5:8], n_depth, geo[:, :, 3])
             loss = loss + c.loss.lambda_normal * loss_n
             terms["normal"] = loss_n
-        if in_clay and c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
+        if c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
             loss_d = dr.mean(geo[:, :, 8], axis=None)
             loss = loss + c.loss.lambda_dist * loss_d
             terms["dist"] = loss_d
