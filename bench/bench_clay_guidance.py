@@ -240,6 +240,28 @@ def fmt(v) -> str:
     return "—" if v is None else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
 
 
+def parse_set(parser: argparse.ArgumentParser, items: list[str]) -> dict[str, str]:
+    """The ``--set KEY=VALUE`` options, checked against a configuration before any work
+    (``parser.error`` naming the fix otherwise)."""
+    settings = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            parser.error(f"--set {item!r}: write KEY=VALUE, e.g. --set lr_centers=1.6e-3")
+        if key.strip() in ("iters", "clay_iters", "surfels", "init", "seed", "res", "variant"):
+            parser.error(f"--set {key.strip()}: the bench has its own option for that; use "
+                         f"--{key.strip().replace('_', '-')}")
+        settings[key.strip()] = value.strip()
+    if settings:
+        from mi_claygs.train.config import apply_overrides, preset
+
+        try:
+            apply_overrides(preset("fast"), settings, source="--set")
+        except ValueError as e:
+            parser.error(str(e))
+    return settings
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true",
@@ -278,22 +300,7 @@ def main() -> None:
         p.set_defaults(**quick, scenes=SCENES[0][0])
     args = p.parse_args()
 
-    settings = {}
-    for item in args.set:   # checked before any work, against a configuration
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            p.error(f"--set {item!r}: write KEY=VALUE, e.g. --set lr_centers=1.6e-3")
-        if key.strip() in ("iters", "clay_iters", "surfels", "init", "seed", "res", "variant"):
-            p.error(f"--set {key.strip()}: the bench has its own option for that; use "
-                    f"--{key.strip().replace('_', '-')}")
-        settings[key.strip()] = value.strip()
-    if settings:
-        from mi_claygs.train.config import apply_overrides, preset
-
-        try:
-            apply_overrides(preset("fast"), settings, source="--set")
-        except ValueError as e:
-            p.error(str(e))
+    settings = parse_set(p, args.set)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:

@@ -1,0 +1,134 @@
+"""Which way do the surfels move, and which loss term moves them?
+
+Trains one run of ``bench_clay_guidance.py``'s settings and, at chosen iterations, reports where
+the opaque surfels (opacity above 0.5) sit against the true surface (median signed distance along
+the outward normal of the nearest surface sample, negative inside; median absolute distance) and,
+for each loss term, the centre gradient summed over every training view (black background, one
+seed), projected on that outward normal: the mean outward push that a descent step along minus
+the gradient gives the opaque surfels, and the fraction of them it pushes inward. Results go to
+``bench/results/<name>.{json,md}``.
+
+    python bench/bench_drift.py                                       # RGS baseline, 600 its (~6 min)
+    python bench/bench_drift.py --set lambda_dist=1000 --name drift_dist1000
+    python bench/bench_drift.py --set max_surfels=48000 --name drift_48k
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench_clay_guidance import RESULTS, SCENES, Reference, build_scene, make_trainer, parse_set
+
+#: The loss terms the trainer reports and the configuration weight of each.
+TERMS = {"rgb": None, "clay": "lambda_clay", "mask": "lambda_mask", "normal": "lambda_normal",
+         "dist": "lambda_dist"}
+
+
+def term_pushes(trainer, it: int, normals_at, opaque) -> dict[str, dict[str, float]]:
+    """Per loss term of iteration ``it``: the mean outward push (descent step along minus the
+    centre gradient summed over all training views, dotted with the true outward normal) over the
+    ``opaque`` surfels, and the fraction of them that it pushes inward."""
+    import drjit as dr
+
+    key = "surfels.centers"
+    sums: dict[str, np.ndarray] = {}
+    for view in trainer.views:
+        names = list(trainer.objective(it, view, 1)[1])
+        for name in names:   # one render per term: a backward pass consumes its graph
+            for k in trainer.opt.keys():
+                dr.clear_grad(trainer.opt[k])
+            value = trainer.objective(it, view, 1)[1][name]
+            weight = 1.0 if TERMS.get(name) is None else getattr(trainer.config.loss, TERMS[name])
+            dr.backward(weight * value)
+            dr.sync_thread()
+            sums[name] = sums.get(name, 0.0) + np.array(dr.grad(trainer.opt[key]))
+    for k in trainer.opt.keys():
+        dr.clear_grad(trainer.opt[k])
+    out = {}
+    for name, g in sums.items():
+        outward = -np.einsum("ij,ij->i", g, normals_at)[opaque]
+        out[name] = {"push": float(outward.mean()), "inward_fraction": float((outward < 0).mean())}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scene", default="chrome-dimpled", choices=[s[0] for s in SCENES])
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--views", type=int, default=32)
+    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--iters", type=int, default=600)
+    ap.add_argument("--clay-iters", type=int, default=200)
+    ap.add_argument("--surfels", type=int, default=6000)
+    ap.add_argument("--checks", default="100,300,600", help="iterations to report at")
+    ap.add_argument("--method", default="RGS baseline", choices=("RGS baseline", "clay-guided"))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a configuration field, as for bench_clay_guidance.py")
+    ap.add_argument("--variant", default="llvm_ad_rgb")
+    ap.add_argument("--name", default="drift")
+    args = ap.parse_args()
+    settings = parse_set(ap, args.set)
+    try:
+        checks = sorted({int(x) for x in args.checks.split(",")})
+    except ValueError:
+        ap.error(f"--checks {args.checks!r}: give comma-separated iterations, e.g. 100,300,600")
+    if not 0 <= args.clay_iters <= args.iters:
+        ap.error(f"--clay-iters {args.clay_iters} must lie in [0, --iters={args.iters}]")
+    if checks[0] < 0 or checks[-1] > args.iters:
+        ap.error(f"--checks must lie in [0, --iters={args.iters}]")
+
+    import mi_claygs
+
+    mi_claygs.set_variant(args.variant)
+    spec = next(s for s in SCENES if s[0] == args.scene)
+    data = build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
+    ref = Reference(data)
+    pts, tree, normals = ref._tree("truth")
+    extra = {"lambda_clay": 0.0} if args.method == "RGS baseline" else {}
+    trainer = make_trainer(data, None, iters=args.iters, clay_iters=args.clay_iters,
+                           surfels=args.surfels, **{**extra, **settings})
+    rows = []
+    t0 = time.perf_counter()
+    for it in range(args.iters + 1):
+        if it in checks:
+            p = np.array(trainer.opt["surfels.centers"])
+            opaque = np.asarray(trainer.surfels().opacities).ravel() > 0.5
+            _, i = tree.query(p)
+            signed = np.einsum("ij,ij->i", p - pts[i], normals[i]) / ref.radius
+            row = {"iteration": it, "surfels": int(len(p)), "opaque_fraction": float(opaque.mean())}
+            if opaque.any():
+                row.update(signed=float(np.median(signed[opaque])),
+                           distance=float(np.median(np.abs(signed[opaque]))),
+                           terms=term_pushes(trainer, it, normals[i], opaque))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+        if it < args.iters:
+            trainer.step()
+    wall = time.perf_counter() - t0
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
+                                                            "wall_seconds": wall}, indent=2))
+    names = [t for t in TERMS if any(t in r.get("terms", {}) for r in rows)]
+    lines = [f"{args.scene}, {args.method}, {args.iters} iterations, settings {settings or 'none'} "
+             f"({wall:.0f} s)", "",
+             "| iteration | surfels | opaque | signed from the truth | distance | "
+             + " | ".join(f"{t}: outward push / inward" for t in names) + " |",
+             "|" + "---|" * (5 + len(names))]
+    for r in rows:
+        cells = [f"{r['terms'][t]['push']:+.2e} / {r['terms'][t]['inward_fraction']:.2f}"
+                 if t in r.get("terms", {}) else "—" for t in names]
+        sd = f"{r['signed']:+.4f} | {r['distance']:.4f}" if "signed" in r else "— | —"
+        lines.append(f"| {r['iteration']} | {r['surfels']} | {r['opaque_fraction']:.2f} | {sd} | "
+                     + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (RESULTS / f"{args.name}.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
