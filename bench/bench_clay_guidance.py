@@ -312,8 +312,8 @@ def main() -> None:
             p.error(f"--baseline-from {args.baseline_from}: no {path}; run the baseline first")
         old = json.loads(path.read_text())
         was = {"init": "hull", "seed": 0, "set": []}   # settings older results files do not record
-        differ = [k for k in ("res", "iters", "clay_iters", "views", "spp", "surfels", "init", "seed",
-                              "set")
+        # Not clay_iters: without clay (--lambda-clay 0) there is no clay phase to time.
+        differ = [k for k in ("res", "iters", "views", "spp", "surfels", "init", "seed", "set")
                   if old["args"].get(k, was.get(k)) != getattr(args, k)]
         if differ:
             p.error(f"--baseline-from {args.baseline_from}: its {', '.join(differ)} differ from this run's")
