@@ -133,14 +133,21 @@ class Reference:
             self._trees[which] = (pts, cKDTree(pts), mesh.face_normals[faces])
         return self._trees[which]
 
-    def signed_from_truth(self, points) -> float:
-        """Median signed distance of ``points`` from the true surface, in bounding radii:
-        the offset along the outward normal of the nearest surface sample, negative inside."""
+    def signed_offsets(self, points):
+        """(signed distance of each of ``points`` from the true surface in bounding radii, the
+        outward normal there): the offset along the outward normal of the nearest surface
+        sample, negative inside."""
         import numpy as np
 
         pts, tree, normals = self._tree("truth")
         _, i = tree.query(points)
-        return float(np.median(np.einsum("ij,ij->i", points - pts[i], normals[i])) / self.radius)
+        return np.einsum("ij,ij->i", points - pts[i], normals[i]) / self.radius, normals[i]
+
+    def signed_from_truth(self, points) -> float:
+        """Median of :meth:`signed_offsets` (radii; negative: inside)."""
+        import numpy as np
+
+        return float(np.median(self.signed_offsets(points)[0]))
 
     def surfel_distances(self, run_folder: Path) -> dict:
         """Where a run's surfels ended: the median distance of the opaque surfels' centres

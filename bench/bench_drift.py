@@ -38,11 +38,13 @@ def term_pushes(trainer, it: int, normals_at, opaque) -> dict[str, dict[str, flo
     key = "surfels.centers"
     sums: dict[str, np.ndarray] = {}
     for view in trainer.views:
-        names = list(trainer.objective(it, view, 1)[1])
-        for name in names:   # one render per term: a backward pass consumes its graph
+        terms = trainer.objective(it, view, 1)[1]
+        for j, name in enumerate(list(terms)):
+            if j:   # a fresh render for each further term: a backward pass consumes its graph
+                terms = trainer.objective(it, view, 1)[1]
             for k in trainer.opt.keys():
                 dr.clear_grad(trainer.opt[k])
-            value = trainer.objective(it, view, 1)[1][name]
+            value = terms[name]
             weight = 1.0 if TERMS.get(name) is None else getattr(trainer.config.loss, TERMS[name])
             dr.backward(weight * value)
             dr.sync_thread()
@@ -88,7 +90,6 @@ def main() -> None:
     spec = next(s for s in SCENES if s[0] == args.scene)
     data = build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
     ref = Reference(data)
-    pts, tree, normals = ref._tree("truth")
     extra = {"lambda_clay": 0.0} if args.method == "RGS baseline" else {}
     trainer = make_trainer(data, None, iters=args.iters, clay_iters=args.clay_iters,
                            surfels=args.surfels, **{**extra, **settings})
@@ -98,13 +99,12 @@ def main() -> None:
         if it in checks:
             p = np.array(trainer.opt["surfels.centers"])
             opaque = np.asarray(trainer.surfels().opacities).ravel() > 0.5
-            _, i = tree.query(p)
-            signed = np.einsum("ij,ij->i", p - pts[i], normals[i]) / ref.radius
+            signed, normals = ref.signed_offsets(p)
             row = {"iteration": it, "surfels": int(len(p)), "opaque_fraction": float(opaque.mean())}
             if opaque.any():
                 row.update(signed=float(np.median(signed[opaque])),
                            distance=float(np.median(np.abs(signed[opaque]))),
-                           terms=term_pushes(trainer, it, normals[i], opaque))
+                           terms=term_pushes(trainer, it, normals, opaque))
             rows.append(row)
             print(json.dumps(row), flush=True)
         if it < args.iters:
