@@ -67,6 +67,9 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=600)
     ap.add_argument("--clay-iters", type=int, default=200)
     ap.add_argument("--surfels", type=int, default=6000)
+    ap.add_argument("--init", default="hull", choices=("hull", "sphere", "mesh"),
+                    help="initial surfels, as for bench_clay_guidance.py (mesh: on the true "
+                         "surface, so that any push at iteration 0 comes from the representation)")
     ap.add_argument("--checks", default="100,300,600", help="iterations to report at")
     ap.add_argument("--method", default="RGS baseline", choices=("RGS baseline", "clay-guided"))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -92,7 +95,8 @@ def main() -> None:
     ref = Reference(data)
     extra = {"lambda_clay": 0.0} if args.method == "RGS baseline" else {}
     trainer = make_trainer(data, None, iters=args.iters, clay_iters=args.clay_iters,
-                           surfels=args.surfels, **{**extra, **settings})
+                           surfels=args.surfels, init=args.init,
+                           **{**extra, **settings})
     rows = []
     t0 = time.perf_counter()
     for it in range(args.iters + 1):
@@ -114,7 +118,7 @@ def main() -> None:
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
                                                             "wall_seconds": wall}, indent=2))
     names = [t for t in TERMS if any(t in r.get("terms", {}) for r in rows)]
-    lines = [f"{args.scene}, {args.method}, {args.iters} iterations, settings {settings or 'none'} "
+    lines = [f"{args.scene}, {args.method}, init {args.init}, {args.iters} iterations, settings {settings or 'none'} "
              f"({wall:.0f} s)", "",
              "| iteration | surfels | opaque | signed from the truth | distance | "
              + " | ".join(f"{t}: outward push / inward" for t in names) + " |",

@@ -161,6 +161,11 @@ class DensifyConfig:
     grad_threshold: float = 2e-4
     #: Surfels larger than this fraction of the scene radius are split, smaller ones cloned.
     split_size: float = 0.01
+    #: Split surfels too large for the curvature under them: those whose rim at 2 sigma stands
+    #: off the local surface (curvature from the neighbours' normals, ``train.flatness``) by
+    #: more than this fraction of the scene radius, 2 c s^2 > flat_tolerance (0: off). Fills the
+    #: room under ``max_surfels`` that the gradient rule leaves, largest stand-off first.
+    flat_tolerance: float = 0.0
     #: Prune surfels with opacity below this.
     min_opacity: float = 0.005
     #: Prune surfels larger than this fraction of the scene radius.

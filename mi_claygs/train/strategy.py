@@ -175,7 +175,8 @@ def ndc_gradient(center_grad: np.ndarray, centers: np.ndarray, camera: Any) -> n
 
 @dataclass
 class DensifyStrategy:
-    """Clone/split by accumulated screen-space (NDC) gradient, prune by opacity and size, reset opacity.
+    """Clone/split by accumulated screen-space (NDC) gradient, split surfels too large for the
+    surface's curvature (``flat_tolerance``), prune by opacity and size, reset opacity.
 
     Args:
         config: the thresholds and schedule.
@@ -201,11 +202,23 @@ class DensifyStrategy:
         state["grad"][seen] += g[seen]
         state["count"][seen] += 1
 
+    def standoff(self, arrays: dict[str, np.ndarray]) -> np.ndarray:
+        """How far each surfel's rim at 2 sigma stands off the surface under it (scene units):
+        :func:`~mi_claygs.train.flatness.sagitta` of the curvature that
+        :func:`~mi_claygs.train.flatness.max_curvature` estimates from the neighbours. Surfels
+        fainter than half the median opacity (floaters, most of them) are nobody's neighbour."""
+        from .flatness import max_curvature, sagitta
+
+        opacity = 1 / (1 + np.exp(-arrays["opacity_logits"].astype(np.float64).ravel()))
+        normals = quat_to_matrix(arrays["quaternions"])[:, :, 2]
+        curvature = max_curvature(arrays["centers"], normals, valid=opacity >= 0.5 * np.median(opacity))
+        return sagitta(curvature, np.exp(arrays["log_scales"]))
+
     def step_post_update(self, it: int, state: dict[str, Any], params: Any, opt: Any,
                          rng: np.random.Generator) -> dict[str, int]:
         """Densifies/prunes/resets at the scheduled iterations. Returns what it did."""
         c = self.config
-        done = {"cloned": 0, "split": 0, "pruned": 0, "reset": 0}
+        done = {"cloned": 0, "split": 0, "flat": 0, "pruned": 0, "reset": 0}
         if c.densify_from <= it < c.densify_until and it % c.densify_every == 0 and it > 0:
             arrays = gather_arrays(params)
             n = len(arrays["centers"])
@@ -218,6 +231,16 @@ class DensifyStrategy:
                 hot = np.zeros(n, bool)
                 hot[hot_idx[np.argsort(-avg[hot_idx])[:room]]] = True
             clone_mask, split_mask = hot & ~big, hot & big
+            if c.flat_tolerance > 0 and room > hot.sum():
+                standoff = self.standoff(arrays)
+                flat_idx = np.flatnonzero((standoff > c.flat_tolerance * self.scene_radius) & ~hot)
+                left = room - int(hot.sum())
+                if len(flat_idx) > left:   # the largest stand-off first
+                    flat_idx = flat_idx[np.argsort(-standoff[flat_idx])[:left]]
+                flat = np.zeros(n, bool)
+                flat[flat_idx] = True
+                split_mask = split_mask | flat
+                done["flat"] = int(flat.sum())
             if c.revised_opacity:   # both copies get 1 - sqrt(1 - a): the pair composites to a
                 arrays["opacity_logits"] = revised_opacity_logits(arrays["opacity_logits"], clone_mask)
             arrays, index = clone(arrays, clone_mask, rng)
