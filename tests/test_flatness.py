@@ -97,3 +97,12 @@ def test_densify_splits_surfels_too_large_for_the_curvature(variant, tolerance):
     assert np.sum(np.isclose(sizes, 0.05 / 1.6, rtol=1e-4)) == 400     # 200 split into 2 each
     assert np.sum(np.isclose(sizes, 0.05, rtol=1e-4)) == 200
     assert np.sum(np.isclose(sizes, 0.02, rtol=1e-4)) == 400           # the small ones untouched
+
+
+def test_flat_tolerance_must_not_be_negative():
+    from mi_claygs.train.config import preset
+
+    c = preset("fast")
+    c.densify.flat_tolerance = -0.001
+    with pytest.raises(ValueError, match="--flat-tolerance"):
+        c.validate()

@@ -251,6 +251,9 @@ class Config:
                 v = getattr(section, f.name)
                 if isinstance(v, float) and not v >= 0:
                     raise ValueError(f"config: {f.name}={v} must be >= 0 (--{f.name.replace('_', '-')})")
+        if not self.densify.flat_tolerance >= 0:
+            raise ValueError(f"config: flat_tolerance={self.densify.flat_tolerance} must be >= 0 "
+                             f"(0: off) (--flat-tolerance)")
         if not 0 <= self.run.mesh_supersample <= 8:
             raise ValueError(f"config: mesh_supersample={self.run.mesh_supersample} must be 0 "
                              f"(automatic) or 1..8 (--mesh-supersample)")
