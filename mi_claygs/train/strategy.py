@@ -206,7 +206,7 @@ class DensifyStrategy:
         """How far each surfel's rim at 2 sigma stands off the surface under it (scene units):
         :func:`~mi_claygs.train.flatness.sagitta` of the curvature that
         :func:`~mi_claygs.train.flatness.max_curvature` estimates from the neighbours. Surfels
-        fainter than half the median opacity (floaters, most of them) are nobody's neighbour."""
+        fainter than half the median opacity (which keeps out most floaters) are nobody's neighbour."""
         from .flatness import max_curvature, sagitta
 
         opacity = 1 / (1 + np.exp(-arrays["opacity_logits"].astype(np.float64).ravel()))
