@@ -247,15 +247,21 @@ def fmt(v) -> str:
     return "—" if v is None else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
 
 
-def parse_set(parser: argparse.ArgumentParser, items: list[str]) -> dict[str, str]:
-    """The ``--set KEY=VALUE`` options, checked against a configuration before any work
-    (``parser.error`` naming the fix otherwise)."""
+#: Configuration fields this bench (and bench_drift) set through options of their own.
+OWN_OPTIONS = ("iters", "clay_iters", "surfels", "init", "seed", "res", "variant")
+
+
+def parse_set(parser: argparse.ArgumentParser, items: list[str], *,
+              reserved: tuple[str, ...] = OWN_OPTIONS, base: str = "fast") -> dict[str, str]:
+    """The ``--set KEY=VALUE`` options, checked against the ``base`` preset before any work
+    (``parser.error`` naming the fix otherwise); ``reserved`` fields are refused in favour of
+    the bench's own options."""
     settings = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             parser.error(f"--set {item!r}: write KEY=VALUE, e.g. --set lr_centers=1.6e-3")
-        if key.strip() in ("iters", "clay_iters", "surfels", "init", "seed", "res", "variant"):
+        if key.strip() in reserved:
             parser.error(f"--set {key.strip()}: the bench has its own option for that; use "
                          f"--{key.strip().replace('_', '-')}")
         settings[key.strip()] = value.strip()
@@ -263,7 +269,7 @@ def parse_set(parser: argparse.ArgumentParser, items: list[str]) -> dict[str, st
         from mi_claygs.train.config import apply_overrides, preset
 
         try:
-            apply_overrides(preset("fast"), settings, source="--set")
+            apply_overrides(preset(base), settings, source="--set")
         except ValueError as e:
             parser.error(str(e))
     return settings

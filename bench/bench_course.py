@@ -15,9 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from bench_clay_guidance import RESULTS, parse_set
 
 
 def main() -> None:
@@ -34,15 +33,9 @@ def main() -> None:
 
     from mi_claygs.train.config import apply_overrides, preset
 
+    settings = parse_set(ap, args.set, reserved=(), base=args.preset)
     try:
-        config = preset(args.preset)
-        settings = {}
-        for item in args.set:
-            key, sep, value = item.partition("=")
-            if not sep or not key.strip():
-                raise ValueError(f"--set {item!r}: write KEY=VALUE, e.g. --set lambda_clay=0")
-            settings[key.strip()] = value.strip()
-        apply_overrides(config, settings, source="--set")
+        config = apply_overrides(preset(args.preset), settings, source="--set")
         if args.dataset:
             config.data.dataset = args.dataset
         config.run.checkpoint_every = 0
@@ -69,7 +62,7 @@ def main() -> None:
     for it in range(config.schedule.iters + 1):
         if it in checks:
             r = chamfer_nero(fuse_mesh(trainer), truth, cameras)
-            rows.append({"iteration": it, "chamfer": 0.5 * (r.accuracy + r.completeness),
+            rows.append({"iteration": it, "chamfer": r.chamfer,
                          "surfels": trainer.surfel_count, "seconds": round(time.perf_counter() - t0)})
             print(json.dumps(rows[-1]), flush=True)
         if it < config.schedule.iters:

@@ -69,7 +69,7 @@ def test_densify_splits_surfels_too_large_for_the_curvature(variant, tolerance):
     from mi_claygs.scene import surfel_scene
     from mi_claygs.surfels import SurfelSet
     from mi_claygs.train.config import DensifyConfig
-    from mi_claygs.train.strategy import DensifyStrategy
+    from mi_claygs.train.strategy import DensifyStrategy, gather_arrays
 
     p, n = on_sphere(800, 1.0)
     big = np.arange(800) < 400
@@ -82,9 +82,8 @@ def test_densify_splits_surfels_too_large_for_the_curvature(variant, tolerance):
     cfg = DensifyConfig(densify_from=1, densify_until=10, densify_every=1, grad_threshold=1.0,
                         opacity_reset_every=0, flat_tolerance=tolerance, max_surfels=1000)
     strat = DensifyStrategy(cfg, scene_radius=1.0)
-    np.testing.assert_allclose(strat.standoff({
-        "centers": s.centers, "quaternions": s.quaternions, "log_scales": s.log_scales,
-        "opacity_logits": s.opacity_logits}), 2 * np.where(big, 0.05, 0.02) ** 2, rtol=1e-5)
+    np.testing.assert_allclose(strat.standoff(gather_arrays(params)),
+                               2 * np.where(big, 0.05, 0.02) ** 2, rtol=1e-5)
     state = strat.initialize_state(800)
     done = strat.step_post_update(1, state, params, opt, np.random.default_rng(0))
     count = len(np.array(params["surfels.centers"]))

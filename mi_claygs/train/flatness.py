@@ -16,14 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit tangents [N, 3] orthogonal to each unit normal and to each other."""
-    n = np.asarray(normals, np.float64)
-    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    t1 = np.cross(n, helper)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    return t1, np.cross(n, t1)
+from ..surfels import quat_from_normals, quat_to_matrix
 
 
 def max_curvature(centers: np.ndarray, normals: np.ndarray, *, k: int = 32,
@@ -69,7 +62,8 @@ def max_curvature(centers: np.ndarray, normals: np.ndarray, *, k: int = 32,
     cos = np.einsum("nkc,nc->nk", nj, n)
     nj = nj * np.sign(np.where(cos == 0, 1.0, cos))[..., None]
     dn = nj - n[:, None]
-    t1, t2 = tangent_frames(n)
+    frames = quat_to_matrix(quat_from_normals(n))   # columns: two tangents and the normal
+    t1, t2 = frames[:, :, 0], frames[:, :, 1]
     du = np.stack([np.einsum("nkc,nc->nk", d, t1), np.einsum("nkc,nc->nk", d, t2)], -1)
     dnu = np.stack([np.einsum("nkc,nc->nk", dn, t1), np.einsum("nkc,nc->nk", dn, t2)], -1)
     w = ((np.abs(cos) >= min_cos) & (np.einsum("nkc,nkc->nk", d, d) > 0)).astype(np.float64)

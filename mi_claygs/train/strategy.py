@@ -231,10 +231,10 @@ class DensifyStrategy:
                 hot = np.zeros(n, bool)
                 hot[hot_idx[np.argsort(-avg[hot_idx])[:room]]] = True
             clone_mask, split_mask = hot & ~big, hot & big
-            if c.flat_tolerance > 0 and room > hot.sum():
+            left = room - int(hot.sum())   # room the gradient rule leaves
+            if c.flat_tolerance > 0 and left > 0:
                 standoff = self.standoff(arrays)
                 flat_idx = np.flatnonzero((standoff > c.flat_tolerance * self.scene_radius) & ~hot)
-                left = room - int(hot.sum())
                 if len(flat_idx) > left:   # the largest stand-off first
                     flat_idx = flat_idx[np.argsort(-standoff[flat_idx])[:left]]
                 flat = np.zeros(n, bool)
