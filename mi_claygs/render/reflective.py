@@ -268,7 +268,11 @@ def _make_class() -> type:
             """E/pi at unit normals ``n``: the shaded clay's light (see ``clay_light``)."""
             if self.clay_light == "environment":
                 return light.irradiance(n)
-            coeffs = [dr.gather(mi.Float, self.clay_light_sh.array, k)
+            # Gathered at the lanes' width: the reverse pass is then one kernel of scatter-adds.
+            # From a width-1 gather, each coefficient's gradient is a separate reduction that
+            # re-runs the whole shading (measured: the clay render's backward 9x slower).
+            base = dr.zeros(mi.UInt32, dr.width(n))
+            coeffs = [dr.gather(mi.Float, self.clay_light_sh.array, base + k)
                       for k in range(CLAY_LIGHT_SHAPE[0] * 3)]
             rgb = sh_eval_rgb(coeffs, 2, n.x, n.y, n.z)
             return dr.maximum(mi.Color3f(*rgb), 0.0)
