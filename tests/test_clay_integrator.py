@@ -127,6 +127,14 @@ def test_example_xml_scene_renders_clay_normal_depth(variant):
     n = np.stack([ch["normal.X"], ch["normal.Y"], ch["normal.Z"]], -1)[covered]
     assert np.abs(np.linalg.norm(n, axis=-1) - 1).mean() < 0.1
 
+    # aov_channel (what the trainer reads the geometry AOVs with) agrees with this layout.
+    from mi_claygs.render.base import aov_channel
+
+    for name in ("alpha", "depth", "normal.Z"):
+        np.testing.assert_array_equal(img[..., aov_channel(scene.integrator(), name)], ch[name])
+    with pytest.raises(ValueError, match="renders no 'metallic' channel .*add it to the integrator's aovs"):
+        aov_channel(scene.integrator(), "metallic")
+
 
 def test_sphere_normals_match_analytic_within_two_degrees(variant):
     """Test 5 (second half): surfels fitted on a sphere give its analytic normal (mean < 2 deg)."""

@@ -40,6 +40,16 @@ def backward_outputs(δL: Any, L: Any, δaovs: Any, aovs: list) -> None:
     dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
 
 
+def aov_channel(integrator: Any, name: str) -> int:
+    """Index of the AOV channel ``name`` (e.g. ``"alpha"``, ``"normal.X"``) in the tensor that
+    ``mi.render`` returns for ``integrator`` on an RGB film (channels R, G, B, then the AOVs)."""
+    names = list(integrator.aov_names())
+    if name not in names:
+        raise ValueError(f"{type(integrator).__name__} renders no {name!r} channel (its AOVs: "
+                         f"{', '.join(names) or 'none'}); add it to the integrator's aovs")
+    return 3 + names.index(name)
+
+
 def read_march_options(props: mi.Properties, plugin: str, *, median: bool = False) -> MarchOptions:
     """The traversal options shared by every integrator, from its properties."""
     try:

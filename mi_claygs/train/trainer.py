@@ -114,7 +114,8 @@ def srgb_for_loss(x: Any, target: Any) -> Any:
 
 
 def _over(image: Any, background: Any | None) -> Any:
-    """The linear RGB of a render [H, W, 3 + k] (alpha in channel 3) over ``background``."""
+    """The linear RGB of a render [H, W, 3 + k] (alpha in channel 3: the first geometry AOV of
+    both branches) over ``background``."""
     if background is None:
         return image[:, :, 0:3]
     return image[:, :, 0:3] + (1.0 - image[:, :, 3:4]) * background
@@ -234,6 +235,7 @@ class Trainer:
     def _build_scene(self) -> None:
         import mitsuba as mi
 
+        from ..render.base import aov_channel
         from ..scene import surfels_shape
         from .init import initial_surfels
 
@@ -243,8 +245,8 @@ class Trainer:
                                   seed=c.run.seed)
         h = c.model.env_height
         env = np.full((h, 2 * h, 3), c.model.env_init, np.float32)
-        # The geometry AOVs every branch renders (channels 3..7, and 8 with the distortion term),
-        # so that the regularisers act on whichever render moves the geometry in each phase.
+        # The geometry AOVs every branch renders (and the distortion with its term), so that
+        # the regularisers act on whichever render moves the geometry in each phase.
         geometry = "alpha,depth,normal" + (",distortion" if c.loss.lambda_dist > 0 else "")
         self.refl = mi.load_dict({"type": "claygs", "aovs": geometry,
                                   "indirect": c.render.indirect,
@@ -262,6 +264,11 @@ class Trainer:
         else:
             self.clay = mi.load_dict({"type": "claygs_clay", "aovs": geometry,
                                       "max_hits": c.render.max_hits})
+        # Where the geometry AOVs lie in each branch's render (the same in both).
+        self.channels = {name: aov_channel(self.refl, name) for name in self.refl.aov_names()}
+        if self.channels != {name: aov_channel(self.clay, name) for name in self.clay.aov_names()}:
+            raise RuntimeError(f"the clay and reflective renders lay out their AOVs differently: "
+                               f"{self.clay.aov_names()} against {self.refl.aov_names()}")
         self.scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=c.model.kappa),
                                    "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
                                    "integrator": self.refl})
@@ -351,18 +358,20 @@ class Trainer:
             loss = loss + c.loss.lambda_clay * loss_clay
             terms["clay"] = loss_clay
             geo = cimg
-        alpha = geo[:, :, 3:4]
+        ch = self.channels
+        alpha = geo[:, :, ch["alpha"]:ch["alpha"] + 1]
         if view.has_mask and c.loss.lambda_mask > 0:
             loss_mask = dr.mean(dr.abs(alpha - view.mask), axis=None)
             loss = loss + c.loss.lambda_mask * loss_mask
             terms["mask"] = loss_mask
         if c.loss.lambda_normal > 0 and it >= c.loss.normal_from:
-            n_depth = losses.depth_to_normal(geo[:, :, 4], view.camera, near_clip=NEAR_CLIP)
-            loss_n = losses.normal_consistency(geo[:, :, 5:8], n_depth, geo[:, :, 3])
+            n_depth = losses.depth_to_normal(geo[:, :, ch["depth"]], view.camera, near_clip=NEAR_CLIP)
+            loss_n = losses.normal_consistency(geo[:, :, ch["normal.X"]:ch["normal.X"] + 3], n_depth,
+                                               geo[:, :, ch["alpha"]])
             loss = loss + c.loss.lambda_normal * loss_n
             terms["normal"] = loss_n
         if c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
-            loss_d = dr.mean(geo[:, :, 8], axis=None)
+            loss_d = dr.mean(geo[:, :, ch["distortion"]], axis=None)
             loss = loss + c.loss.lambda_dist * loss_d
             terms["dist"] = loss_d
         return loss, terms, rgb, target

@@ -1,0 +1,129 @@
+"""What one training iteration costs, per method: the RGS baseline, the clay colour and the
+shaded clay (its own SH light and the environment's), on one evidence scene.
+
+Each method's trainer (``bench_clay_guidance.make_trainer``: the fast preset at full
+resolution, the clay phase for the whole run so that every iteration renders both
+branches) runs ``--warmup`` iterations (the first ones JIT-compile), then ``--reps``
+rounds of ``--steps`` iterations each, the methods taking turns within each round so
+that load from other processes hits them alike. Reported: the median seconds per
+iteration and its ratio to the baseline's, measured in the same run.
+
+The second table splits the clay render of each clay method into forward and
+forward + backward (``render`` then ``dr.backward`` of its mean, closed by
+``dr.sync_thread``): where the clay branch's cost lies.
+
+    python bench/bench_step.py                       # chrome dimpled sphere, 64², 6k surfels
+    python bench/bench_step.py --scene gold-knot --surfels 24000
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from results_io import write_results  # noqa: E402
+
+#: The timed methods: (label, overrides of make_trainer's settings).
+METHODS = (("RGS baseline", {"lambda_clay": 0.0}), ("clay colour", {}),
+           ("shaded clay (SH light)", {"clay_branch": "shaded", "clay_light": "sh"}),
+           ("shaded clay (environment light)", {"clay_branch": "shaded", "clay_light": "environment"}))
+
+
+def timed(fn, reps: int) -> float:
+    """Median wall seconds of ``fn()`` over ``reps`` calls (each closed by ``dr.sync_thread``)."""
+    import drjit as dr
+
+    out = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        dr.sync_thread()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import bench_clay_guidance as bcg
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    names = [s[0] for s in bcg.SCENES]
+    p.add_argument("--scene", default="chrome-dimpled", choices=names)
+    p.add_argument("--res", type=int, default=64)
+    p.add_argument("--views", type=int, default=32)
+    p.add_argument("--spp", type=int, default=32, help="samples per pixel of the dataset")
+    p.add_argument("--surfels", type=int, default=6000)
+    p.add_argument("--steps", type=int, default=5, help="iterations per timed round")
+    p.add_argument("--reps", type=int, default=3, help="timed rounds (median)")
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--variant", default="llvm_ad_rgb")
+    p.add_argument("--name", default="step", help="results file stem in bench/results")
+    args = p.parse_args(argv)
+    for key in ("steps", "reps", "warmup", "surfels", "res", "views", "spp"):
+        if getattr(args, key) < 1:
+            p.error(f"--{key} must be >= 1")
+
+    import drjit as dr
+    import mitsuba as mi
+
+    mi.set_variant(args.variant)
+    from mi_claygs.render.differentiable import render
+
+    t_start = time.perf_counter()
+    spec = next(s for s in bcg.SCENES if s[0] == args.scene)
+    try:
+        data = bcg.build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
+    except FileNotFoundError as e:   # the courtyard needs Blender's maps
+        p.error(f"--scene {args.scene}: {e}")
+    iters = 10 * (args.warmup + args.steps * args.reps)   # the clay phase covers every timed step
+    trainers = {label: bcg.make_trainer(data, None, iters=iters, clay_iters=iters,
+                                        surfels=args.surfels, **extra) for label, extra in METHODS}
+    for t in trainers.values():
+        for _ in range(args.warmup):
+            t.step()
+    dr.sync_thread()
+    rounds: dict[str, list[float]] = {label: [] for label in trainers}
+    for _ in range(args.reps):
+        for label, t in trainers.items():
+            rounds[label].append(timed(lambda: [t.step() for _ in range(args.steps)], 1) / args.steps)
+    step = {label: statistics.median(v) for label, v in rounds.items()}
+
+    split = {}
+    for label, t in trainers.items():
+        if t.config.loss.lambda_clay == 0:
+            continue
+        view = t.views[0]
+
+        def forward(t=t, view=view):
+            dr.eval(render(t.scene, t.params, view.sensor, t.clay, 1, t.config.render.spp))
+
+        def backward(t=t, view=view):
+            img = render(t.scene, t.params, view.sensor, t.clay, 1, t.config.render.spp)
+            dr.backward(dr.mean(img[:, :, 0:3], axis=None))
+
+        for fn in (forward, backward):   # warm-up (compiles)
+            fn()
+        # Last: the probe's gradients stay in the parameters, and no step follows.
+        split[label] = {"forward": timed(forward, args.reps), "backward": timed(backward, args.reps)}
+
+    base = step["RGS baseline"]
+    lines = [f"# One training iteration, {args.scene} ({args.res}², {args.views} views, "
+             f"{args.surfels} initial surfels, {args.variant})", "",
+             "| method | s / iteration | × baseline |", "|---|---|---|"]
+    lines += [f"| {label} | {s:.3f} | {s / base:.2f} |" for label, s in step.items()]
+    lines += ["", "| clay render of | forward (s) | forward + backward (s) |", "|---|---|---|"]
+    lines += [f"| {label} | {v['forward']:.3f} | {v['backward']:.3f} |" for label, v in split.items()]
+    lines += ["", f"Medians of {args.reps} rounds of {args.steps} iterations after {args.warmup} "
+              f"warm-up ones, the methods taking turns."]
+    wall = time.perf_counter() - t_start
+    write_results(args.name, "\n".join(lines) + "\n",
+                  {"args": vars(args), "step_seconds": step, "clay_render_seconds": split}, wall)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
