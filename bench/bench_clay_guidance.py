@@ -34,7 +34,9 @@ SCENES = (("gold-knot", "knot", "gold", "studio"), ("chrome-dimpled", "dimpled",
 METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_clay": 0.0}),
            "clay-guided (shaded clay)": ("shaded", {"clay_branch": "shaded"}),
            "clay-guided (shaded clay, environment light)": (
-               "shaded-env", {"clay_branch": "shaded", "clay_light": "environment"})}
+               "shaded-env", {"clay_branch": "shaded", "clay_light": "environment"}),
+           "clay-guided (shaded clay, shadows)": (
+               "shaded-shadows", {"clay_branch": "shaded", "clay_shadows": True})}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),

@@ -81,7 +81,7 @@ def test_loss_decreases(tiny_dataset, tmp_path):
     assert hist[-1]["surfels"] != hist[0]["surfels"]     # densification ran
 
 
-@pytest.mark.parametrize("case", ["clay-colour", "clay-shaded", "rgb", "baseline"])
+@pytest.mark.parametrize("case", ["clay-colour", "clay-shaded", "clay-shaded-shadows", "rgb", "baseline"])
 def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     """--lambda-dist acts on the render that moves the geometry in every phase and branch (it
     had acted only in the clay phase of the colour branch): the term is the mean of the 2DGS
@@ -89,9 +89,13 @@ def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     from mi_claygs.render.differentiable import render
     from mi_claygs.train.trainer import Trainer
 
-    tr = Trainer(tiny_config(tmp_path, lambda_dist=100.0, clay_branch="shaded" if case == "clay-shaded"
-                             else "colour", lambda_clay=0.0 if case == "baseline" else 1.0),
+    tr = Trainer(tiny_config(tmp_path, lambda_dist=100.0,
+                             clay_branch="shaded" if case.startswith("clay-shaded") else "colour",
+                             clay_shadows=case == "clay-shaded-shadows",
+                             lambda_clay=0.0 if case == "baseline" else 1.0),
                  tiny_dataset, progress=False)
+    if case.startswith("clay-shaded"):
+        assert tr.clay.clay_shadows == (case == "clay-shaded-shadows")
     it = 5 if case.startswith("clay") else tr.config.schedule.clay_iters
     view, seed = tr.views[2], 7
     loss, terms, _, _ = tr.objective(it, view, seed)
@@ -252,6 +256,8 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_branch": "grey"}, source="t").validate()
     with pytest.raises(ValueError, match="clay_light='sun' is not one of sh, environment"):
         apply_overrides(Config(), {"clay_light": "sun"}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_shadows shadows the shaded clay; add --clay-branch shaded"):
+        apply_overrides(Config(), {"clay_shadows": True}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
 

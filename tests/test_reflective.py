@@ -266,6 +266,103 @@ def test_shaded_clay(variant):
         mi.load_dict({"type": "claygs", "clay_reflectance": 1.5})
 
 
+def _plane_points(u, v, normal, extent_u, extent_v, spacing=0.05) -> tuple[np.ndarray, np.ndarray]:
+    """(centres, normals) of a grid covering [0, extent_u] u + [-extent_v/2, extent_v/2] v, each
+    centre moved off the plane by up to 1 mm: coplanar discs meet a ray at one t, and the traversal
+    blends only one hit per t."""
+    a = np.arange(spacing / 2, extent_u, spacing)
+    b = np.arange(-extent_v / 2 + spacing / 2, extent_v / 2, spacing)
+    A, B = np.meshgrid(a, b, indexing="ij")
+    n = np.asarray(normal, float)
+    p = A.reshape(-1, 1) * np.asarray(u, float) + B.reshape(-1, 1) * np.asarray(v, float)
+    p += np.random.default_rng(len(p)).uniform(-1e-3, 1e-3, (len(p), 1)) * n
+    return p, np.tile(n, (len(p), 1))
+
+
+def test_shaded_clay_shadows_against_a_numpy_twin(variant):
+    """clay_shadows: a floor beside a wall under a constant sky L. At each floor point p, with f(p)
+    the cosine-weighted fraction of the hemisphere the wall hides (NumPy, from the rectangle's
+    geometry), the clay is rho L [(1 - f) + f rho]: the sky through the gaps, plus the lit wall's
+    clay light (unshadowed, the model's one bounce). A convex sphere is left unchanged, and the
+    gradients of the light match finite differences."""
+    L, rho = 0.7, 0.5
+    H, W = 2.0, 3.0                                   # the wall: x = 0, z in [0, H], |y| <= W/2
+    floor = _plane_points((1, 0, 0), (0, 1, 0), (0, 0, 1), 2.0, W)
+    wall = _plane_points((0, 0, 1), (0, 1, 0), (1, 0, 0), H, W)
+    s = SurfelSet.create(np.concatenate([floor[0], wall[0]]), normals=np.concatenate([floor[1], wall[1]]),
+                         scales=0.04, opacities=0.99, seed=0)
+    sensor = perspective_sensor((1.8, 0.0, 1.4), target=(0.5, 0.0, 0.0), fov=30, width=24)
+    sky = {"env": {"type": "constant", "radiance": {"type": "rgb", "value": L}}}
+    base = {"type": "claygs", "visibility": "off", "indirect": "off", "aovs": "alpha,normal",
+            "clay_reflectance": rho}
+    imgs = {}
+    for shadows in (False, True):
+        scene = surfel_scene(s, integrator={**base, "clay_shadows": shadows}, sensors=[sensor], extra=sky)
+        imgs[shadows] = np.array(mi.render(scene, spp=256, seed=1))
+    img = imgs[True]
+    # The floor point of each pixel centre (the camera ray meets z = 0).
+    cam = scene.sensors()[0]
+    j, i = np.meshgrid(np.arange(24) + 0.5, np.arange(24) + 0.5)
+    ray, _ = cam.sample_ray(0.0, 0.0, mi.Point2f(j.ravel() / 24, i.ravel() / 24), mi.Point2f(0.5))
+    o, d = np.array(ray.o).reshape(3, -1).T, np.array(ray.d).reshape(3, -1).T
+    t = -o[:, 2] / d[:, 2]
+    p = o + t[:, None] * d
+    offset = 0.005 * np.sqrt(2.0 ** 2 + W ** 2 + H ** 2)   # the integrator's default ray offset
+    nz = img[..., 6].ravel()   # normal.Z (channels R, G, B, alpha, normal.X..Z)
+    on_floor = (img[..., 3].ravel() > 0.99) & (nz > 0.99) & (p[:, 0] > 0.1) & (p[:, 0] < 1.6) \
+        & (np.abs(p[:, 1]) < 1.0)
+    assert on_floor.sum() > 100
+    # Cosine-distributed directions (the same for every point: a quasi-exact integral).
+    rng = np.random.default_rng(0)
+    n_dirs = 400_000
+    u1, u2 = rng.random(n_dirs), rng.random(n_dirs)
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    w = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)], 1)
+    w = w[w[:, 0] < 0]                                  # only these can reach the wall
+    f = []
+    for x, y in p[on_floor, :2]:
+        tw = -x / w[:, 0]
+        hit = (np.abs(y + tw * w[:, 1]) <= W / 2) & (offset + tw * w[:, 2] <= H)
+        f.append(hit.sum() / n_dirs)
+    f = np.array(f)
+    want = rho * L * ((1 - f) + f * rho)
+    got = img[..., 0].ravel()[on_floor] / img[..., 3].ravel()[on_floor]
+    # The wall darkens every tested point by 0.037-0.080; measured: mean error -0.0008, mean
+    # |error| 0.004 (the noise of 256 shadow rays per pixel).
+    assert np.abs(want - rho * L).min() > 0.03
+    assert abs(np.mean(got - want)) < 0.002, np.mean(got - want)
+    assert np.mean(np.abs(got - want)) < 0.008, np.mean(np.abs(got - want))
+    off = imgs[False][..., 0].ravel()[on_floor] / imgs[False][..., 3].ravel()[on_floor]
+    np.testing.assert_allclose(off, rho * L, rtol=1e-3)  # without shadows: the open sky
+
+    # A convex sphere shadows nothing.
+    sph = sphere_surfels(8000)
+    sph_sensor = perspective_sensor((0, -3.5, 0.5), fov=40, width=32)
+    out = {}
+    for shadows in (False, True):
+        scene = surfel_scene(sph, integrator={**base, "clay_shadows": shadows}, sensors=[sph_sensor], extra=sky)
+        out[shadows] = np.array(mi.render(scene, spp=4, seed=0))
+    inside = out[False][..., 3] > 0.99
+    ratio = out[True][..., 0][inside] / out[False][..., 0][inside]
+    assert np.median(ratio) == pytest.approx(1.0, abs=1e-6) and ratio.mean() > 0.99
+
+    # The light's gradient (occlusion is geometry: FD does not move it).
+    rng = np.random.default_rng(2)
+    m = 10
+    small = SurfelSet.create(rng.uniform(-0.25, 0.25, (m, 3)), scales=rng.uniform(0.25, 0.45, (m, 2)),
+                             opacities=rng.uniform(0.5, 0.9, m), seed=2)
+    scene = surfel_scene(small, integrator={**base, "aovs": "alpha", "clay_shadows": True},
+                         sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
+                         extra={"env": envmap(smooth_env(8, 16))})
+    report = ad_vs_fd(scene, ["env.data"], lambda k: 0.1,
+                      lambda k, ad, size: np.argsort(-np.abs(ad))[:6])
+    for k, err, mag in report:
+        assert mag > 1e-3, k
+        assert err < 2e-2, (k, err)
+    with pytest.raises(Exception, match="clay_shadows shadows the shaded clay; set clay_reflectance > 0"):
+        mi.load_dict({"type": "claygs", "clay_shadows": True})
+
+
 def test_shaded_clay_with_its_own_sh_light(variant):
     """clay_light="sh": the shaded clay ignores the scene's light and is rho x max(SH(N_s), 0)
     (NumPy twin at the rendered normals); the SH coefficients are traversed and their

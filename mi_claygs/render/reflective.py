@@ -96,6 +96,16 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
    - |float|
    - The uniform radiance the ``sh`` clay light starts as; ignored with
      ``environment``. (Default: 1)
+ * - clay_shadows
+   - |bool|
+   - Shadow the shaded clay and fill the shadow with one bounce of clay
+     light, as a path-traced clay image of a non-convex object has them.
+     Each sample traces one cosine-distributed ray about N_s through the
+     surfels; with their opacity ``occ`` and blended normal ``n_h`` along it,
+     the clay is rho [E(N_s) (1 - occ) + occ rho E(n_h)] / pi: the
+     irradiance times this sample's visibility, plus the light the clay it
+     hits reflects (itself unshadowed). ``occ`` and ``n_h`` are not
+     differentiated. (Default: false)
  * - energy_conserving
    - |bool|
    - Weight the diffuse term by 1 - S so that a white, non-metallic object in
@@ -168,6 +178,14 @@ def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None) -
     return f
 
 
+def shadow_features() -> Features:
+    """Channels blended along the shaded clay's shadow rays: opacity and normal."""
+    f = Features()
+    f.add("one", 1, lambda h: [mi.Float(1.0)])
+    f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
+    return f
+
+
 def reflected_features(indirect: str) -> Features:
     """Channels blended along the reflected rays: opacity and, when traced, L_ind."""
     f = Features()
@@ -222,6 +240,9 @@ def _make_class() -> type:
                 coeffs = [0.0] * (CLAY_LIGHT_SHAPE[0] * 3)
                 coeffs[0:3] = [init / SH_C0] * 3
                 self.clay_light_sh = mi.TensorXf(mi.Float(coeffs), CLAY_LIGHT_SHAPE)
+            self.clay_shadows = bool(props.get("clay_shadows", False))
+            if self.clay_shadows and self.clay_reflectance == 0.0:
+                raise ValueError("claygs: clay_shadows shadows the shaded clay; set clay_reflectance > 0")
             self.energy_conserving = bool(props.get("energy_conserving", True))
             self.env_levels = int(props.get("env_levels", 8))
             if self.env_levels < 2:
@@ -237,7 +258,7 @@ def _make_class() -> type:
                 alpha_max=self.options.alpha_max)
             planes = read_depth_planes(props, "claygs")
             self.gbuffer = gbuffer_features(self.indirect, planes if "distortion" in names else None)
-            self.reflected = reflected_features(self.indirect)
+            self.reflected = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
             self.dfg = DFG()
             self._light: Any = None
             self._light_key: Any = None
@@ -328,16 +349,30 @@ def _make_class() -> type:
 
         # -------------------------------------------------------- rendering
 
-        def _reflected_rays(self, res: MarchResult, ray: mi.Ray3f, offset: float) -> tuple[mi.Ray3f, mi.Bool]:
-            """Rays along w_r from just above the surface point at the median depth."""
+        def _surface_point(self, res: MarchResult, ray: mi.Ray3f,
+                           offset: float) -> tuple[mi.Point3f, mi.Vector3f, mi.Bool]:
+            """(just above the surface point at the median depth, the blended unit normal there,
+            whether the ray hit enough surfel to have one)."""
             f = self.gbuffer
             (alpha,) = f.slice(res.blend, "one")
             n = dr.normalize(mi.Vector3f(*f.slice(res.blend, "normal")))
-            depth = res.median_t
             d = mi.Vector3f(dr.detach(ray.d))
-            x = dr.fma(d, depth, mi.Point3f(dr.detach(ray.o))) + n * offset
-            wr = dr.normalize(reflect(d, n))
-            return mi.Ray3f(x, wr), alpha > 1e-3
+            x = dr.fma(d, res.median_t, mi.Point3f(dr.detach(ray.o))) + n * offset
+            return x, n, alpha > 1e-3
+
+        def _reflected_rays(self, res: MarchResult, ray: mi.Ray3f, offset: float) -> tuple[mi.Ray3f, mi.Bool]:
+            """Rays along w_r from just above the surface point at the median depth."""
+            x, n, hit = self._surface_point(res, ray, offset)
+            wr = dr.normalize(reflect(mi.Vector3f(dr.detach(ray.d)), n))
+            return mi.Ray3f(x, wr), hit
+
+        def _shadow_rays(self, res: MarchResult, ray: mi.Ray3f, offset: float,
+                         sample: mi.Point2f) -> tuple[mi.Ray3f, mi.Bool]:
+            """The shaded clay's shadow rays: cosine-distributed about the (smooth) normal."""
+            x, n, hit = self._surface_point(res, ray, offset)
+            n = dr.detach(n)   # the value of N_s, whatever lam (only its gradient differs)
+            w = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(sample))
+            return mi.Ray3f(x, w), hit
 
         def _shade(self, light: Any, blend: list, refl: list | None, ray: mi.Ray3f):
             """Deferred shading (differentiable in ``blend``, ``refl`` and the light)."""
@@ -357,6 +392,14 @@ def _make_class() -> type:
                 albedo, metallic, rough = mi.Color3f(self.clay_reflectance), mi.Float(0.0), mi.Float(1.0)
                 diff = albedo * self.clay_irradiance(light, n_s)
                 spec, chi, l_ind = mi.Color3f(0.0), mi.Float(1.0), mi.Color3f(0.0)
+                if self.clay_shadows:   # this sample's shadow ray (see clay_shadows)
+                    (occ,) = self.reflected.slice(refl, "one")
+                    occ = dr.detach(dr.clip(occ, 0.0, 1.0))
+                    n_h = dr.detach(mi.Vector3f(*self.reflected.slice(refl, "normal")))
+                    n_h = n_h * dr.rsqrt(dr.maximum(dr.squared_norm(n_h), 1e-20))
+                    bounce = albedo * self.clay_irradiance(light, n_h)
+                    chi = 1.0 - occ
+                    diff = diff * chi + albedo * dr.select(occ > 1e-4, bounce, 0.0) * occ
             else:
                 albedo = mi.Color3f(*f.slice(blend, "albedo")) * inv
                 (metallic,) = f.slice(blend, "metallic")
@@ -418,7 +461,11 @@ def _make_class() -> type:
             if mode == dr.ADMode.Primal:
                 res = march(mode, scene, shape, ray, active, g, g.count, options=self.options)
                 refl = None
-                if traced:
+                if self.clay_shadows:   # not differentiated: the backward pass reuses it
+                    sray, sactive = self._shadow_rays(res, ray, offset, sampler.next_2d(active))
+                    refl = march(mode, scene, shape, sray, active & sactive, r, r.count,
+                                 options=self.reflected_options)
+                elif traced:
                     rray, ractive = self._reflected_rays(res, ray, offset)
                     if self.visibility == "mesh":
                         hit = self._mesh_scene.ray_test(rray, active & ractive)
@@ -451,7 +498,7 @@ def _make_class() -> type:
                 grad_refl = [dr.grad(b) for b in rblend] if rblend is not None else None
             march(mode, scene, shape, ray, active, g, g.count, options=self.options,
                   primal=res, grad_blend=grad_blend)
-            needs_reflected = refl is not None and (
+            needs_reflected = refl is not None and not self.clay_shadows and (
                 self.indirect == "traced" or (self.visibility == "surfels" and self.visibility_soft))
             if needs_reflected:
                 rray, ractive = self._reflected_rays(res, ray, offset)

@@ -97,6 +97,10 @@ class LossConfig:
     #: (the learned environment, shared with the reflective branch: exact for clay
     #: rendered under the same light, and the clay loss then also trains the environment).
     clay_light: str = "sh"
+    #: Shade the shaded clay with shadows and one bounce of clay light, traced through the
+    #: surfels (one ray per sample; the claygs integrator's ``clay_shadows``): path-traced clay
+    #: images of non-convex objects hold both, and unshadowed clay explains them with bent normals.
+    clay_shadows: bool = False
     #: Weight of the 2DGS normal-consistency loss.
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
@@ -261,6 +265,9 @@ class Config:
             raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
         if not 0 < self.model.init_opacity < 1:
             raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
+        if self.loss.clay_shadows and self.loss.clay_branch != "shaded":
+            raise ValueError("config: clay_shadows shadows the shaded clay; add --clay-branch shaded "
+                             "(the clay colour learns its shadows) or drop --clay-shadows")
         return self
 
     @property
