@@ -277,6 +277,20 @@ def parse_set(parser: argparse.ArgumentParser, items: list[str], *,
     return settings
 
 
+def split_methods(text: str) -> tuple[list[str], list[str]]:
+    """(the methods named in the comma-separated ``text``, the parts that name none). Some
+    method names hold a comma themselves, so parts are joined until they name one."""
+    methods, unknown, part = [], [], ""
+    for piece in text.split(","):
+        part = f"{part},{piece}" if part else piece
+        if part.strip() in METHODS:
+            methods.append(part.strip())
+            part = ""
+    if part.strip():
+        unknown.append(part.strip())
+    return methods, unknown
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true",
@@ -316,8 +330,7 @@ def main() -> None:
     args = p.parse_args()
 
     settings = parse_set(p, args.set)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = [m for m in methods if m not in METHODS]
+    methods, unknown = split_methods(args.methods)
     if unknown:
         p.error(f"--methods: unknown {unknown}; choose from {', '.join(METHODS)}")
     baseline_rows = None
