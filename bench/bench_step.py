@@ -1,5 +1,6 @@
 """What one training iteration costs, per method: the RGS baseline, the clay colour and the
-shaded clay (its own SH light and the environment's), on one evidence scene.
+shaded clay (its own SH light, with and without shadows, and the environment's), on one
+evidence scene.
 
 Each method's trainer (``bench_clay_guidance.make_trainer``: the fast preset at full
 resolution, the clay phase for the whole run so that every iteration renders both
@@ -31,7 +32,9 @@ from results_io import write_results  # noqa: E402
 #: The timed methods: (label, overrides of make_trainer's settings).
 METHODS = (("RGS baseline", {"lambda_clay": 0.0}), ("clay colour", {}),
            ("shaded clay (SH light)", {"clay_branch": "shaded", "clay_light": "sh"}),
-           ("shaded clay (environment light)", {"clay_branch": "shaded", "clay_light": "environment"}))
+           ("shaded clay (environment light)", {"clay_branch": "shaded", "clay_light": "environment"}),
+           ("shaded clay (SH light, shadows)", {"clay_branch": "shaded", "clay_light": "sh",
+                                                "clay_shadows": True}))
 
 
 def timed(fn, reps: int) -> float:
