@@ -291,7 +291,7 @@ def _make_class() -> type:
                 return light.irradiance(n)
             # Gathered at the lanes' width: the reverse pass is then one kernel of scatter-adds.
             # From a width-1 gather, each coefficient's gradient is a separate reduction that
-            # re-runs the whole shading (measured: the clay render's backward 9x slower).
+            # re-runs the whole shading (measured: the clay render's backward 7.5x slower).
             base = dr.zeros(mi.UInt32, dr.width(n))
             coeffs = [dr.gather(mi.Float, self.clay_light_sh.array, base + k)
                       for k in range(CLAY_LIGHT_SHAPE[0] * 3)]

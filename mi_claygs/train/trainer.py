@@ -113,12 +113,11 @@ def srgb_for_loss(x: Any, target: Any) -> Any:
     return dr.select(target >= SATURATED, dr.minimum(enc, 1.0), enc)
 
 
-def _over(image: Any, background: Any | None) -> Any:
-    """The linear RGB of a render [H, W, 3 + k] (alpha in channel 3: the first geometry AOV of
-    both branches) over ``background``."""
+def _over(image: Any, background: Any | None, alpha: int = 3) -> Any:
+    """The linear RGB of a render [H, W, 3 + k] (alpha in channel ``alpha``) over ``background``."""
     if background is None:
         return image[:, :, 0:3]
-    return image[:, :, 0:3] + (1.0 - image[:, :, 3:4]) * background
+    return image[:, :, 0:3] + (1.0 - image[:, :, alpha:alpha + 1]) * background
 
 
 @dataclass
@@ -267,7 +266,7 @@ class Trainer:
                                       "max_hits": c.render.max_hits})
         # Where the geometry AOVs lie in each branch's render (the same in both).
         self.channels = {name: aov_channel(self.refl, name) for name in self.refl.aov_names()}
-        if self.channels != {name: aov_channel(self.clay, name) for name in self.clay.aov_names()}:
+        if self.clay.aov_names() != self.refl.aov_names():
             raise RuntimeError(f"the clay and reflective renders lay out their AOVs differently: "
                                f"{self.clay.aov_names()} against {self.refl.aov_names()}")
         self.scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=c.model.kappa),
@@ -346,7 +345,8 @@ class Trainer:
         # Not mi.render: its adjoint pass re-jitters the rays (see render.differentiable).
         img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
         target = view.target("rgb", bg)
-        rgb = srgb_for_loss(_over(img, bg), target)
+        ch = self.channels
+        rgb = srgb_for_loss(_over(img, bg, ch["alpha"]), target)
         loss_rgb = losses.dssim_l1(rgb, target, c.loss.dssim_rgb)
         loss = loss_rgb
         terms = {"rgb": loss_rgb}
@@ -354,12 +354,11 @@ class Trainer:
         if in_clay:
             cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp)
             ctarget = view.target("clay", bg)
-            loss_clay = losses.dssim_l1(srgb_for_loss(_over(cimg, bg), ctarget), ctarget,
+            loss_clay = losses.dssim_l1(srgb_for_loss(_over(cimg, bg, ch["alpha"]), ctarget), ctarget,
                                         c.loss.dssim_clay)
             loss = loss + c.loss.lambda_clay * loss_clay
             terms["clay"] = loss_clay
             geo = cimg
-        ch = self.channels
         alpha = geo[:, :, ch["alpha"]:ch["alpha"] + 1]
         if view.has_mask and c.loss.lambda_mask > 0:
             loss_mask = dr.mean(dr.abs(alpha - view.mask), axis=None)
