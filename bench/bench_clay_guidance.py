@@ -279,15 +279,20 @@ def parse_set(parser: argparse.ArgumentParser, items: list[str], *,
 
 def split_methods(text: str) -> tuple[list[str], list[str]]:
     """(the methods named in the comma-separated ``text``, the parts that name none). Some
-    method names hold a comma themselves, so parts are joined until they name one."""
-    methods, unknown, part = [], [], ""
-    for piece in text.split(","):
-        part = f"{part},{piece}" if part else piece
-        if part.strip() in METHODS:
-            methods.append(part.strip())
-            part = ""
-    if part.strip():
-        unknown.append(part.strip())
+    method names hold a comma themselves: at each part the longest run of parts that names a
+    method is taken; a part that starts none is reported alone and reading goes on after it."""
+    pieces = [p.strip() for p in text.split(",")]
+    methods, unknown, i = [], [], 0
+    while i < len(pieces):
+        for j in range(len(pieces), i, -1):
+            if ", ".join(pieces[i:j]) in METHODS:
+                methods.append(", ".join(pieces[i:j]))
+                i = j
+                break
+        else:
+            if pieces[i]:
+                unknown.append(pieces[i])
+            i += 1
     return methods, unknown
 
 

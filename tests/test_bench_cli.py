@@ -1,0 +1,38 @@
+"""The benchmark scripts' command-line parsing (their runs are too long for the tests)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+
+from bench_clay_guidance import METHODS, split_methods  # noqa: E402
+
+
+def test_every_method_name_round_trips_alone_and_together():
+    names = list(METHODS)
+    assert any("," in n for n in names), "the test needs a method name holding a comma"
+    for n in names:
+        assert split_methods(n) == ([n], [])
+    assert split_methods(",".join(names)) == (names, [])
+    assert split_methods(" , ".join(reversed(names))) == (list(reversed(names)), [])
+
+
+@pytest.mark.parametrize("text, methods, unknown", [
+    ("bogus", [], ["bogus"]),
+    ("bogus,RGS baseline", ["RGS baseline"], ["bogus"]),
+    ("RGS baseline,bogus,clay-guided", ["RGS baseline", "clay-guided"], ["bogus"]),
+    # a name with a comma, broken off by an unknown part: the start is reported, the rest read
+    ("clay-guided (shaded clay,bogus,RGS baseline", ["RGS baseline"],
+     ["clay-guided (shaded clay", "bogus"]),
+    ("clay-guided (shaded clay,RGS baseline", ["RGS baseline"], ["clay-guided (shaded clay"]),
+    ("clay-guided (shaded clay", [], ["clay-guided (shaded clay"]),
+    ("clay-guided,,RGS baseline", ["clay-guided", "RGS baseline"], []),
+    # the space after a name's own comma may be left out
+    ("clay-guided (shaded clay,shadows)", ["clay-guided (shaded clay, shadows)"], []),
+])
+def test_unknown_parts_are_named_alone(text, methods, unknown):
+    assert split_methods(text) == (methods, unknown)
