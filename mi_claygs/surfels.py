@@ -107,6 +107,17 @@ def rgb_to_sh_dc(rgb: np.ndarray) -> np.ndarray:
     return (np.asarray(rgb, dtype=np.float32) - 0.5) / SH_C0
 
 
+def opacity_of(logits: np.ndarray) -> np.ndarray:
+    """Opacities in (0, 1) of opacity logits (the logistic sigmoid; float64 inside)."""
+    return 1.0 / (1.0 + np.exp(-np.asarray(logits, dtype=np.float64)))
+
+
+def logit_of(opacity: np.ndarray | float) -> np.ndarray:
+    """Opacity logits of opacities in (0, 1): the inverse of :func:`opacity_of`."""
+    o = np.asarray(opacity, dtype=np.float64)
+    return np.log(o / (1.0 - o))
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices [N, 3, 3] from quaternions (w, x, y, z) [N, 4] (normalised here)."""
     q = np.asarray(q, dtype=np.float64)
@@ -204,7 +215,7 @@ class SurfelSet:
     @property
     def opacities(self) -> np.ndarray:
         """Opacities in (0, 1) [N]."""
-        return 1.0 / (1.0 + np.exp(-self.opacity_logits))
+        return opacity_of(self.opacity_logits).astype(self.opacity_logits.dtype)
 
     @property
     def normals(self) -> np.ndarray:
@@ -334,7 +345,7 @@ class SurfelSet:
         sh[:, 0, :] = rgb_to_sh_dc(np.full((n, 3), 0.5) if colors is None else colors)
         return cls(
             centers=centers, quaternions=q, log_scales=np.log(s),
-            opacity_logits=np.log(o / (1 - o)), sh=sh,
+            opacity_logits=logit_of(o), sh=sh,
             albedo=attr(albedo, "albedo", 3), metallic=attr(metallic, "metallic", 1),
             roughness=attr(roughness, "roughness", 1), clay=attr(clay, "clay", 3),
             ind_sh=_black_sh(n, ki),

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..surfels import quat_to_matrix
+from ..surfels import logit_of, opacity_of, quat_to_matrix
 from .config import DensifyConfig
 
 #: Per-surfel parameters as exposed by the shape (``surfels.<name>``).
@@ -116,9 +116,9 @@ def revised_opacity_logits(logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
     (Rota Bulo et al. 2024, "Revising densification in Gaussian splatting"). Without it every
     clone makes its pixels suddenly more opaque."""
     out = np.array(logits, dtype=np.float32, copy=True)
-    a = 1.0 / (1.0 + np.exp(-out[mask].astype(np.float64)))
+    a = opacity_of(out[mask])
     a2 = np.clip(1.0 - np.sqrt(np.maximum(1.0 - a, 0.0)), 1e-6, 1 - 1e-6)
-    out[mask] = np.log(a2 / (1.0 - a2)).astype(np.float32)
+    out[mask] = logit_of(a2).astype(np.float32)
     return out
 
 
@@ -209,7 +209,7 @@ class DensifyStrategy:
         fainter than half the median opacity (which keeps out most floaters) are nobody's neighbour."""
         from .flatness import max_curvature, sagitta
 
-        opacity = 1 / (1 + np.exp(-arrays["opacity_logits"].astype(np.float64).ravel()))
+        opacity = opacity_of(arrays["opacity_logits"].ravel())
         normals = quat_to_matrix(arrays["quaternions"])[:, :, 2]
         curvature = max_curvature(arrays["centers"], normals, valid=opacity >= 0.5 * np.median(opacity))
         return sagitta(curvature, np.exp(arrays["log_scales"]))
@@ -249,7 +249,7 @@ class DensifyStrategy:
             arrays, index2 = split(arrays, split_mask, rng)
             index = index[index2]
             done["split"] = int(split_mask.sum())
-            opacity = 1 / (1 + np.exp(-arrays["opacity_logits"]))
+            opacity = opacity_of(arrays["opacity_logits"])
             too_big = np.exp(arrays["log_scales"]).max(1) > c.max_size * self.scene_radius
             prune = (opacity < c.min_opacity) | too_big
             if prune.all():
@@ -263,7 +263,7 @@ class DensifyStrategy:
             import mitsuba as mi
 
             key = "surfels.opacity_logits"
-            logits = np.minimum(_np(params[key]), np.float32(np.log(0.01 / 0.99)))
+            logits = np.minimum(_np(params[key]), np.float32(logit_of(0.01)))
             opt[key] = mi.TensorXf(logits)
             opt.reset(key)
             params[key] = opt[key]
