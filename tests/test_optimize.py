@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import fields, replace
 from pathlib import Path
 
@@ -243,8 +244,21 @@ def test_config_round_trip_and_errors(tmp_path):
     c = preset("paper")
     assert (c.schedule.iters, c.schedule.clay_iters) == (50000, 10000)
     (tmp_path / "c.toml").write_text(to_toml(c))
-    d = load_toml(tmp_path / "c.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")   # a file this mi_claygs wrote loads without a warning
+        d = load_toml(tmp_path / "c.toml")
     assert to_toml(d) == to_toml(c)
+    # A resolved file from before the format number: grad_threshold may be in per-pixel units.
+    old = "\n".join(line for line in to_toml(c).splitlines() if not line.startswith("format"))
+    (tmp_path / "old.toml").write_text(old)
+    with pytest.warns(UserWarning, match="grad_threshold without a format key.*half the training image width"):
+        assert to_toml(load_toml(tmp_path / "old.toml")) == to_toml(c)
+    (tmp_path / "flat.toml").write_text("grad_threshold = 1e-3\n")
+    with pytest.warns(UserWarning, match="grad_threshold without a format key"):
+        assert load_toml(tmp_path / "flat.toml").densify.grad_threshold == 1e-3
+    (tmp_path / "f1.toml").write_text("format = 1\n[schedule]\niters = 5\n")
+    with pytest.raises(ValueError, match="has format 1; this mi_claygs reads format 2"):
+        load_toml(tmp_path / "f1.toml")
     (tmp_path / "bad.toml").write_text("[schedule]\nitres = 5\n")
     with pytest.raises(ValueError, match="unknown option 'itres'"):
         load_toml(tmp_path / "bad.toml")

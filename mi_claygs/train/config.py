@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import tomllib
+import warnings
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -388,8 +389,18 @@ def _coerce(value: Any, kind: type, what: str) -> Any:
         raise ValueError(f"{what}: {value!r} is not a valid {kind.__name__}") from None
 
 
+#: Format of the configuration files :func:`to_toml` writes. 2: ``grad_threshold`` in NDC units
+#: (files written before the number existed held it per pixel, W/2 times smaller).
+CONFIG_FORMAT = 2
+
+
 def load_toml(path: str | Path, config: Config | None = None) -> Config:
-    """Applies a TOML file (one table per section, or flat keys) to ``config``."""
+    """Applies a TOML file (one table per section, or flat keys) to ``config``.
+
+    A file of another ``format`` than :data:`CONFIG_FORMAT` is refused. One without the key
+    (hand-written, or resolved by an mi_claygs older than the number) that sets
+    ``grad_threshold`` gets a warning naming the units, since older resolved files held it per
+    pixel."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config file {str(path)!r} does not exist")
@@ -397,13 +408,25 @@ def load_toml(path: str | Path, config: Config | None = None) -> Config:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+    fmt = data.pop("format", None)
+    if fmt is not None and fmt != CONFIG_FORMAT:
+        raise ValueError(f"config file {str(path)!r} has format {fmt!r}; this mi_claygs reads "
+                         f"format {CONFIG_FORMAT}: remove the key, check the options against "
+                         f"`python -m mi_claygs.optimize --help`, and set format = {CONFIG_FORMAT}")
+    if fmt is None and any(k == "grad_threshold" or isinstance(v, dict) and "grad_threshold" in v
+                           for k, v in data.items()):
+        warnings.warn(f"config file {str(path)!r} sets grad_threshold without a format key: it is "
+                      f"read in NDC units (3DGS's, default 2e-4). A config.toml written by an "
+                      f"mi_claygs older than format {CONFIG_FORMAT} held it per pixel: multiply "
+                      f"such a value by half the training image width. Add "
+                      f"`format = {CONFIG_FORMAT}` to the file's top to silence this.", stacklevel=2)
     base = preset(data.pop("preset", "default")) if config is None else config
     return apply_overrides(base, data, source=f"config file {str(path)!r}")
 
 
 def to_toml(config: Config) -> str:
     """The configuration as TOML (one table per section)."""
-    lines = ["# mi_claygs resolved configuration"]
+    lines = ["# mi_claygs resolved configuration", f"format = {CONFIG_FORMAT}"]
     for sname, section in _sections(config):
         lines.append(f"\n[{sname}]")
         for key, value in asdict(section).items():
