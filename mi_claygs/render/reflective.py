@@ -253,12 +253,14 @@ def _make_class() -> type:
             # The median depth places the reflected rays' origins: the expected depth is
             # pulled inside the object where the front surface is not fully opaque.
             self.options = read_march_options(props, "claygs", median=True)
-            self.reflected_options = MarchOptions(
+            self.secondary_options = MarchOptions(
                 max_hits=min(self.options.max_hits, 64), min_transmittance=self.options.min_transmittance,
                 alpha_max=self.options.alpha_max)
             planes = read_depth_planes(props, "claygs")
             self.gbuffer = gbuffer_features(self.indirect, planes if "distortion" in names else None)
-            self.reflected = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
+            # Features of the one secondary ray per sample: the shadow ray of the shaded clay
+            # (clay_shadows) or the reflected ray (visibility, traced indirect light).
+            self.secondary = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
             self.dfg = DFG()
             self._light: Any = None
             self._light_key: Any = None
@@ -393,9 +395,9 @@ def _make_class() -> type:
                 diff = albedo * self.clay_irradiance(light, n_s)
                 spec, chi, l_ind = mi.Color3f(0.0), mi.Float(1.0), mi.Color3f(0.0)
                 if self.clay_shadows:   # this sample's shadow ray (see clay_shadows)
-                    (occ,) = self.reflected.slice(refl, "one")
+                    (occ,) = self.secondary.slice(refl, "one")
                     occ = dr.detach(dr.clip(occ, 0.0, 1.0))
-                    n_h = dr.detach(mi.Vector3f(*self.reflected.slice(refl, "normal")))
+                    n_h = dr.detach(mi.Vector3f(*self.secondary.slice(refl, "normal")))
                     n_h = n_h * dr.rsqrt(dr.maximum(dr.squared_norm(n_h), 1e-20))
                     bounce = albedo * self.clay_irradiance(light, n_h)
                     chi = 1.0 - occ
@@ -436,14 +438,14 @@ def _make_class() -> type:
             if self.visibility == "off":
                 chi = mi.Float(1.0)
             else:
-                (occ,) = self.reflected.slice(refl, "one")
+                (occ,) = self.secondary.slice(refl, "one")
                 T = 1.0 - occ
                 chi = T if self.visibility_soft else dr.select(T > 0.5, 1.0, 0.0)
             if self.indirect == "sh":
                 l_ind = mi.Color3f(*f.slice(blend, "ind")) * inv
             elif self.indirect == "traced":
-                (occ,) = self.reflected.slice(refl, "one")
-                l_ind = mi.Color3f(*self.reflected.slice(refl, "ind")) * dr.rcp(dr.maximum(occ, 1e-4))
+                (occ,) = self.secondary.slice(refl, "one")
+                l_ind = mi.Color3f(*self.secondary.slice(refl, "ind")) * dr.rcp(dr.maximum(occ, 1e-4))
             else:
                 l_ind = mi.Color3f(0.0)
             spec = S * (l_dir * chi + l_ind * (1.0 - chi))
@@ -455,7 +457,7 @@ def _make_class() -> type:
                    active: mi.Bool = True, **kwargs: Any):
             shape = find_surfels(scene)
             active = mi.Bool(active)
-            g, r = self.gbuffer, self.reflected
+            g, r = self.gbuffer, self.secondary
             offset = dr.opaque(mi.Float, self._offset(shape))   # changes with the bbox: no recompiles
             traced = self.visibility != "off" or self.indirect == "traced"
             if mode == dr.ADMode.Primal:
@@ -464,7 +466,7 @@ def _make_class() -> type:
                 if self.clay_shadows:   # not differentiated: the backward pass reuses it
                     sray, sactive = self._shadow_rays(res, ray, offset, sampler.next_2d(active))
                     refl = march(mode, scene, shape, sray, active & sactive, r, r.count,
-                                 options=self.reflected_options)
+                                 options=self.secondary_options)
                 elif traced:
                     rray, ractive = self._reflected_rays(res, ray, offset)
                     if self.visibility == "mesh":
@@ -473,12 +475,12 @@ def _make_class() -> type:
                         rres = MarchResult(blend=[occ], transmittance=1.0 - occ, hits=mi.UInt32(0))
                         if self.indirect == "traced":
                             ind = march(mode, scene, shape, rray, active & ractive, r, r.count,
-                                        options=self.reflected_options)
+                                        options=self.secondary_options)
                             rres = MarchResult(blend=[occ] + ind.blend[1:], transmittance=1.0 - occ,
                                                hits=ind.hits)
                     else:
                         rres = march(mode, scene, shape, rray, active & ractive, r, r.count,
-                                     options=self.reflected_options)
+                                     options=self.secondary_options)
                     refl = rres
                 light = self.environment(scene)
                 L, aovs = self._shade(light, res.blend, refl.blend if refl is not None else None, ray)
@@ -505,7 +507,7 @@ def _make_class() -> type:
                 if self.visibility != "surfels":
                     grad_refl = [mi.Float(0.0)] + grad_refl[1:]   # mesh / no visibility: no occlusion grads
                 march(mode, scene, shape, rray, active & ractive, r, r.count,
-                      options=self.reflected_options, primal=refl, grad_blend=grad_refl)
+                      options=self.secondary_options, primal=refl, grad_blend=grad_refl)
             return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(aovs), None
 
         def to_string(self) -> str:
