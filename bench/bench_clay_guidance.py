@@ -253,6 +253,27 @@ def fmt(v) -> str:
 OWN_OPTIONS = ("iters", "clay_iters", "surfels", "init", "seed", "res", "variant")
 
 
+def add_run_options(parser: argparse.ArgumentParser, *, init_help: str = "") -> None:
+    """The options that define one training run of these benches (the data's sizes, the
+    schedule, the start, ``--set`` and the variant), shared by the benches that train."""
+    parser.add_argument("--res", type=int, default=64, help="image size of the generated data")
+    parser.add_argument("--views", type=int, default=32, help="training views (+ 6 test views)")
+    parser.add_argument("--spp", type=int, default=32, help="samples per pixel of the data")
+    parser.add_argument("--iters", type=int, default=600)
+    parser.add_argument("--clay-iters", type=int, default=200)
+    parser.add_argument("--surfels", type=int, default=6000, help="initial surfels")
+    parser.add_argument("--init", default="hull", choices=("hull", "sphere", "mesh"),
+                        help=init_help or "initial surfels: the visual hull (ours), random in the "
+                        "bounding sphere (as 3DGS-based codes, Ref-Gaussian's among them, start "
+                        "Blender-format scenes) or on the ground-truth mesh (a diagnostic: does the "
+                        "training pull a correct surface away from the truth?)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a configuration field for every run (any option of python -m "
+                             "mi_claygs.optimize, with underscores), e.g. --set lr_centers=1.6e-3; "
+                             "repeatable")
+    parser.add_argument("--variant", default="llvm_ad_rgb")
+
+
 def parse_set(parser: argparse.ArgumentParser, items: list[str], *,
               reserved: tuple[str, ...] = OWN_OPTIONS, base: str = "fast") -> dict[str, str]:
     """The ``--set KEY=VALUE`` options, checked against the ``base`` preset before any work
@@ -301,17 +322,7 @@ def main() -> None:
     p.add_argument("--quick", action="store_true",
                    help="64 px, 24 views, 200 iterations (clay 70), the first scene; options given "
                         "with it override these")
-    p.add_argument("--res", type=int, default=96)
-    p.add_argument("--views", type=int, default=32)
-    p.add_argument("--spp", type=int, default=32)
-    p.add_argument("--iters", type=int, default=600)
-    p.add_argument("--clay-iters", type=int, default=200)
-    p.add_argument("--surfels", type=int, default=6000)
-    p.add_argument("--init", default="hull", choices=("hull", "sphere", "mesh"),
-                   help="initial surfels: the visual hull (ours), random in the bounding sphere "
-                        "(as 3DGS-based codes, Ref-Gaussian's among them, start Blender-format "
-                        "scenes) or on the ground-truth mesh (a diagnostic: does the training "
-                        "pull a correct surface away from the truth?)")
+    add_run_options(p)
     p.add_argument("--scenes", default=",".join(s[0] for s in SCENES))
     p.add_argument("--methods", default="clay-guided,RGS baseline",
                    help=f"comma-separated, of: {', '.join(METHODS)}")
@@ -322,11 +333,6 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0,
                    help="training seed (initialisation, view order); repeat a run with others to "
                         "measure the run-to-run spread (runs in results/runs/<sizes>/.../seed-N)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a configuration field for every run (any option of python -m "
-                        "mi_claygs.optimize, with underscores), e.g. --set lr_centers=1.6e-3; "
-                        "repeatable (runs in results/runs/<sizes>/.../KEY-VALUE)")
-    p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--name", default="clay_guidance",
                    help="results file stem in bench/results (run the ablation apart with another name)")
     quick = {"res": 64, "iters": 200, "clay_iters": 70, "views": 24}

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_clay_guidance import RESULTS, SCENES, Reference, build_scene, make_trainer, parse_set
+from bench_clay_guidance import (RESULTS, SCENES, Reference, add_run_options, build_scene,
+                                 make_trainer, parse_set)
 
 #: The loss terms the trainer reports and the configuration weight of each.
 TERMS = {"rgb": None, "clay": "lambda_clay", "mask": "lambda_mask", "normal": "lambda_normal",
@@ -61,20 +62,10 @@ def term_pushes(trainer, it: int, normals_at, opaque) -> dict[str, dict[str, flo
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="chrome-dimpled", choices=[s[0] for s in SCENES])
-    ap.add_argument("--res", type=int, default=64)
-    ap.add_argument("--views", type=int, default=32)
-    ap.add_argument("--spp", type=int, default=32)
-    ap.add_argument("--iters", type=int, default=600)
-    ap.add_argument("--clay-iters", type=int, default=200)
-    ap.add_argument("--surfels", type=int, default=6000)
-    ap.add_argument("--init", default="hull", choices=("hull", "sphere", "mesh"),
-                    help="initial surfels, as for bench_clay_guidance.py (mesh: on the true "
-                         "surface, so that any push at iteration 0 comes from the representation)")
+    add_run_options(ap, init_help="initial surfels, as for bench_clay_guidance.py (mesh: on the "
+                    "true surface, so that any push at iteration 0 comes from the representation)")
     ap.add_argument("--checks", default="100,300,600", help="iterations to report at")
     ap.add_argument("--method", default="RGS baseline", choices=("RGS baseline", "clay-guided"))
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a configuration field, as for bench_clay_guidance.py")
-    ap.add_argument("--variant", default="llvm_ad_rgb")
     ap.add_argument("--name", default="drift")
     args = ap.parse_args()
     settings = parse_set(ap, args.set)
