@@ -485,3 +485,41 @@ def test_fused_mesh_renders_finer_median_depth(tiny_dataset, tmp_path, monkeypat
         tiny_config(tmp_path, mesh_depth="z").validate()
     with pytest.raises(ValueError, match="mesh_supersample=9"):
         tiny_config(tmp_path, mesh_supersample=9).validate()
+
+
+@pytest.mark.parametrize("branch", ["shaded", "colour"])
+def test_write_outputs_writes_every_result_file(tiny_dataset, tmp_path, branch):
+    """Every result file the README lists, from a short run; with the shaded clay's SH light also
+    clay_light.exr, which must be the light the clay integrator shades with (its own
+    clay_irradiance at the map's directions), and a later run without that light removes it."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from mi_claygs.imageio import read_image
+    from mi_claygs.shading.envlight import texel_directions
+    from mi_claygs.train.outputs import write_outputs
+    from mi_claygs.train.trainer import Trainer
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "clay_light.exr").write_bytes(b"stale")   # as from an earlier run in this folder
+    tr = Trainer(tiny_config(out, iters=8, clay_iters=8, clay_branch=branch), tiny_dataset,
+                 progress=False)
+    tr.train()
+    metrics = write_outputs(tr, out, wall_seconds=1.0)
+    for name in ("surfels.ply", "env.exr", "mesh.ply", "curves.png", "metrics.json"):
+        assert (out / name).is_file(), name
+    assert (out / "renders" / "test_0_compare.png").is_file()
+    assert {"psnr", "ssim", "normal_mae_deg", "chamfer", "iterations", "surfels",
+            "wall_seconds"} <= set(metrics)
+    if branch == "colour":
+        assert tr.clay_light() is None and not (out / "clay_light.exr").exists()
+        return
+    light = read_image(out / "clay_light.exr", channels=3)
+    h = tr.environment().shape[0]
+    assert light.shape == (h, 2 * h, 3)
+    d = texel_directions(h, 2 * h).reshape(-1, 3)
+    n = mi.Vector3f(*(mi.Float(d[:, k].astype(np.float32)) for k in range(3)))
+    expect = np.array(tr.clay.clay_irradiance(None, n)).T.reshape(h, 2 * h, 3)
+    assert np.abs(light[..., :3] - expect).max() < 1e-4
+    assert np.ptp(light) > 1e-3   # trained: no longer the constant light it starts as

@@ -192,6 +192,11 @@ def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float) 
     out.mkdir(parents=True, exist_ok=True)
     trainer.surfels().save_ply(out / "surfels.ply")
     write_exr(out / "env.exr", trainer.environment())
+    clay_light = trainer.clay_light()
+    if clay_light is not None:   # the shaded clay's own light, when it has one
+        write_exr(out / "clay_light.exr", clay_light)
+    else:   # a run without one must not leave an earlier (--force'd) run's light beside its results
+        (out / "clay_light.exr").unlink(missing_ok=True)
     mesh = fuse_mesh(trainer)
     tmp = out / "mesh.tmp.ply"
     mesh.export(tmp)
