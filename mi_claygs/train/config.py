@@ -389,8 +389,9 @@ def _coerce(value: Any, kind: type, what: str) -> Any:
         raise ValueError(f"{what}: {value!r} is not a valid {kind.__name__}") from None
 
 
-#: Format of the configuration files :func:`to_toml` writes. 2: ``grad_threshold`` in NDC units
-#: (files written before the number existed held it per pixel, W/2 times smaller).
+#: Format of the configuration files :func:`to_toml` writes. 2: ``grad_threshold`` in NDC units.
+#: Files without the number may hold it either way: those resolved before densification moved to
+#: NDC units held it per pixel (W/2 times smaller), later ones in NDC units.
 CONFIG_FORMAT = 2
 
 
@@ -399,8 +400,8 @@ def load_toml(path: str | Path, config: Config | None = None) -> Config:
 
     A file of another ``format`` than :data:`CONFIG_FORMAT` is refused. One without the key
     (hand-written, or resolved by an mi_claygs older than the number) that sets
-    ``grad_threshold`` gets a warning naming the units, since older resolved files held it per
-    pixel."""
+    ``grad_threshold`` gets a warning naming the units, since the oldest resolved files held it
+    per pixel."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config file {str(path)!r} does not exist")
@@ -416,9 +417,9 @@ def load_toml(path: str | Path, config: Config | None = None) -> Config:
     if fmt is None and any(k == "grad_threshold" or isinstance(v, dict) and "grad_threshold" in v
                            for k, v in data.items()):
         warnings.warn(f"config file {str(path)!r} sets grad_threshold without a format key: it is "
-                      f"read in NDC units (3DGS's, default 2e-4). A config.toml written by an "
-                      f"mi_claygs older than format {CONFIG_FORMAT} held it per pixel: multiply "
-                      f"such a value by half the training image width. Add "
+                      f"read in NDC units (3DGS's, default 2e-4). A config.toml resolved by an "
+                      f"mi_claygs from before densification moved to NDC units held it per pixel: "
+                      f"multiply such a value by half the training image width. Add "
                       f"`format = {CONFIG_FORMAT}` to the file's top to silence this.", stacklevel=2)
     base = preset(data.pop("preset", "default")) if config is None else config
     return apply_overrides(base, data, source=f"config file {str(path)!r}")
