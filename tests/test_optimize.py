@@ -522,4 +522,21 @@ def test_write_outputs_writes_every_result_file(tiny_dataset, tmp_path, branch):
     n = mi.Vector3f(*(mi.Float(d[:, k].astype(np.float32)) for k in range(3)))
     expect = np.array(tr.clay.clay_irradiance(None, n)).T.reshape(h, 2 * h, 3)
     assert np.abs(light[..., :3] - expect).max() < 1e-4
+    # The layout is Mitsuba's envmap's, pinned without texel_directions: under a light that
+    # varies strongly along x and y, Mitsuba's own envmap of the picture gives back the light
+    # the clay integrator shades with, looked up along +-x, +-y, +-z.
+    coeffs = np.zeros((9, 3), np.float32)
+    coeffs[0], coeffs[1], coeffs[3] = 1.5, 0.8, 0.5   # DC, Y_1,-1 (y) and Y_1,1 (x) terms
+    tr.clay_params["clay_light_sh"] = mi.TensorXf(coeffs)
+    tr.clay_params.update()
+    emitter = mi.load_dict({"type": "envmap", "bitmap": mi.Bitmap(tr.clay_light(64))})
+    axes = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float32)
+    d = mi.Vector3f(*(mi.Float(axes[:, k]) for k in range(3)))
+    si = dr.zeros(mi.SurfaceInteraction3f, len(axes))
+    si.wi = -d
+    looked_up = np.array(emitter.eval(si)).T
+    shaded = np.array(tr.clay.clay_irradiance(None, d)).T
+    assert np.ptp(shaded[:, 0]) > 0.5   # the six directions tell the axes apart
+    assert np.abs(looked_up - shaded).max() < 0.01, (looked_up, shaded)
+    tr.update_params()   # back to the trained light
     assert np.ptp(light) > 1e-3   # trained: no longer the constant light it starts as

@@ -626,17 +626,14 @@ class Trainer:
         reflects) towards every direction of a latitude-longitude map [H, 2H, 3] laid out like
         :meth:`environment` (``height``: the environment's by default). ``None`` unless the
         clay branch is shaded with its own SH light (``--clay-branch shaded --clay-light sh``)."""
-        from ..render.reflective import CLAY_LIGHT_SHAPE
         from ..shading.envlight import texel_directions
         from ..shading.sh import sh_eval_rgb
 
         if "clay_light_sh" not in self.clay_params:
             return None
+        # Its [9, 3] shape is checked by the integrator whenever it changes.
         coeffs = np.array(self.clay_params["clay_light_sh"], dtype=np.float64).reshape(-1)
-        if coeffs.size != CLAY_LIGHT_SHAPE[0] * CLAY_LIGHT_SHAPE[1]:
-            raise TrainingError(f"the clay light has {coeffs.size} coefficients; expected "
-                                f"{CLAY_LIGHT_SHAPE[0]} x {CLAY_LIGHT_SHAPE[1]}")
-        h = height or self.environment().shape[0]
+        h = height or self.config.model.env_height
         d = texel_directions(h, 2 * h)
         rgb = sh_eval_rgb(list(coeffs), 2, d[..., 0], d[..., 1], d[..., 2])
         return np.maximum(np.stack(rgb, axis=-1), 0.0).astype(np.float32)
