@@ -36,7 +36,9 @@ METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_
            "clay-guided (shaded clay, environment light)": (
                "shaded-env", {"clay_branch": "shaded", "clay_light": "environment"}),
            "clay-guided (shaded clay, shadows)": (
-               "shaded-shadows", {"clay_branch": "shaded", "clay_shadows": True})}
+               "shaded-shadows", {"clay_branch": "shaded", "clay_shadows": True}),
+           "clay-guided (forward-shaded clay)": (
+               "shaded-forward", {"clay_branch": "shaded", "clay_shading": "forward"})}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),

@@ -24,7 +24,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..shading.sh import C0 as SH_C0
-from ..shading.sh import sh_eval_rgb
+from ..shading.sh import sh_basis, sh_combine_rgb, sh_eval_rgb
 from ..shape import find_surfels
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
@@ -92,6 +92,17 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
      learnable degree-2 SH ``clay_light_sh`` of E/pi, [9, 3], traversed by
      ``mi.traverse(integrator)``: for clay images from a translation model,
      whose light is not the scene's). (Default: ``environment``)
+ * - clay_shading
+   - |string|
+   - Where the shaded clay is shaded: ``deferred`` (once per pixel, at the
+     blended normal N_s) or ``forward`` (at each surfel's own normal, then
+     blended: rho sum_i w_i E(N_s,i) / pi, as a clay image of a pixel that
+     straddles two surfaces holds the blend of their shadings). Forward
+     shading blends the nine degree-2 SH basis values of each normal and
+     applies the light's SH after the blend, so its cost is nine channels
+     per hit; the ``environment`` light is then its degree-2 SH projection
+     (irradiance is nearly band-limited to it), and the clamp at 0 acts on
+     the blend. (Default: ``deferred``)
  * - clay_light_init
    - |float|
    - The uniform radiance the ``sh`` clay light starts as; ignored with
@@ -146,7 +157,11 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
 }
 
 _CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off"),
-            "clay_light": ("environment", "sh")}
+            "clay_light": ("environment", "sh"), "clay_shading": ("deferred", "forward")}
+
+#: Resolution (height; the width is twice it) of the lat-long quadrature that projects the
+#: environment's irradiance onto degree-2 SH for forward-shaded clay.
+_PROJECTION_HEIGHT = 32
 
 
 def _choice(props: mi.Properties, name: str, default: str) -> str:
@@ -161,13 +176,24 @@ def reflect(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
     return d - 2.0 * dr.dot(d, n) * n
 
 
-def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None) -> Features:
+def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None, *,
+                     material: bool = True, clay_basis: Any = None) -> Features:
     """Per-hit G-buffer channels (plus indirect SH colours in ``sh`` mode, and the depth
-    distortion's channels when ``planes`` = (near, far) is given)."""
+    distortion's channels when ``planes`` = (near, far) is given).
+
+    ``material=False`` leaves out albedo, metallic and roughness (the shaded clay has none).
+    ``clay_basis``, a function of the hit giving its unit shading normal N_s,i, adds the nine
+    degree-2 SH basis values at it (forward-shaded clay)."""
     f = Features()
-    f.add("albedo", 3, lambda h: gather_rows(h.shape.albedo, h.index, 3, h.valid))
-    f.add("metallic", 1, lambda h: gather_rows(h.shape.metallic, h.index, 1, h.valid))
-    f.add("roughness", 1, lambda h: gather_rows(h.shape.roughness, h.index, 1, h.valid))
+    if material:
+        f.add("albedo", 3, lambda h: gather_rows(h.shape.albedo, h.index, 3, h.valid))
+        f.add("metallic", 1, lambda h: gather_rows(h.shape.metallic, h.index, 1, h.valid))
+        f.add("roughness", 1, lambda h: gather_rows(h.shape.roughness, h.index, 1, h.valid))
+    if clay_basis is not None:
+        def basis(h: Any) -> list:
+            n = clay_basis(h)
+            return sh_basis(2, n.x, n.y, n.z)
+        f.add("clay_basis", CLAY_LIGHT_SHAPE[0], basis)
     f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
     f.add("one", 1, lambda h: [mi.Float(1.0)])
     f.add("t", 1, lambda h: [h.t])
@@ -240,6 +266,9 @@ def _make_class() -> type:
                 coeffs = [0.0] * (CLAY_LIGHT_SHAPE[0] * 3)
                 coeffs[0:3] = [init / SH_C0] * 3
                 self.clay_light_sh = mi.TensorXf(mi.Float(coeffs), CLAY_LIGHT_SHAPE)
+            self.clay_shading = _choice(props, "clay_shading", "deferred")
+            if self.clay_shading == "forward" and self.clay_reflectance == 0.0:
+                raise ValueError('claygs: clay_shading="forward" shades the shaded clay; set clay_reflectance > 0')
             self.clay_shadows = bool(props.get("clay_shadows", False))
             if self.clay_shadows and self.clay_reflectance == 0.0:
                 raise ValueError("claygs: clay_shadows shadows the shaded clay; set clay_reflectance > 0")
@@ -257,7 +286,12 @@ def _make_class() -> type:
                 max_hits=min(self.options.max_hits, 64), min_transmittance=self.options.min_transmittance,
                 alpha_max=self.options.alpha_max)
             planes = read_depth_planes(props, "claygs")
-            self.gbuffer = gbuffer_features(self.indirect, planes if "distortion" in names else None)
+            # lam of N_smooth as seen by the per-hit features of forward-shaded clay (set per render).
+            self._lam: Any = None
+            self.gbuffer = gbuffer_features(
+                self.indirect, planes if "distortion" in names else None,
+                material=self.clay_reflectance == 0.0,
+                clay_basis=self._hit_smooth_normal if self.clay_shading == "forward" else None)
             # Features of the one secondary ray per sample: the shadow ray of the shaded clay
             # (clay_shadows) or the reflected ray (visibility, traced indirect light).
             self.secondary = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
@@ -299,6 +333,35 @@ def _make_class() -> type:
                       for k in range(CLAY_LIGHT_SHAPE[0] * 3)]
             rgb = sh_eval_rgb(coeffs, 2, n.x, n.y, n.z)
             return dr.maximum(mi.Color3f(*rgb), 0.0)
+
+        def _hit_smooth_normal(self, h: Any) -> mi.Vector3f:
+            """N_s,i = (1 - lam) sg(n_i) + lam n_i of one hit (unit: both terms are n_i)."""
+            n = h.shading_normal
+            return (1.0 - self._lam) * dr.detach(n) + self._lam * n
+
+        def clay_light_coefficients(self, light: Any, width: int = 1) -> list:
+            """The shaded clay's light E/pi as 27 degree-2 SH coefficients (coefficient-major RGB):
+            ``clay_light_sh`` itself (gathered at ``width`` lanes, see :meth:`clay_irradiance`), or
+            the environment's irradiance projected onto the basis."""
+            if self.clay_light == "sh":
+                base = dr.zeros(mi.UInt32, width)
+                return [dr.gather(mi.Float, self.clay_light_sh.array, base + k)
+                        for k in range(CLAY_LIGHT_SHAPE[0] * 3)]
+            import numpy as np
+
+            from ..shading.envlight import texel_directions, texel_solid_angles
+
+            h = _PROJECTION_HEIGHT
+            dirs = texel_directions(h, 2 * h).reshape(-1, 3)
+            # Any quadrature of the sphere serves (the directions need not be the map's frame).
+            dw = np.broadcast_to(texel_solid_angles(h, 2 * h)[:, None], (h, 2 * h))
+            dw = mi.Float(dw.reshape(-1).astype(np.float32))
+            x, y, z = (mi.Float(dirs[:, i].astype(np.float32)) for i in range(3))
+            e = light.irradiance(mi.Vector3f(x, y, z))
+            out = []
+            for b in sh_basis(2, x, y, z):
+                out.extend(dr.sum(e[c] * b * dw) for c in range(3))
+            return out
 
         def set_visibility_mesh(self, mesh: Any) -> None:
             """Uses ``mesh`` (a Mitsuba mesh, a trimesh mesh or a file) for ``visibility="mesh"``."""
@@ -377,22 +440,28 @@ def _make_class() -> type:
             return mi.Ray3f(x, w), hit
 
         def _shade(self, light: Any, blend: list, refl: list | None, ray: mi.Ray3f):
-            """Deferred shading (differentiable in ``blend``, ``refl`` and the light)."""
+            """Shading of the blended G-buffer (differentiable in ``blend``, ``refl`` and the light)."""
             f = self.gbuffer
             (alpha,) = f.slice(blend, "one")
             inv = dr.rcp(dr.maximum(alpha, 1e-4))
             n = mi.Vector3f(*f.slice(blend, "normal"))
             v = -mi.Vector3f(dr.detach(ray.d))
             covered = (alpha > 1e-4) & (dr.squared_norm(dr.detach(n)) > 1e-12)
-            # An opaque value: the optimiser changes lambda every iteration without recompiling.
-            lam = dr.opaque(mi.Float, self.smooth_normal)
+            lam = self._lam
             n_s = (1.0 - lam) * dr.detach(n) + lam * n
             n_s = dr.select(covered, n_s, v) * dr.rsqrt(dr.maximum(dr.squared_norm(n_s), 1e-20))
             n_s = dr.select(covered, n_s, v)
             if self.clay_reflectance > 0.0:
                 # Shaded clay: white Lambertian under the irradiance at N_s; no material.
                 albedo, metallic, rough = mi.Color3f(self.clay_reflectance), mi.Float(0.0), mi.Float(1.0)
-                diff = albedo * self.clay_irradiance(light, n_s)
+                if self.clay_shading == "forward":
+                    # sum_i w_i E(N_s,i) = sum_k c_k sum_i w_i Y_k(N_s,i): the light after the blend.
+                    basis = f.slice(blend, "clay_basis")
+                    coeffs = self.clay_light_coefficients(light, dr.width(alpha))
+                    rgb = sh_combine_rgb(coeffs, basis)
+                    diff = albedo * dr.maximum(mi.Color3f(*rgb), 0.0) * inv
+                else:
+                    diff = albedo * self.clay_irradiance(light, n_s)
                 spec, chi, l_ind = mi.Color3f(0.0), mi.Float(1.0), mi.Color3f(0.0)
                 if self.clay_shadows:   # this sample's shadow ray (see clay_shadows)
                     (occ,) = self.secondary.slice(refl, "one")
@@ -460,6 +529,8 @@ def _make_class() -> type:
             g, r = self.gbuffer, self.secondary
             offset = dr.opaque(mi.Float, self._offset(shape))   # changes with the bbox: no recompiles
             traced = self.visibility != "off" or self.indirect == "traced"
+            # An opaque value: the optimiser changes lambda every iteration without recompiling.
+            self._lam = dr.opaque(mi.Float, self.smooth_normal)
             if mode == dr.ADMode.Primal:
                 res = march(mode, scene, shape, ray, active, g, g.count, options=self.options)
                 refl = None
@@ -511,7 +582,9 @@ def _make_class() -> type:
             return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(aovs), None
 
         def to_string(self) -> str:
+            clay = (f", clay_reflectance={self.clay_reflectance}, clay_light={self.clay_light}, "
+                    f"clay_shading={self.clay_shading}" if self.clay_reflectance > 0 else "")
             return (f"ReflectiveIntegrator[indirect={self.indirect}, visibility={self.visibility}, "
-                    f"smooth_normal={self.smooth_normal}, aovs={','.join(self.names)}]")
+                    f"smooth_normal={self.smooth_normal}{clay}, aovs={','.join(self.names)}]")
 
     return ReflectiveIntegrator

@@ -49,7 +49,12 @@ def sh_eval_rgb(coeffs: Sequence[Any], degree: int, x: Any, y: Any, z: Any) -> l
         coeffs: flat sequence of 3 (degree+1)^2 values, coefficient-major
             (c_0.r, c_0.g, c_0.b, c_1.r, ...).
     """
-    basis = sh_basis(degree, x, y, z)
+    return sh_combine_rgb(coeffs, sh_basis(degree, x, y, z))
+
+
+def sh_combine_rgb(coeffs: Sequence[Any], basis: Sequence[Any]) -> list[Any]:
+    """sum_k b_k c_k for RGB coefficients (laid out as in :func:`sh_eval_rgb`) and basis
+    values ``basis`` (the Y_k at one direction, or any linear combination of them)."""
     if len(coeffs) != 3 * len(basis):
         raise ValueError(f"sh_eval_rgb(): expected {3 * len(basis)} coefficients, got {len(coeffs)}")
     rgb = [0.0, 0.0, 0.0]

@@ -102,6 +102,10 @@ class LossConfig:
     #: surfels (one ray per sample; the claygs integrator's ``clay_shadows``): path-traced clay
     #: images of non-convex objects hold both, and unshadowed clay explains them with bent normals.
     clay_shadows: bool = False
+    #: Where the shaded clay is shaded: ``deferred`` (once per pixel, at the blended normal) or
+    #: ``forward`` (at each surfel's normal, then blended, as a clay image's pixel that straddles
+    #: two surfaces holds the blend of their shadings; the claygs integrator's ``clay_shading``).
+    clay_shading: str = "deferred"
     #: Weight of the 2DGS normal-consistency loss.
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
@@ -233,6 +237,7 @@ class Config:
             ("render", "background"): ("random", "black", "white"),
             ("loss", "clay_branch"): ("colour", "shaded"),
             ("loss", "clay_light"): ("sh", "environment"),
+            ("loss", "clay_shading"): ("deferred", "forward"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),
@@ -269,6 +274,9 @@ class Config:
         if self.loss.clay_shadows and self.loss.clay_branch != "shaded":
             raise ValueError("config: clay_shadows shadows the shaded clay; add --clay-branch shaded "
                              "(the clay colour learns its shadows) or drop --clay-shadows")
+        if self.loss.clay_shading != "deferred" and self.loss.clay_branch != "shaded":
+            raise ValueError(f"config: clay_shading={self.loss.clay_shading!r} shades the shaded clay; add "
+                             f"--clay-branch shaded or drop --clay-shading")
         return self
 
     @property

@@ -260,6 +260,7 @@ class Trainer:
                                       "clay_light": c.loss.clay_light,
                                       "clay_light_init": c.model.env_init,
                                       "clay_shadows": c.loss.clay_shadows,
+                                      "clay_shading": c.loss.clay_shading,
                                       "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
         else:
             self.clay = mi.load_dict({"type": "claygs_clay", "aovs": geometry,
