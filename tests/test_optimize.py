@@ -82,7 +82,8 @@ def test_loss_decreases(tiny_dataset, tmp_path):
     assert hist[-1]["surfels"] != hist[0]["surfels"]     # densification ran
 
 
-@pytest.mark.parametrize("case", ["clay-colour", "clay-shaded", "clay-shaded-shadows", "rgb", "baseline"])
+@pytest.mark.parametrize("case", ["clay-colour", "clay-shaded", "clay-shaded-shadows", "clay-shaded-forward",
+                                  "rgb", "baseline"])
 def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     """--lambda-dist acts on the render that moves the geometry in every phase and branch (it
     had acted only in the clay phase of the colour branch): the term is the mean of the 2DGS
@@ -93,10 +94,12 @@ def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     tr = Trainer(tiny_config(tmp_path, lambda_dist=100.0,
                              clay_branch="shaded" if case.startswith("clay-shaded") else "colour",
                              clay_shadows=case == "clay-shaded-shadows",
+                             clay_shading="forward" if case == "clay-shaded-forward" else "deferred",
                              lambda_clay=0.0 if case == "baseline" else 1.0),
                  tiny_dataset, progress=False)
     if case.startswith("clay-shaded"):
         assert tr.clay.clay_shadows == (case == "clay-shaded-shadows")
+        assert tr.clay.clay_shading == ("forward" if case == "clay-shaded-forward" else "deferred")
     it = 5 if case.startswith("clay") else tr.config.schedule.clay_iters
     view, seed = tr.views[2], 7
     loss, terms, _, _ = tr.objective(it, view, seed)
@@ -272,6 +275,10 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_light": "sun"}, source="t").validate()
     with pytest.raises(ValueError, match="clay_shadows shadows the shaded clay; add --clay-branch shaded"):
         apply_overrides(Config(), {"clay_shadows": True}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_shading='forward' shades the shaded clay; add --clay-branch"):
+        apply_overrides(Config(), {"clay_shading": "forward"}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_shading='late' is not one of deferred, forward"):
+        apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "late"}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
 
@@ -382,7 +389,7 @@ def test_warns_when_rays_run_out_of_the_hit_budget(tiny_dataset, tmp_path):
     assert len(msgs) == 1, msgs
 
 
-@pytest.mark.parametrize("phase", ["clay", "rgb", "clay-shaded", "clay-shaded-env"])
+@pytest.mark.parametrize("phase", ["clay", "rgb", "clay-shaded", "clay-shaded-env", "clay-shaded-forward"])
 def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, monkeypatch, phase):
     """dr.backward of Trainer.objective is the gradient of that loss (same seed, 1 spp) in
     both phases (of its non-detached terms in the clay phase); with mi.render's re-jittered
@@ -400,8 +407,9 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
     # where a neighbour's alpha crosses the depth threshold is gone, see test_losses).
     branch = "shaded" if phase.startswith("clay-shaded") else "colour"
     light = "environment" if phase == "clay-shaded-env" else "sh"
+    shading = "forward" if phase == "clay-shaded-forward" else "deferred"
     tr = Trainer(tiny_config(tmp_path, spp=1, max_hits=128, lambda_normal=0.0, clay_branch=branch,
-                             clay_light=light), tiny_dataset, progress=False)
+                             clay_light=light, clay_shading=shading), tiny_dataset, progress=False)
     it = tr.config.schedule.clay_iters if phase == "rgb" else 5
     view, seed, key = tr.views[3], 11, "surfels.centers"
 
@@ -428,7 +436,7 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
             dr.clear_grad(tr.opt[k])
         # Only shaded clay sees a light: the environment, or its own SH.
         assert (g_env > 0) == (phase == "clay-shaded-env"), g_env
-        assert (g_sh > 0) == (phase == "clay-shaded"), g_sh
+        assert (g_sh > 0) == (phase in ("clay-shaded", "clay-shaded-forward")), g_sh
 
     g = grad()
     picks = np.argsort(-np.abs(g))[:12]

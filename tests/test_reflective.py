@@ -266,6 +266,87 @@ def test_shaded_clay(variant):
         mi.load_dict({"type": "claygs", "clay_reflectance": 1.5})
 
 
+def test_forward_shaded_clay_against_a_numpy_twin(variant):
+    """clay_shading="forward": each hit shaded at its own normal, then blended,
+    rho sum_i w_i E(n_i) / pi, against a NumPy twin that sorts every ray's hits (10 overlapping
+    translucent discs at random tilts). Exact for the SH light; under the environment, whose
+    irradiance forward shading projects onto degree-2 SH, within the projection's error.
+    The deferred clay (the blend's normal shaded once) is far from the same twin, so the test
+    tells the two apart. Gradients match finite differences."""
+    from reference import intersect_all
+    from test_traversal import ray_grid, to_ray
+
+    from mi_claygs.shading.sh import sh_eval_rgb
+
+    rng = np.random.default_rng(2)
+    m, rho = 10, 0.8
+    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (m, 3)), scales=rng.uniform(0.25, 0.45, (m, 2)),
+                         opacities=rng.uniform(0.5, 0.9, m), seed=2)
+    coeffs = np.random.default_rng(1).normal(0, 0.1, (9, 3)).astype(np.float32)
+    coeffs[0] = 2.0                                   # positive everywhere: no clamp acts
+    o, d = ray_grid((0.3, -0.4, 3.0), 24, half=0.6)
+    t, alpha, nrm = intersect_all(s, o, d)
+    base = {"type": "claygs", "visibility": "off", "indirect": "off", "aovs": "alpha",
+            "clay_reflectance": rho}
+    env = {"env": envmap(smooth_env(8, 16))}
+    for light in ("sh", "environment"):
+        got = {}
+        for shading in ("forward", "deferred"):
+            scene = surfel_scene(s, integrator={**base, "clay_light": light, "clay_shading": shading},
+                                 extra=env)
+            if light == "sh":
+                params = mi.traverse(scene)
+                params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
+                params.update()
+            integrator = scene.integrator()
+            sampler = mi.load_dict({"type": "independent"})
+            sampler.seed(0, len(o))
+            L = integrator.sample(dr.ADMode.Primal, scene, sampler, to_ray(o, d), active=mi.Bool(True))[0]
+            got[shading] = np.stack([np.array(L[c]) for c in range(3)], 1)
+        flat = nrm.reshape(-1, 3)
+        if light == "sh":
+            E = np.stack(sh_eval_rgb(coeffs.ravel(), 2, flat[:, 0], flat[:, 1], flat[:, 2]), -1)
+        else:   # the environment's own irradiance lookup at each hit's normal
+            n32 = [mi.Float(flat[:, i].astype(np.float32)) for i in range(3)]
+            E = np.array(integrator.environment(scene).irradiance(mi.Vector3f(*n32))).T
+        E = E.reshape(nrm.shape)
+        want, hits = np.zeros((len(o), 3)), np.zeros(len(o), int)
+        for r in range(len(o)):
+            T = 1.0
+            for i in [i for i in np.argsort(t[r]) if t[r, i] > 0 and alpha[r, i] > 0]:
+                want[r] += alpha[r, i] * T * rho * E[r, i]
+                T *= 1.0 - alpha[r, i]
+                hits[r] += 1
+                if T <= 1e-3:
+                    break
+        assert (hits >= 2).mean() > 0.9
+        # Measured: 2e-7 (SH light); 0.0026 at most from the projection (environment).
+        tol = 1e-5 if light == "sh" else 5e-3
+        assert np.abs(got["forward"] - want).max() < tol, (light, np.abs(got["forward"] - want).max())
+        # Measured: at most 0.06-0.08, on average 0.011 (values up to 0.5-0.7).
+        assert np.abs(got["deferred"] - want).max() > 0.04 and np.abs(got["deferred"] - want).mean() > 5e-3
+
+    for light, key in (("sh", "integrator.clay_light_sh"), ("environment", "env.data")):
+        scene = surfel_scene(s, integrator={**base, "clay_light": light, "clay_shading": "forward"},
+                             sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)], extra=env)
+        if light == "sh":
+            params = mi.traverse(scene)
+            params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
+            params.update()
+        report = ad_vs_fd(scene, ["surfels.quaternions", "surfels.centers", key],
+                          lambda k: 1e-2 if k.startswith("integrator") else 0.1 if k == "env.data" else 1e-4,
+                          lambda k, ad, size: (np.arange(size) if k.startswith("integrator") else
+                                               np.argsort(-np.abs(ad))[:6] if k == "env.data" else
+                                               np.random.default_rng(0).choice(size, 6, replace=False)))
+        for k, err, mag in report:
+            assert mag > 1e-3, k
+            assert err < 2e-2, (k, err)
+    with pytest.raises(Exception, match='clay_shading="forward" shades the shaded clay; set clay_reflectance'):
+        mi.load_dict({"type": "claygs", "clay_shading": "forward"})
+    with pytest.raises(Exception, match="clay_shading='early' is not one of deferred, forward"):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "early"})
+
+
 def _plane_points(u, v, normal, extent_u, extent_v, spacing=0.05) -> tuple[np.ndarray, np.ndarray]:
     """(centres, normals) of a grid covering [0, extent_u] u + [-extent_v/2, extent_v/2] v, each
     centre moved off the plane by up to 1 mm: coplanar discs meet a ray at one t, and the traversal

@@ -14,6 +14,10 @@ per pixel with the split-sum approximation under the scene's environment::
 
 chi is the visibility of the environment along w_r from the surface point
 (ray traced against the surfels, or a mesh), L_ind the indirect light.
+
+With ``clay_reflectance`` rho > 0 it renders shaded clay instead, L = alpha rho E(N_s)/pi
+(deferred), or L = rho sum_i w_i E(N_s,i)/pi, each hit shaded at its own normal (forward:
+the blend holds the hits' SH basis values Y_k(N_s,i); E/pi = sum_k c_k Y_k is applied after).
 """
 
 from __future__ import annotations
