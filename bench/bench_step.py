@@ -34,7 +34,9 @@ METHODS = (("RGS baseline", {"lambda_clay": 0.0}), ("clay colour", {}),
            ("shaded clay (SH light)", {"clay_branch": "shaded", "clay_light": "sh"}),
            ("shaded clay (environment light)", {"clay_branch": "shaded", "clay_light": "environment"}),
            ("shaded clay (SH light, shadows)", {"clay_branch": "shaded", "clay_light": "sh",
-                                                "clay_shadows": True}))
+                                                "clay_shadows": True}),
+           ("shaded clay (SH light, forward)", {"clay_branch": "shaded", "clay_light": "sh",
+                                                "clay_shading": "forward"}))
 
 
 def timed(fn, reps: int) -> float:

@@ -341,6 +341,25 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
         for k, err, mag in report:
             assert mag > 1e-3, k
             assert err < 2e-2, (k, err)
+    # N_smooth per hit: lam scales only the normals' share of the rotations' gradient, so the
+    # gradient is affine in lam (the normal's share vanishes at lam = 0).
+    grads = {}
+    for lam in (0.0, 0.5, 1.0):
+        scene = surfel_scene(s, integrator={**base, "clay_light": "environment", "clay_shading": "forward",
+                                            "smooth_normal": lam},
+                             sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)], extra=env)
+        params = mi.traverse(scene)
+        leaf = mi.TensorXf(np.array(params["surfels.quaternions"]))
+        dr.enable_grad(leaf)
+        params["surfels.quaternions"] = leaf
+        params.update()
+        img = mi.render(scene, spp=1, seed=0)
+        weights = np.random.default_rng(5).normal(size=img.shape).astype(np.float32)
+        scene.integrator().render_backward(scene, params, mi.TensorXf(weights), seed=0, spp=1)
+        grads[lam] = np.array(dr.grad(leaf)).ravel()
+    share = grads[1.0] - grads[0.0]
+    assert np.abs(share).max() > 0.02 * np.abs(grads[1.0]).max()   # measured: 0.04 (1.2 of 31)
+    np.testing.assert_allclose(grads[0.5], grads[0.0] + 0.5 * share, atol=1e-4 * np.abs(grads[1.0]).max())
     with pytest.raises(Exception, match='clay_shading="forward" shades the shaded clay; set clay_reflectance'):
         mi.load_dict({"type": "claygs", "clay_shading": "forward"})
     with pytest.raises(Exception, match="clay_shading='early' is not one of deferred, forward"):
