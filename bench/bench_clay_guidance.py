@@ -38,7 +38,10 @@ METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_
            "clay-guided (shaded clay, shadows)": (
                "shaded-shadows", {"clay_branch": "shaded", "clay_shadows": True}),
            "clay-guided (forward-shaded clay)": (
-               "shaded-forward", {"clay_branch": "shaded", "clay_shading": "forward"})}
+               "shaded-forward", {"clay_branch": "shaded", "clay_shading": "forward"}),
+           "clay-guided (forward-shaded clay, transfer)": (
+               "shaded-transfer", {"clay_branch": "shaded", "clay_shading": "forward",
+                                   "clay_transfer": True})}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),

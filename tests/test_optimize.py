@@ -83,7 +83,7 @@ def test_loss_decreases(tiny_dataset, tmp_path):
 
 
 @pytest.mark.parametrize("case", ["clay-colour", "clay-shaded", "clay-shaded-shadows", "clay-shaded-forward",
-                                  "rgb", "baseline"])
+                                  "clay-shaded-transfer", "rgb", "baseline"])
 def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     """--lambda-dist acts on the render that moves the geometry in every phase and branch (it
     had acted only in the clay phase of the colour branch): the term is the mean of the 2DGS
@@ -94,12 +94,15 @@ def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     tr = Trainer(tiny_config(tmp_path, lambda_dist=100.0,
                              clay_branch="shaded" if case.startswith("clay-shaded") else "colour",
                              clay_shadows=case == "clay-shaded-shadows",
-                             clay_shading="forward" if case == "clay-shaded-forward" else "deferred",
+                             clay_shading="forward" if case in ("clay-shaded-forward", "clay-shaded-transfer")
+                             else "deferred", clay_transfer=case == "clay-shaded-transfer",
                              lambda_clay=0.0 if case == "baseline" else 1.0),
                  tiny_dataset, progress=False)
     if case.startswith("clay-shaded"):
         assert tr.clay.clay_shadows == (case == "clay-shaded-shadows")
-        assert tr.clay.clay_shading == ("forward" if case == "clay-shaded-forward" else "deferred")
+        assert tr.clay.clay_shading == ("forward" if case in ("clay-shaded-forward", "clay-shaded-transfer")
+                                        else "deferred")
+        assert tr.clay.clay_transfer == (case == "clay-shaded-transfer")
     it = 5 if case.startswith("clay") else tr.config.schedule.clay_iters
     view, seed = tr.views[2], 7
     loss, terms, _, _ = tr.objective(it, view, seed)
@@ -191,19 +194,25 @@ def test_a_batch_larger_than_the_training_views_is_refused(tiny_dataset, tmp_pat
         Trainer(tiny_config(tmp_path, batch_views=17), tiny_dataset, progress=False)
 
 
-@pytest.mark.parametrize("branch,batch", [("colour", 1), ("shaded", 1), ("colour", 2)])
+@pytest.mark.parametrize("branch,batch", [("colour", 1), ("shaded", 1), ("colour", 2), ("transfer", 1)])
 def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch, batch):
+    """... also with the clay transfer refreshed every 4 iterations: stopped at 6, the checkpoint
+    carries the transfer of iteration 4 (recomputed on resume, it would differ)."""
     from mi_claygs.train.trainer import Trainer
 
+    extra = {"clay_branch": branch}
+    if branch == "transfer":
+        extra = {"clay_branch": "shaded", "clay_shading": "forward", "clay_transfer": True,
+                 "clay_transfer_every": 4, "clay_transfer_rays": 8}
     threads = dr.thread_count()
     dr.set_thread_count(1)  # atomics in the adjoint are order-dependent with several threads
     try:
         cfg = tiny_config(tmp_path / "a", iters=24, clay_iters=12, densify_from=8, densify_every=8,
-                          densify_until=20, clay_branch=branch, batch_views=batch)
+                          densify_until=20, batch_views=batch, **extra)
         full = Trainer(cfg, tiny_dataset, progress=False)
         full.train()
         half_cfg = tiny_config(tmp_path / "b", iters=24, clay_iters=12, densify_from=8, densify_every=8,
-                               densify_until=20, clay_branch=branch, batch_views=batch)
+                               densify_until=20, batch_views=batch, **extra)
         a = Trainer(half_cfg, tiny_dataset, progress=False)
         # Shaded clay: stop inside the clay phase, whose SH light the checkpoint must carry.
         while a.iteration < (13 if branch == "colour" else 6):
@@ -219,7 +228,7 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch, bat
     for name, arr in s_full.as_dict().items():
         np.testing.assert_allclose(getattr(s_res, name), arr, rtol=0, atol=1e-6, err_msg=name)
     np.testing.assert_allclose(full.environment(), b.environment(), atol=1e-6)
-    if branch == "shaded":
+    if branch in ("shaded", "transfer"):
         np.testing.assert_allclose(np.array(full.clay_params["clay_light_sh"]),
                                    np.array(b.clay_params["clay_light_sh"]), atol=1e-6)
 

@@ -33,6 +33,7 @@ from ..shape import find_surfels
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
+from .transfer import COEFFS, clay_transfer
 from .traversal import MarchOptions, MarchResult, march
 
 #: Shape of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
@@ -107,6 +108,19 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
      per hit; the ``environment`` light is then its degree-2 SH projection
      (irradiance is nearly band-limited to it), and the clamp at 0 acts on
      the blend. (Default: ``deferred``)
+ * - clay_transfer
+   - |bool|
+   - Shadow the forward-shaded clay and add one bounce of clay light, from a
+     per-surfel radiance transfer: for both sides of every surfel,
+     ``clay_transfer_rays`` stratified cosine-distributed rays through the
+     surfels give P_k = mean occ [(pi/A_l) Y_k(w) - rho Y_k(n_h)], and the hit
+     is shaded with sum_k c_k [Y_k(N_s) - P_k] (see
+     :mod:`mi_claygs.render.transfer`). Computed when the surfel count changes
+     or on :meth:`update_clay_transfer`; not differentiated. Noise-free, unlike
+     ``clay_shadows``. Needs ``clay_shading="forward"``. (Default: false)
+ * - clay_transfer_rays
+   - |int|
+   - Rays per surfel side of ``clay_transfer``. (Default: 32)
  * - clay_light_init
    - |float|
    - The uniform radiance the ``sh`` clay light starts as; ignored with
@@ -186,18 +200,15 @@ def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None, *
     distortion's channels when ``planes`` = (near, far) is given).
 
     ``material=False`` leaves out albedo, metallic and roughness (the shaded clay has none).
-    ``clay_basis``, a function of the hit giving its unit shading normal N_s,i, adds the nine
-    degree-2 SH basis values at it (forward-shaded clay)."""
+    ``clay_basis``, a function of the hit giving nine Floats, adds them as the channels
+    ``clay_basis`` (forward-shaded clay: the degree-2 SH basis at the hit's normal)."""
     f = Features()
     if material:
         f.add("albedo", 3, lambda h: gather_rows(h.shape.albedo, h.index, 3, h.valid))
         f.add("metallic", 1, lambda h: gather_rows(h.shape.metallic, h.index, 1, h.valid))
         f.add("roughness", 1, lambda h: gather_rows(h.shape.roughness, h.index, 1, h.valid))
     if clay_basis is not None:
-        def basis(h: Any) -> list:
-            n = clay_basis(h)
-            return sh_basis(2, n.x, n.y, n.z)
-        f.add("clay_basis", CLAY_LIGHT_SHAPE[0], basis)
+        f.add("clay_basis", CLAY_LIGHT_SHAPE[0], clay_basis)
     f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
     f.add("one", 1, lambda h: [mi.Float(1.0)])
     f.add("t", 1, lambda h: [h.t])
@@ -276,6 +287,17 @@ def _make_class() -> type:
             self.clay_shadows = bool(props.get("clay_shadows", False))
             if self.clay_shadows and self.clay_reflectance == 0.0:
                 raise ValueError("claygs: clay_shadows shadows the shaded clay; set clay_reflectance > 0")
+            self.clay_transfer = bool(props.get("clay_transfer", False))
+            self.clay_transfer_rays = int(props.get("clay_transfer_rays", 32))
+            if self.clay_transfer and self.clay_shading != "forward":
+                raise ValueError('claygs: clay_transfer shadows the forward-shaded clay; set '
+                                 'clay_shading="forward" (and clay_reflectance > 0)')
+            if self.clay_transfer and self.clay_shadows:
+                raise ValueError("claygs: clay_transfer and clay_shadows both shadow the clay; choose one")
+            if self.clay_transfer_rays < 1:
+                raise ValueError(f"claygs: clay_transfer_rays={self.clay_transfer_rays} must be >= 1")
+            self._transfer: Any = None
+            self._transfer_count = -1
             self.energy_conserving = bool(props.get("energy_conserving", True))
             self.env_levels = int(props.get("env_levels", 8))
             if self.env_levels < 2:
@@ -295,7 +317,7 @@ def _make_class() -> type:
             self.gbuffer = gbuffer_features(
                 self.indirect, planes if "distortion" in names else None,
                 material=self.clay_reflectance == 0.0,
-                clay_basis=self._hit_smooth_normal if self.clay_shading == "forward" else None)
+                clay_basis=self._hit_clay_basis if self.clay_shading == "forward" else None)
             # Features of the one secondary ray per sample: the shadow ray of the shaded clay
             # (clay_shadows) or the reflected ray (visibility, traced indirect light).
             self.secondary = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
@@ -338,10 +360,26 @@ def _make_class() -> type:
             rgb = sh_eval_rgb(coeffs, 2, n.x, n.y, n.z)
             return dr.maximum(mi.Color3f(*rgb), 0.0)
 
-        def _hit_smooth_normal(self, h: Any) -> mi.Vector3f:
-            """N_s,i = (1 - lam) sg(n_i) + lam n_i of one hit (unit: both terms are n_i)."""
+        def _hit_clay_basis(self, h: Any) -> list:
+            """Y_k(N_s,i) of one hit, N_s,i = (1 - lam) sg(n_i) + lam n_i (unit: both terms are
+            n_i), less the transfer P of the side it meets (``clay_transfer``)."""
             n = h.shading_normal
-            return (1.0 - self._lam) * dr.detach(n) + self._lam * n
+            n = (1.0 - self._lam) * dr.detach(n) + self._lam * n
+            basis = sh_basis(2, n.x, n.y, n.z)
+            if self.clay_transfer:
+                base = (h.index * 2 + dr.select(h.front, 0, 1)) * COEFFS
+                basis = [b - dr.gather(mi.Float, self._transfer, base + k, h.valid)
+                         for k, b in enumerate(basis)]
+            return basis
+
+        def update_clay_transfer(self, scene: mi.Scene, seed: int = 0) -> None:
+            """Recomputes the shadowing and bounce of ``clay_transfer`` for the surfels' current
+            geometry (``sample`` does so by itself when the surfel count changed)."""
+            shape = find_surfels(scene)
+            self._transfer = clay_transfer(scene, shape, rays=self.clay_transfer_rays,
+                                           offset=self._offset(shape), reflectance=self.clay_reflectance,
+                                           options=self.secondary_options, seed=seed)
+            self._transfer_count = shape.surfel_count()
 
         def clay_light_coefficients(self, light: Any, width: int = 1) -> list:
             """The shaded clay's light E/pi as 27 degree-2 SH coefficients (coefficient-major RGB):
@@ -535,6 +573,8 @@ def _make_class() -> type:
             traced = self.visibility != "off" or self.indirect == "traced"
             # An opaque value: the optimiser changes lambda every iteration without recompiling.
             self._lam = dr.opaque(mi.Float, self.smooth_normal)
+            if self.clay_transfer and self._transfer_count != shape.surfel_count():
+                self.update_clay_transfer(scene)
             if mode == dr.ADMode.Primal:
                 res = march(mode, scene, shape, ray, active, g, g.count, options=self.options)
                 refl = None

@@ -106,11 +106,12 @@ class Hit:
         u, v: local coordinates in units of the scales.
         gauss: G^ with the smooth cut-off.
         alpha: min(opacity G^, alpha_max).
+        front: the ray meets the side the surfel's stored normal points to.
         valid: the ray meets the plane inside the cut-off.
     """
 
     __slots__ = ("index", "t", "p", "d", "normal", "shading_normal", "u", "v", "gauss", "alpha",
-                 "valid", "shape")
+                 "valid", "front", "shape")
 
     def __init__(self, **kw: Any) -> None:
         for k, v in kw.items():
@@ -160,7 +161,7 @@ def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
         n_s = frame(q_shading)[2]
         shading_normal = dr.select(denom > 0, -n_s, n_s)
     return Hit(index=index, t=t, p=x, d=d, normal=normal, shading_normal=shading_normal, u=u, v=v,
-               gauss=g, alpha=alpha, valid=ok, shape=shape)
+               gauss=g, alpha=alpha, valid=ok, front=~(denom > 0), shape=shape)
 
 
 FeatureFn = Callable[[Hit], Sequence[Any]]  # per-hit Floats

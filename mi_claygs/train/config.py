@@ -106,6 +106,15 @@ class LossConfig:
     #: ``forward`` (at each surfel's normal, then blended, as a clay image's pixel that straddles
     #: two surfaces holds the blend of their shadings; the claygs integrator's ``clay_shading``).
     clay_shading: str = "deferred"
+    #: Shadow the forward-shaded clay and add one bounce of clay light from a per-surfel
+    #: radiance transfer (the claygs integrator's ``clay_transfer``): noise-free, unlike
+    #: ``clay_shadows``, and refreshed every ``clay_transfer_every`` iterations and whenever
+    #: densification changes the surfels.
+    clay_transfer: bool = False
+    #: Iterations between refreshes of the clay transfer.
+    clay_transfer_every: int = 100
+    #: Rays per surfel side of the clay transfer.
+    clay_transfer_rays: int = 32
     #: Weight of the 2DGS normal-consistency loss.
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
@@ -274,6 +283,15 @@ class Config:
         if self.loss.clay_shadows and self.loss.clay_branch != "shaded":
             raise ValueError("config: clay_shadows shadows the shaded clay; add --clay-branch shaded "
                              "(the clay colour learns its shadows) or drop --clay-shadows")
+        if self.loss.clay_transfer and (self.loss.clay_branch, self.loss.clay_shading) != ("shaded", "forward"):
+            raise ValueError("config: clay_transfer shadows the forward-shaded clay; add --clay-branch shaded "
+                             "--clay-shading forward or drop --clay-transfer")
+        if self.loss.clay_transfer and self.loss.clay_shadows:
+            raise ValueError("config: clay_transfer and clay_shadows both shadow the clay; drop one of "
+                             "--clay-transfer and --clay-shadows")
+        for name in ("clay_transfer_every", "clay_transfer_rays"):
+            if getattr(self.loss, name) < 1:
+                raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
         if self.loss.clay_shading != "deferred" and self.loss.clay_branch != "shaded":
             raise ValueError(f"config: clay_shading={self.loss.clay_shading!r} shades the shaded clay; add "
                              f"--clay-branch shaded or drop --clay-shading")

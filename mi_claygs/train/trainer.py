@@ -261,6 +261,8 @@ class Trainer:
                                       "clay_light_init": c.model.env_init,
                                       "clay_shadows": c.loss.clay_shadows,
                                       "clay_shading": c.loss.clay_shading,
+                                      "clay_transfer": c.loss.clay_transfer,
+                                      "clay_transfer_rays": c.loss.clay_transfer_rays,
                                       "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
         else:
             self.clay = mi.load_dict({"type": "claygs_clay", "aovs": geometry,
@@ -425,6 +427,8 @@ class Trainer:
         import drjit as dr
 
         c, it = self.config, self.iteration
+        if self._transfer_due(it):
+            self.clay.update_clay_transfer(self.scene, seed=it)
         out = self.backward(it, self.draw_views())
         in_clay = "clay" in out
 
@@ -541,6 +545,13 @@ class Trainer:
             bar.close()
         return self.history
 
+    def _transfer_due(self, it: int) -> bool:
+        """Whether iteration ``it`` refreshes the clay transfer (a change of the surfel count
+        refreshes it anyway, inside the integrator)."""
+        c = self.config
+        return (c.loss.clay_transfer and c.clay_enabled and it < c.schedule.clay_iters
+                and it % c.loss.clay_transfer_every == 0)
+
     # --------------------------------------------------------- checkpoints
 
     def state_arrays(self) -> dict[str, np.ndarray]:
@@ -557,6 +568,8 @@ class Trainer:
             arrays[f"param/surfels.{name}"] = np.array(self.params[f"surfels.{name}"])
         for k, v in self.densify_state.items():
             arrays[f"densify/{k}"] = np.asarray(v)
+        if getattr(self.clay, "clay_transfer", False) and self.clay._transfer is not None:
+            arrays["clay_transfer"] = np.array(self.clay._transfer)
         meta = {"format": CHECKPOINT_FORMAT, "iteration": self.iteration,
                 "rng": self.rng.bit_generator.state, "history": self.history}
         arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
@@ -606,6 +619,11 @@ class Trainer:
                 self.opt.set_learning_rate({key: lr_val})
         self.update_params()
         self.densify_state = {k[len("densify/"):]: data[k].copy() for k in data if k.startswith("densify/")}
+        if "clay_transfer" in data and getattr(self.clay, "clay_transfer", False):
+            # The shading constant of the checkpoint's surfels (recomputing it would not continue
+            # bit for bit: it was computed for the geometry of its last refresh).
+            self.clay._transfer = mi.Float(data["clay_transfer"])
+            self.clay._transfer_count = self.surfel_count
         self.iteration = int(meta["iteration"])
         self.rng.bit_generator.state = meta["rng"]
         self.history = list(meta["history"])
