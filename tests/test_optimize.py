@@ -286,6 +286,13 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_shadows": True}, source="t").validate()
     with pytest.raises(ValueError, match="clay_shading='forward' shades the shaded clay; add --clay-branch"):
         apply_overrides(Config(), {"clay_shading": "forward"}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_transfer shadows the forward-shaded clay; add --clay-branch shaded"):
+        apply_overrides(Config(), {"clay_branch": "shaded", "clay_transfer": True}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_transfer and clay_shadows both shadow the clay"):
+        apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "forward", "clay_transfer": True,
+                                   "clay_shadows": True}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_transfer_rays must be >= 1"):
+        apply_overrides(Config(), {"clay_transfer_rays": 0}, source="t").validate()
     with pytest.raises(ValueError, match="clay_shading='late' is not one of deferred, forward"):
         apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "late"}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):

@@ -326,8 +326,11 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
         # Measured: at most 0.06-0.08, on average 0.011 (values up to 0.5-0.7).
         assert np.abs(got["deferred"] - want).max() > 0.04 and np.abs(got["deferred"] - want).mean() > 5e-3
 
-    for light, key in (("sh", "integrator.clay_light_sh"), ("environment", "env.data")):
-        scene = surfel_scene(s, integrator={**base, "clay_light": light, "clay_shading": "forward"},
+    # With clay_transfer too: its P is a constant of the shading, which FD does not move.
+    for light, key, transfer in (("sh", "integrator.clay_light_sh", False), ("environment", "env.data", False),
+                                 ("sh", "integrator.clay_light_sh", True)):
+        scene = surfel_scene(s, integrator={**base, "clay_light": light, "clay_shading": "forward",
+                                            "clay_transfer": transfer},
                              sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)], extra=env)
         if light == "sh":
             params = mi.traverse(scene)
@@ -360,6 +363,11 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
     share = grads[1.0] - grads[0.0]
     assert np.abs(share).max() > 0.02 * np.abs(grads[1.0]).max()   # measured: 0.04 (1.2 of 31)
     np.testing.assert_allclose(grads[0.5], grads[0.0] + 0.5 * share, atol=1e-4 * np.abs(grads[1.0]).max())
+    with pytest.raises(Exception, match='clay_transfer shadows the forward-shaded clay; set clay_shading="forward"'):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_transfer": True})
+    with pytest.raises(Exception, match="clay_transfer and clay_shadows both shadow the clay"):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "forward",
+                      "clay_transfer": True, "clay_shadows": True})
     with pytest.raises(Exception, match='clay_shading="forward" shades the shaded clay; set clay_reflectance'):
         mi.load_dict({"type": "claygs", "clay_shading": "forward"})
     with pytest.raises(Exception, match="clay_shading='early' is not one of deferred, forward"):
@@ -434,6 +442,16 @@ def test_shaded_clay_shadows_against_a_numpy_twin(variant):
     assert np.mean(np.abs(got - want)) < 0.008, np.mean(np.abs(got - want))
     off = imgs[False][..., 0].ravel()[on_floor] / imgs[False][..., 3].ravel()[on_floor]
     np.testing.assert_allclose(off, rho * L, rtol=1e-3)  # without shadows: the open sky
+
+    # clay_transfer, the same model precomputed per surfel (at its centre, from 32 stratified
+    # rays a side), against the same twin. Measured: mean error -0.0005, mean |error| 0.0019
+    # (unshadowed, every point is off by more than 0.03).
+    scene = surfel_scene(s, integrator={**base, "clay_shading": "forward", "clay_transfer": True},
+                         sensors=[sensor], extra=sky)
+    img_t = np.array(mi.render(scene, spp=1, seed=1))
+    got_t = img_t[..., 0].ravel()[on_floor] / img_t[..., 3].ravel()[on_floor]
+    assert abs(np.mean(got_t - want)) < 0.002, np.mean(got_t - want)
+    assert np.mean(np.abs(got_t - want)) < 0.008, np.mean(np.abs(got_t - want))
 
     # A convex sphere shadows nothing.
     sph = sphere_surfels(8000)
