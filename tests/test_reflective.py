@@ -66,6 +66,19 @@ def test_white_furnace(variant):
         assert value.max() <= 1.0 + 1e-3
 
 
+def render_gradient(scene, key: str, weights: np.ndarray | None = None) -> np.ndarray:
+    """d <weights, render> / d params[key] (weights: ones by default), through a fresh AD leaf."""
+    params = mi.traverse(scene)
+    leaf = mi.TensorXf(np.array(params[key]))
+    dr.enable_grad(leaf)
+    params[key] = leaf
+    params.update()
+    img = mi.render(scene, spp=1, seed=0)
+    w = np.ones(img.shape, np.float32) if weights is None else weights.astype(np.float32)
+    scene.integrator().render_backward(scene, params, mi.TensorXf(w), seed=0, spp=1)
+    return np.array(dr.grad(leaf)).ravel()
+
+
 def ad_vs_fd(scene, keys, step, pick) -> list[tuple[str, float, float]]:
     """(key, worst |AD - FD| / max |FD|, max |FD|) of L = <weights, render> for each parameter.
 
@@ -224,14 +237,7 @@ def test_traced_indirect_light_and_its_gradient(variant):
     assert np.allclose(red.mean(0), [0.9, 0.2, 0.1], atol=0.08)
     assert (ch["R"][occluded] > ch["G"][occluded]).all()      # the red inter-reflection shows
     # The traced indirect light is differentiable in the surfels' SH colours.
-    params = mi.traverse(scene)
-    leaf = mi.TensorXf(np.array(params["surfels.ind_sh"]))
-    dr.enable_grad(leaf)
-    params["surfels.ind_sh"] = leaf
-    params.update()
-    img = mi.render(scene, spp=1, seed=0)
-    scene.integrator().render_backward(scene, params, mi.TensorXf(np.ones(img.shape, np.float32)), seed=0)
-    assert np.abs(np.array(dr.grad(leaf))).max() > 0
+    assert np.abs(render_gradient(scene, "surfels.ind_sh")).max() > 0
 
 
 def test_shaded_clay(variant):
@@ -351,15 +357,8 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
         scene = surfel_scene(s, integrator={**base, "clay_light": "environment", "clay_shading": "forward",
                                             "smooth_normal": lam},
                              sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)], extra=env)
-        params = mi.traverse(scene)
-        leaf = mi.TensorXf(np.array(params["surfels.quaternions"]))
-        dr.enable_grad(leaf)
-        params["surfels.quaternions"] = leaf
-        params.update()
-        img = mi.render(scene, spp=1, seed=0)
-        weights = np.random.default_rng(5).normal(size=img.shape).astype(np.float32)
-        scene.integrator().render_backward(scene, params, mi.TensorXf(weights), seed=0, spp=1)
-        grads[lam] = np.array(dr.grad(leaf)).ravel()
+        weights = np.random.default_rng(5).normal(size=(20, 20, 4))   # R, G, B, alpha
+        grads[lam] = render_gradient(scene, "surfels.quaternions", weights)
     share = grads[1.0] - grads[0.0]
     assert np.abs(share).max() > 0.02 * np.abs(grads[1.0]).max()   # measured: 0.04 (1.2 of 31)
     np.testing.assert_allclose(grads[0.5], grads[0.0] + 0.5 * share, atol=1e-4 * np.abs(grads[1.0]).max())
