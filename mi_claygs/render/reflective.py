@@ -33,7 +33,7 @@ from ..shape import find_surfels
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
-from .transfer import COEFFS, clay_transfer
+from .transfer import COEFFS, clay_transfer, shadow_features
 from .traversal import MarchOptions, MarchResult, march
 
 #: Shape of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
@@ -219,14 +219,6 @@ def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None, *
     return f
 
 
-def shadow_features() -> Features:
-    """Channels blended along the shaded clay's shadow rays: opacity and normal."""
-    f = Features()
-    f.add("one", 1, lambda h: [mi.Float(1.0)])
-    f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
-    return f
-
-
 def reflected_features(indirect: str) -> Features:
     """Channels blended along the reflected rays: opacity and, when traced, L_ind."""
     f = Features()
@@ -298,6 +290,7 @@ def _make_class() -> type:
                 raise ValueError(f"claygs: clay_transfer_rays={self.clay_transfer_rays} must be >= 1")
             self._transfer: Any = None
             self._transfer_count = -1
+            self._quadrature: Any = None   # forward shading's projection of the environment
             self.energy_conserving = bool(props.get("energy_conserving", True))
             self.env_levels = int(props.get("env_levels", 8))
             if self.env_levels < 2:
@@ -351,13 +344,7 @@ def _make_class() -> type:
             """E/pi at unit normals ``n``: the shaded clay's light (see ``clay_light``)."""
             if self.clay_light == "environment":
                 return light.irradiance(n)
-            # Gathered at the lanes' width: the reverse pass is then one kernel of scatter-adds.
-            # From a width-1 gather, each coefficient's gradient is a separate reduction that
-            # re-runs the whole shading (measured: the clay render's backward 7.5x slower).
-            base = dr.zeros(mi.UInt32, dr.width(n))
-            coeffs = [dr.gather(mi.Float, self.clay_light_sh.array, base + k)
-                      for k in range(CLAY_LIGHT_SHAPE[0] * 3)]
-            rgb = sh_eval_rgb(coeffs, 2, n.x, n.y, n.z)
+            rgb = sh_eval_rgb(self.clay_light_coefficients(light, dr.width(n)), 2, n.x, n.y, n.z)
             return dr.maximum(mi.Color3f(*rgb), 0.0)
 
         def _hit_clay_basis(self, h: Any) -> list:
@@ -383,27 +370,30 @@ def _make_class() -> type:
 
         def clay_light_coefficients(self, light: Any, width: int = 1) -> list:
             """The shaded clay's light E/pi as 27 degree-2 SH coefficients (coefficient-major RGB):
-            ``clay_light_sh`` itself (gathered at ``width`` lanes, see :meth:`clay_irradiance`), or
-            the environment's irradiance projected onto the basis."""
+            ``clay_light_sh`` itself, or the environment's irradiance projected onto the basis."""
             if self.clay_light == "sh":
+                # Gathered at the lanes' width: the reverse pass is then one kernel of scatter-adds.
+                # From a width-1 gather, each coefficient's gradient is a separate reduction that
+                # re-runs the whole shading (measured: the clay render's backward 7.5x slower).
                 base = dr.zeros(mi.UInt32, width)
                 return [dr.gather(mi.Float, self.clay_light_sh.array, base + k)
                         for k in range(CLAY_LIGHT_SHAPE[0] * 3)]
-            import numpy as np
+            if self._quadrature is None:   # built once: renders only evaluate it
+                import numpy as np
 
-            from ..shading.envlight import texel_directions, texel_solid_angles
+                from ..shading.envlight import texel_directions, texel_solid_angles
 
-            h = _PROJECTION_HEIGHT
-            dirs = texel_directions(h, 2 * h).reshape(-1, 3)
-            # Any quadrature of the sphere serves (the directions need not be the map's frame).
-            dw = np.broadcast_to(texel_solid_angles(h, 2 * h)[:, None], (h, 2 * h))
-            dw = mi.Float(dw.reshape(-1).astype(np.float32))
-            x, y, z = (mi.Float(dirs[:, i].astype(np.float32)) for i in range(3))
-            e = light.irradiance(mi.Vector3f(x, y, z))
-            out = []
-            for b in sh_basis(2, x, y, z):
-                out.extend(dr.sum(e[c] * b * dw) for c in range(3))
-            return out
+                h = _PROJECTION_HEIGHT
+                dirs = texel_directions(h, 2 * h).reshape(-1, 3).astype(np.float32)
+                # Any quadrature of the sphere serves (the directions need not be the map's frame).
+                dw = np.broadcast_to(texel_solid_angles(h, 2 * h)[:, None], (h, 2 * h))
+                w = mi.Vector3f(*(mi.Float(dirs[:, i]) for i in range(3)))
+                self._quadrature = (w, mi.Float(dw.reshape(-1).astype(np.float32)),
+                                    sh_basis(2, w.x, w.y, w.z))
+                dr.eval(self._quadrature)
+            w, dw, basis = self._quadrature
+            e = light.irradiance(w)
+            return [dr.sum(e[c] * b * dw) for b in basis for c in range(3)]
 
         def set_visibility_mesh(self, mesh: Any) -> None:
             """Uses ``mesh`` (a Mitsuba mesh, a trimesh mesh or a file) for ``visibility="mesh"``."""

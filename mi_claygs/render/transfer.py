@@ -38,7 +38,8 @@ COEFFS = 9
 _CHUNK = 1 << 20
 
 
-def _shadow_features() -> Features:
+def shadow_features() -> Features:
+    """Channels blended along shadow rays: opacity and normal (also the ``clay_shadows`` rays)."""
     f = Features()
     f.add("one", 1, lambda h: [mi.Float(1.0)])
     f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
@@ -69,7 +70,7 @@ def clay_transfer(scene: mi.Scene, shape: Any, *, rays: int, offset: float, refl
         raise ValueError(f"clay_transfer(): rays={rays} must be >= 1")
     n_surfels = shape.surfel_count()
     sides = 2 * n_surfels
-    features = _shadow_features()
+    features = shadow_features()
     per_chunk = max(1, _CHUNK // rays)
     out = dr.zeros(mi.Float, sides * COEFFS)
     with dr.suspend_grad():
