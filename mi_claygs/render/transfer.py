@@ -94,6 +94,9 @@ def clay_transfer(scene: mi.Scene, shape: Any, *, rays: int, offset: float, refl
             occ = dr.clip(occ, 0.0, 1.0)
             n_h = mi.Vector3f(*features.slice(res.blend, "normal"))
             n_h = n_h * dr.rsqrt(dr.maximum(dr.squared_norm(n_h), 1e-20))
+            # Evaluated once: each block sum below evaluates its input, and would otherwise
+            # re-run the whole march (nine times; measured 237 s for a refresh at 24k surfels).
+            dr.eval(occ, n_h, w)
             sky = sh_basis(2, w.x, w.y, w.z)
             bounce = sh_basis(2, n_h.x, n_h.y, n_h.z)
             hit = occ > 1e-4
