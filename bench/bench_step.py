@@ -11,7 +11,10 @@ iteration and its ratio to the baseline's, measured in the same run.
 
 The second table splits the clay render of each clay method into forward and
 forward + backward (``render`` then ``dr.backward`` of its mean, closed by
-``dr.sync_thread``): where the clay branch's cost lies.
+``dr.sync_thread``): where the clay branch's cost lies. The third gives one refresh of
+the clay transfer (``update_clay_transfer``, every ``clay_transfer_every`` iterations and
+not part of the per-iteration times above: the timed steps hold none) and that cost spread
+over its interval.
 
     python bench/bench_step.py                       # chrome dimpled sphere, 64², 6k surfels
     python bench/bench_step.py --scene gold-knot --surfels 24000
@@ -36,7 +39,9 @@ METHODS = (("RGS baseline", {"lambda_clay": 0.0}), ("clay colour", {}),
            ("shaded clay (SH light, shadows)", {"clay_branch": "shaded", "clay_light": "sh",
                                                 "clay_shadows": True}),
            ("shaded clay (SH light, forward)", {"clay_branch": "shaded", "clay_light": "sh",
-                                                "clay_shading": "forward"}))
+                                                "clay_shading": "forward"}),
+           ("shaded clay (SH light, forward, transfer)", {"clay_branch": "shaded", "clay_light": "sh",
+                                                          "clay_shading": "forward", "clay_transfer": True}))
 
 
 def timed(fn, reps: int) -> float:
@@ -115,6 +120,13 @@ def main(argv: list[str] | None = None) -> int:
         # Last: the probe's gradients stay in the parameters, and no step follows.
         split[label] = {"forward": timed(forward, args.reps), "backward": timed(backward, args.reps)}
 
+    refresh = {}
+    for label, t in trainers.items():
+        if getattr(t.clay, "clay_transfer", False):
+            t.clay.update_clay_transfer(t.scene, seed=1)   # warm-up (compiles)
+            refresh[label] = {"seconds": timed(lambda t=t: t.clay.update_clay_transfer(t.scene, seed=1), args.reps),
+                              "every": t.config.loss.clay_transfer_every, "surfels": t.surfel_count}
+
     base = step["RGS baseline"]
     lines = [f"# One training iteration, {args.scene} ({args.res}², {args.views} views, "
              f"{args.surfels} initial surfels, {args.variant})", "",
@@ -122,11 +134,17 @@ def main(argv: list[str] | None = None) -> int:
     lines += [f"| {label} | {s:.3f} | {s / base:.2f} |" for label, s in step.items()]
     lines += ["", "| clay render of | forward (s) | forward + backward (s) |", "|---|---|---|"]
     lines += [f"| {label} | {v['forward']:.3f} | {v['backward']:.3f} |" for label, v in split.items()]
+    if refresh:
+        lines += ["", "| clay transfer of | surfels | one refresh (s) | refreshed every | per iteration (s) |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| {label} | {v['surfels']} | {v['seconds']:.2f} | {v['every']} | {v['seconds'] / v['every']:.3f} |"
+                  for label, v in refresh.items()]
     lines += ["", f"Medians of {args.reps} rounds of {args.steps} iterations after {args.warmup} "
               f"warm-up ones, the methods taking turns."]
     wall = time.perf_counter() - t_start
     write_results(args.name, "\n".join(lines) + "\n",
-                  {"args": vars(args), "step_seconds": step, "clay_render_seconds": split}, wall)
+                  {"args": vars(args), "step_seconds": step, "clay_render_seconds": split,
+                                       "transfer_refresh": refresh}, wall)
     return 0
 
 
