@@ -426,13 +426,17 @@ def test_shaded_clay_shadows_against_a_numpy_twin(variant):
     r, phi = np.sqrt(u1), 2 * np.pi * u2
     w = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)], 1)
     w = w[w[:, 0] < 0]                                  # only these can reach the wall
-    f = []
-    for x, y in p[on_floor, :2]:
-        tw = -x / w[:, 0]
-        hit = (np.abs(y + tw * w[:, 1]) <= W / 2) & (offset + tw * w[:, 2] <= H)
-        f.append(hit.sum() / n_dirs)
-    f = np.array(f)
-    want = rho * L * ((1 - f) + f * rho)
+
+    def twin(offset: float) -> np.ndarray:
+        """The clay of the floor points, with rays leaving ``offset`` above them."""
+        f = []
+        for x, y in p[on_floor, :2]:
+            tw = -x / w[:, 0]
+            hit = (np.abs(y + tw * w[:, 1]) <= W / 2) & (offset + tw * w[:, 2] <= H)
+            f.append(hit.sum() / n_dirs)
+        f = np.array(f)
+        return rho * L * ((1 - f) + f * rho)
+    want = twin(offset)
     got = img[..., 0].ravel()[on_floor] / img[..., 3].ravel()[on_floor]
     # The wall darkens every tested point by 0.037-0.080; measured: mean error -0.0008, mean
     # |error| 0.004 (the noise of 256 shadow rays per pixel).
@@ -445,10 +449,12 @@ def test_shaded_clay_shadows_against_a_numpy_twin(variant):
     # clay_transfer, the same model precomputed per surfel (at its centre, from 32 stratified
     # rays a side), against the same twin. Measured: mean error -0.0005, mean |error| 0.0019
     # (unshadowed, every point is off by more than 0.03).
+    # Its rays leave from 3% of the bounding radius (three times the shadow rays' offset).
     scene = surfel_scene(s, integrator={**base, "clay_shading": "forward", "clay_transfer": True},
                          sensors=[sensor], extra=sky)
     img_t = np.array(mi.render(scene, spp=1, seed=1))
     got_t = img_t[..., 0].ravel()[on_floor] / img_t[..., 3].ravel()[on_floor]
+    want = twin(3 * offset)
     assert abs(np.mean(got_t - want)) < 0.002, np.mean(got_t - want)
     assert np.mean(np.abs(got_t - want)) < 0.008, np.mean(np.abs(got_t - want))
 

@@ -39,6 +39,13 @@ from .traversal import MarchOptions, MarchResult, march
 #: Shape of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
 CLAY_LIGHT_SHAPE = (9, 3)
 
+
+def _bounding_radius(shape: Any) -> float:
+    """Half the diagonal of the shape's bounding box."""
+    bbox = shape.bbox()
+    return 0.5 * sum(float(bbox.max[i] - bbox.min[i]) ** 2 for i in range(3)) ** 0.5
+
+
 _DOC = r"""
 Reflective surfels (:monosp:`claygs`)
 -------------------------------------
@@ -121,6 +128,14 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
  * - clay_transfer_rays
    - |int|
    - Rays per surfel side of ``clay_transfer``. (Default: 32)
+ * - clay_transfer_offset
+   - |float|
+   - Offset of the ``clay_transfer`` rays' origin from the surfel's centre
+     along its normal, in world units. Larger than ``ray_offset``: trained
+     surfels lie in stacks a little deeper than 1% of the radius, and rays
+     from that close shadow each surfel with its own layer (measured on a
+     trained torus: the fitted clay's residual 0.054 at 1%, 0.034 at 3%,
+     unshadowed 0.031). (Default: 3% of the surfels' bounding-sphere radius)
  * - clay_light_init
    - |float|
    - The uniform radiance the ``sh`` clay light starts as; ignored with
@@ -281,6 +296,10 @@ def _make_class() -> type:
                 raise ValueError("claygs: clay_shadows shadows the shaded clay; set clay_reflectance > 0")
             self.clay_transfer = bool(props.get("clay_transfer", False))
             self.clay_transfer_rays = int(props.get("clay_transfer_rays", 32))
+            self.clay_transfer_offset = (float(props["clay_transfer_offset"])
+                                         if "clay_transfer_offset" in props else None)
+            if self.clay_transfer_offset is not None and not self.clay_transfer_offset >= 0:
+                raise ValueError(f"claygs: clay_transfer_offset={self.clay_transfer_offset} must be >= 0")
             if self.clay_transfer and self.clay_shading != "forward":
                 raise ValueError('claygs: clay_transfer shadows the forward-shaded clay; set '
                                  'clay_shading="forward" (and clay_reflectance > 0)')
@@ -364,7 +383,8 @@ def _make_class() -> type:
             geometry (``sample`` does so by itself when the surfel count changed)."""
             shape = find_surfels(scene)
             self._transfer = clay_transfer(scene, shape, rays=self.clay_transfer_rays,
-                                           offset=self._offset(shape), reflectance=self.clay_reflectance,
+                                           offset=self._transfer_offset(shape),
+                                           reflectance=self.clay_reflectance,
                                            options=self.secondary_options, seed=seed)
             self._transfer_count = shape.surfel_count()
 
@@ -438,11 +458,14 @@ def _make_class() -> type:
             return self._light
 
         def _offset(self, shape: Any) -> float:
-            if self.ray_offset is not None:
-                return self.ray_offset
-            bbox = shape.bbox()
-            extent = [float(bbox.max[i] - bbox.min[i]) for i in range(3)]
-            return 0.005 * sum(e * e for e in extent) ** 0.5
+            """Origin offset of the secondary rays: ``ray_offset``, or 1% of the bounding radius."""
+            return self.ray_offset if self.ray_offset is not None else 0.01 * _bounding_radius(shape)
+
+        def _transfer_offset(self, shape: Any) -> float:
+            """Origin offset of the transfer rays: ``clay_transfer_offset``, or 3% of the radius."""
+            if self.clay_transfer_offset is not None:
+                return self.clay_transfer_offset
+            return 0.03 * _bounding_radius(shape)
 
         # -------------------------------------------------------- rendering
 

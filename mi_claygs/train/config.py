@@ -115,6 +115,9 @@ class LossConfig:
     clay_transfer_every: int = 100
     #: Rays per surfel side of the clay transfer.
     clay_transfer_rays: int = 32
+    #: Origin offset of the clay transfer's rays along each surfel's normal, in world units
+    #: (0: the integrator's default, 3% of the surfels' bounding radius).
+    clay_transfer_offset: float = 0.0
     #: Weight of the 2DGS normal-consistency loss.
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
@@ -289,6 +292,9 @@ class Config:
         if self.loss.clay_transfer and self.loss.clay_shadows:
             raise ValueError("config: clay_transfer and clay_shadows both shadow the clay; drop one of "
                              "--clay-transfer and --clay-shadows")
+        if not self.loss.clay_transfer_offset >= 0:
+            raise ValueError(f"config: clay_transfer_offset={self.loss.clay_transfer_offset} must be >= 0 "
+                             f"(0: automatic; --clay-transfer-offset)")
         for name in ("clay_transfer_every", "clay_transfer_rays"):
             if getattr(self.loss, name) < 1:
                 raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")

@@ -263,6 +263,8 @@ class Trainer:
                                       "clay_shading": c.loss.clay_shading,
                                       "clay_transfer": c.loss.clay_transfer,
                                       "clay_transfer_rays": c.loss.clay_transfer_rays,
+                                      **({"clay_transfer_offset": c.loss.clay_transfer_offset}
+                                         if c.loss.clay_transfer_offset > 0 else {}),
                                       "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
         else:
             self.clay = mi.load_dict({"type": "claygs_clay", "aovs": geometry,
