@@ -293,6 +293,8 @@ def test_config_round_trip_and_errors(tmp_path):
                                    "clay_shadows": True}, source="t").validate()
     with pytest.raises(ValueError, match="clay_transfer_rays must be >= 1"):
         apply_overrides(Config(), {"clay_transfer_rays": 0}, source="t").validate()
+    with pytest.raises(ValueError, match=r"clay_transfer_offset=-0.1 must be >= 0 \(--clay-transfer-offset\)"):
+        apply_overrides(Config(), {"clay_transfer_offset": -0.1}, source="t").validate()
     with pytest.raises(ValueError, match="clay_shading='late' is not one of deferred, forward"):
         apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "late"}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):

@@ -134,7 +134,8 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
      along its normal, in world units. Larger than ``ray_offset``: trained
      surfels lie in stacks a little deeper than 1% of the radius, and rays
      from that close shadow each surfel with its own layer (measured on a
-     trained torus: the fitted clay's residual 0.054 at 1%, 0.034 at 3%,
+     trained torus of bounding radius 1.6: the residual of the best-fitting
+     clay light 0.054 from 0.9% of it, 0.034 from 2.5% and from 6%,
      unshadowed 0.031). (Default: 3% of the surfels' bounding-sphere radius)
  * - clay_light_init
    - |float|

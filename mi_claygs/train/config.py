@@ -292,9 +292,6 @@ class Config:
         if self.loss.clay_transfer and self.loss.clay_shadows:
             raise ValueError("config: clay_transfer and clay_shadows both shadow the clay; drop one of "
                              "--clay-transfer and --clay-shadows")
-        if not self.loss.clay_transfer_offset >= 0:
-            raise ValueError(f"config: clay_transfer_offset={self.loss.clay_transfer_offset} must be >= 0 "
-                             f"(0: automatic; --clay-transfer-offset)")
         for name in ("clay_transfer_every", "clay_transfer_rays"):
             if getattr(self.loss, name) < 1:
                 raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
