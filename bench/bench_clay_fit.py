@@ -39,6 +39,8 @@ def load_surfels(source: str, dataset: Path):
     from mi_claygs.surfels import SurfelSet
 
     if source.startswith("mesh:"):
+        if not source[5:].isdigit() or int(source[5:]) < 1:
+            raise SystemExit(f"--surfels-from {source}: give the surfel count, e.g. mesh:24000")
         return SurfelSet.on_mesh(dataset / "mesh_gt.ply", int(source[5:]), opacities=0.99, seed=0)
     ply = Path(source) / "surfels.ply" if Path(source).is_dir() else Path(source)
     if not ply.is_file():
@@ -108,11 +110,7 @@ def main(argv: list[str] | None = None) -> int:
 
     mi_claygs.register()
     t0 = time.perf_counter()
-    spec = next(s for s in bcg.SCENES if s[0] == args.scene)
-    try:
-        data = bcg.build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
-    except FileNotFoundError as e:   # the courtyard needs Blender's maps
-        p.error(f"--scene {args.scene}: {e}")
+    data = bcg.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
     views = prepare_views(attach_clay(load_dataset(data), "rendered"), "test", 1, with_clay=True)
     target = np.concatenate([np.array(v.clay_linear).reshape(-1, 3) for v in views])
     interior = np.concatenate([np.array(v.mask).reshape(-1) for v in views]) > 0.99

@@ -64,6 +64,17 @@ def build_scene(name: str, mesh: str, material: str, env: str, *, res: int, view
     return render_dataset(cfg, out, progress=True)
 
 
+def build_named_scene(parser: argparse.ArgumentParser, name: str, *, res: int, views: int,
+                      spp: int) -> Path:
+    """:func:`build_scene` for a scene named on a command line; a missing asset (the
+    courtyard needs Blender's maps) is a parser error that says how to get it."""
+    spec = next(s for s in SCENES if s[0] == name)
+    try:
+        return build_scene(*spec, res=res, views=views, spp=spp)
+    except FileNotFoundError as e:
+        parser.error(f"--scene {name}: {e}")
+
+
 def make_trainer(dataset_path: Path, out: Path | None, *, iters: int, clay_iters: int,
                  surfels: int, **overrides):
     """The trainer of one run: the fast preset at full resolution with these settings (``out``:

@@ -84,11 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     from mi_claygs.render.differentiable import render
 
     t_start = time.perf_counter()
-    spec = next(s for s in bcg.SCENES if s[0] == args.scene)
-    try:
-        data = bcg.build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
-    except FileNotFoundError as e:   # the courtyard needs Blender's maps
-        p.error(f"--scene {args.scene}: {e}")
+    data = bcg.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
     iters = 10 * (args.warmup + args.steps * args.reps)   # the clay phase covers every timed step
     trainers = {label: bcg.make_trainer(data, None, iters=iters, clay_iters=iters,
                                         surfels=args.surfels, **extra) for label, extra in METHODS}
