@@ -203,13 +203,15 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch, bat
     extra = {"clay_branch": branch}
     if branch == "transfer":
         extra = {"clay_branch": "shaded", "clay_shading": "forward", "clay_transfer": True,
-                 "clay_transfer_every": 4, "clay_transfer_rays": 8}
+                 "clay_transfer_every": 4, "clay_transfer_rays": 8, "clay_transfer_offset": 0.05}
     threads = dr.thread_count()
     dr.set_thread_count(1)  # atomics in the adjoint are order-dependent with several threads
     try:
         cfg = tiny_config(tmp_path / "a", iters=24, clay_iters=12, densify_from=8, densify_every=8,
                           densify_until=20, batch_views=batch, **extra)
         full = Trainer(cfg, tiny_dataset, progress=False)
+        if branch == "transfer":
+            assert full.clay.clay_transfer_offset == 0.05
         full.train()
         half_cfg = tiny_config(tmp_path / "b", iters=24, clay_iters=12, densify_from=8, densify_every=8,
                                densify_until=20, batch_views=batch, **extra)
