@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     from mi_claygs.clay.registry import attach_clay
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.scene import surfels_shape
+    from mi_claygs.shape import bounding_radius
     from mi_claygs.synth.materials import CLAY_REFLECTANCE
     from mi_claygs.train.trainer import prepare_views
 
@@ -116,11 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     interior = np.concatenate([np.array(v.mask).reshape(-1) for v in views]) > 0.99
     surfels = load_surfels(args.surfels_from, data)
     shape = surfels_shape(surfels)
-    b = shape.bbox()
-    radius = 0.5 * float(np.linalg.norm(np.array(b.max) - np.array(b.min)))
+    radius = bounding_radius(shape)
 
     rows, pictures = [], []
-    h = views[0].clay_linear.shape[0]
+    h, w = views[0].clay_linear.shape[:2]
     for offset in [None] + offsets:
         integrator = mi.load_dict({
             "type": "claygs", "aovs": "alpha", "indirect": "off", "visibility": "off",
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         label = "unshadowed" if offset is None else f"transfer, offset {offset:g} r"
         rows.append({"model": label, "offset": offset, "rms": float(np.sqrt(((got - target)[m] ** 2).mean())),
                      "pixels": int(m.sum())})
-        g, f, mm = target[:h * h].reshape(h, h, 3), got[:h * h].reshape(h, h, 3), m[:h * h].reshape(h, h)
+        g, f, mm = target[:h * w].reshape(h, w, 3), got[:h * w].reshape(h, w, 3), m[:h * w].reshape(h, w)
         err = np.repeat((np.abs(g - f).mean(-1) * mm * 5.0)[..., None], 3, -1)
         pictures.append(np.concatenate([g, f, err], 1))
 

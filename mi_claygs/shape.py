@@ -124,6 +124,12 @@ def find_surfels(scene: Any) -> Any:
     return found[0]
 
 
+def bounding_radius(shape: Any) -> float:
+    """Half the diagonal of ``shape``'s bounding box (the scale of the integrators' ray offsets)."""
+    bbox = shape.bbox()
+    return 0.5 * sum(float(bbox.max[i] - bbox.min[i]) ** 2 for i in range(3)) ** 0.5
+
+
 def _resolve(path: str) -> Path:
     import mitsuba as mi
 

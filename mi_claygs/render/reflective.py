@@ -29,7 +29,7 @@ import mitsuba as mi
 
 from ..shading.sh import C0 as SH_C0
 from ..shading.sh import sh_basis, sh_combine_rgb, sh_eval_rgb
-from ..shape import find_surfels
+from ..shape import bounding_radius, find_surfels
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
@@ -38,12 +38,6 @@ from .traversal import MarchOptions, MarchResult, march
 
 #: Shape of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
 CLAY_LIGHT_SHAPE = (9, 3)
-
-
-def _bounding_radius(shape: Any) -> float:
-    """Half the diagonal of the shape's bounding box."""
-    bbox = shape.bbox()
-    return 0.5 * sum(float(bbox.max[i] - bbox.min[i]) ** 2 for i in range(3)) ** 0.5
 
 
 _DOC = r"""
@@ -460,13 +454,13 @@ def _make_class() -> type:
 
         def _offset(self, shape: Any) -> float:
             """Origin offset of the secondary rays: ``ray_offset``, or 1% of the bounding radius."""
-            return self.ray_offset if self.ray_offset is not None else 0.01 * _bounding_radius(shape)
+            return self.ray_offset if self.ray_offset is not None else 0.01 * bounding_radius(shape)
 
         def _transfer_offset(self, shape: Any) -> float:
             """Origin offset of the transfer rays: ``clay_transfer_offset``, or 3% of the radius."""
             if self.clay_transfer_offset is not None:
                 return self.clay_transfer_offset
-            return 0.03 * _bounding_radius(shape)
+            return 0.03 * bounding_radius(shape)
 
         # -------------------------------------------------------- rendering
 
