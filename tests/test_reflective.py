@@ -389,6 +389,42 @@ def _plane_points(u, v, normal, extent_u, extent_v, spacing=0.05) -> tuple[np.nd
     return p, np.tile(n, (len(p), 1))
 
 
+def test_clay_transfer_rays_leave_the_surfels_own_layer(variant):
+    """Two opaque layers of surfels 2% of the bounding radius apart, as trained surfels stack:
+    from the default 3% offset the lower layer's transfer rays start above the upper layer and
+    see the open sky (P = 0), from 1% (the shadow rays' offset) the upper layer shadows it."""
+    from mi_claygs.shape import bounding_radius, find_surfels
+
+    top = _plane_points((1, 0, 0), (0, 1, 0), (0, 0, 1), 2.0, 2.0)
+    gap = 0.03
+    centres = np.concatenate([top[0] - [1.0, 0.0, gap], top[0] - [1.0, 0.0, 0.0]])
+    s = SurfelSet.create(centres, normals=np.concatenate([top[1], top[1]]), scales=0.04,
+                         opacities=0.99, seed=0)
+    lower = np.arange(len(centres)) < len(top[0])
+    inner = (np.abs(centres[:, 0]) < 0.5) & (np.abs(centres[:, 1]) < 0.5)
+    sky = {"env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}}
+    base = {"type": "claygs", "visibility": "off", "indirect": "off", "clay_reflectance": 0.8,
+            "clay_shading": "forward", "clay_transfer": True}
+    sensor = perspective_sensor((0, 0, 3), fov=40, width=8)
+    p = {}
+    for label, extra in (("default", {}), ("1%", None)):
+        scene = surfel_scene(s, integrator={**base, **(extra or {})}, sensors=[sensor], extra=sky)
+        r = bounding_radius(find_surfels(scene))
+        assert 0.01 * r < gap < 0.03 * r   # the layers lie between the two offsets
+        if extra is None:   # again, with the transfer's rays from 1% of the radius
+            scene = surfel_scene(s, integrator={**base, "clay_transfer_offset": 0.01 * r},
+                                 sensors=[sensor], extra=sky)
+        integrator = scene.integrator()
+        integrator.update_clay_transfer(scene)
+        p[label] = np.array(integrator._transfer).reshape(-1, 2, 9)[:, 0]   # the +z sides
+    # From 3%: nothing above either layer (measured: 0 exactly).
+    assert np.abs(p["default"][inner]).max() < 1e-6
+    # From 1%: the lower layer's sky is hidden, and its P_0 is the sky's Y_0 less the bounce,
+    # (1 - rho) Y_0 = 0.056 when fully occluded (measured: mean 0.0563, least 0.0546).
+    assert p["1%"][lower & inner, 0].mean() > 0.04
+    assert np.abs(p["1%"][~lower & inner]).max() < 1e-6
+
+
 def test_shaded_clay_shadows_against_a_numpy_twin(variant):
     """clay_shadows: a floor beside a wall under a constant sky L. At each floor point p, with f(p)
     the cosine-weighted fraction of the hemisphere the wall hides (NumPy, from the rectangle's
@@ -452,7 +488,8 @@ def test_shaded_clay_shadows_against_a_numpy_twin(variant):
     # clay_transfer, the same model precomputed per surfel (at its centre, from 32 stratified
     # rays a side), against the same twin. Measured: mean error -0.0005, mean |error| 0.0019
     # (unshadowed, every point is off by more than 0.03).
-    # Its rays leave from 3% of the bounding radius (three times the shadow rays' offset).
+    # Its rays leave from 3% of the bounding radius, three times the shadow rays' offset (the
+    # twins of the two offsets differ by 0.0005 at most here: the offset is tested below).
     scene = surfel_scene(s, integrator={**base, "clay_shading": "forward", "clay_transfer": True},
                          sensors=[sensor], extra=sky)
     img_t = np.array(mi.render(scene, spp=1, seed=1))
