@@ -41,7 +41,10 @@ METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_
                "shaded-forward", {"clay_branch": "shaded", "clay_shading": "forward"}),
            "clay-guided (forward-shaded clay, transfer)": (
                "shaded-transfer", {"clay_branch": "shaded", "clay_shading": "forward",
-                                   "clay_transfer": True})}
+                                   "clay_transfer": True}),
+           "clay-guided (forward-shaded clay, surfel albedo)": (
+               "shaded-albedo", {"clay_branch": "shaded", "clay_shading": "forward",
+                                 "clay_albedo": "surfels"})}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),

@@ -118,6 +118,44 @@ def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     assert np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max() > 0
 
 
+def test_surfel_clay_albedo_and_its_prior(tiny_dataset, tmp_path):
+    """--clay-albedo surfels: the forward-shaded clay's per-surfel reflectance (the surfels' clay
+    colours) is learned in the clay phase, and its prior lambda_clay_albedo |rho - 0.8| is the
+    alpha-weighted mean over the pixels of the blended reflectance's distance from 0.8 (checked
+    against the blended clay colours of a claygs_clay render of the same rays); after the clay
+    phase neither acts."""
+    from mi_claygs.render.differentiable import render
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path, clay_branch="shaded", clay_shading="forward", clay_albedo="surfels",
+                             lambda_clay_albedo=0.5), tiny_dataset, progress=False)
+    assert tr.clay.clay_albedo == "surfels" and "surfels.clay" in tr.opt
+    view, seed = tr.views[2], 7
+    with dr.suspend_grad():
+        assert float(np.array(tr.objective(5, view, seed)[1]["clay_albedo"]).ravel()[0]) < 1e-6   # all 0.8
+    n = tr.surfel_count
+    clay = np.random.default_rng(3).uniform(0.3, 1.0, (n, 3)).astype(np.float32)
+    tr.opt["surfels.clay"] = mi.TensorXf(clay)
+    tr.update_params()
+    loss, terms, _, _ = tr.objective(5, view, seed)
+    ref_integrator = mi.load_dict({"type": "claygs_clay", "aovs": "alpha",
+                                   "max_hits": tr.config.render.max_hits})
+    with dr.suspend_grad():
+        img = np.array(render(tr.scene, tr.params, view.sensor, ref_integrator, seed, tr.config.render.spp))
+    want = float(np.mean(np.abs(img[..., :3].mean(-1) - 0.8 * img[..., 3])))
+    got = float(np.array(terms["clay_albedo"]).ravel()[0])
+    assert want > 0.01 and got == pytest.approx(want, rel=1e-4), (got, want)
+    dr.backward(terms["clay"])
+    assert np.abs(np.array(dr.grad(tr.opt["surfels.clay"]))).max() > 0   # the clay moves the reflectance
+    for k in tr.opt.keys():
+        dr.clear_grad(tr.opt[k])
+    before = np.array(tr.opt["surfels.clay"])
+    tr.step()
+    assert np.abs(np.array(tr.opt["surfels.clay"]) - before).max() > 0
+    after = tr.objective(tr.config.schedule.clay_iters, view, seed)[1]
+    assert "clay" not in after and "clay_albedo" not in after
+
+
 @pytest.mark.parametrize("detach", ["none", "p", "pts", "ptsn"])
 def test_detach_policy(tiny_dataset, tmp_path, detach):
     """The RGB term of Trainer.objective: during the clay phase it moves none of the detached
@@ -293,6 +331,16 @@ def test_config_round_trip_and_errors(tmp_path):
     with pytest.raises(ValueError, match="clay_transfer and clay_shadows both shadow the clay"):
         apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "forward", "clay_transfer": True,
                                    "clay_shadows": True}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_albedo='surfels' gives each surfel .* add --clay-branch shaded "
+                                         "--clay-shading forward"):
+        apply_overrides(Config(), {"clay_branch": "shaded", "clay_albedo": "surfels"}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_albedo='surfels' and clay_shadows do not combine"):
+        apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "forward", "clay_albedo": "surfels",
+                                   "clay_shadows": True}, source="t").validate()
+    with pytest.raises(ValueError, match="clay_albedo='grey' is not one of constant, surfels"):
+        apply_overrides(Config(), {"clay_albedo": "grey"}, source="t").validate()
+    with pytest.raises(ValueError, match=r"lambda_clay_albedo=-1.0 must be >= 0"):
+        apply_overrides(Config(), {"lambda_clay_albedo": -1.0}, source="t").validate()
     with pytest.raises(ValueError, match="clay_transfer_rays must be >= 1"):
         apply_overrides(Config(), {"clay_transfer_rays": 0}, source="t").validate()
     with pytest.raises(ValueError, match=r"clay_transfer_offset=-0.1 must be >= 0 \(--clay-transfer-offset\)"):

@@ -376,6 +376,88 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
         mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "early"})
 
 
+def test_forward_shaded_clay_with_surfel_albedo(variant):
+    """clay_albedo="surfels": each hit of the forward-shaded clay has its own reflectance rho_i
+    (the mean of its clay colour), sum_i w_i rho_i E(n_i) / pi, against the NumPy twin that sorts
+    every ray's hits; the albedo AOV is sum_i w_i rho_i. With every rho_i = clay_reflectance it is
+    the constant clay exactly. Gradients (clay colours, rotations, light) match finite differences."""
+    from reference import intersect_all
+    from test_traversal import ray_grid, to_ray
+
+    from mi_claygs.shading.sh import sh_eval_rgb
+
+    rng = np.random.default_rng(2)
+    m, rho = 10, 0.8
+    centers, scales = rng.uniform(-0.25, 0.25, (m, 3)), rng.uniform(0.25, 0.45, (m, 2))
+    opacities = rng.uniform(0.5, 0.9, m)
+    clay = np.random.default_rng(7).uniform(0.2, 1.0, (m, 3))
+    s = SurfelSet.create(centers, scales=scales, opacities=opacities, clay=clay, seed=2)
+    coeffs = np.random.default_rng(1).normal(0, 0.1, (9, 3)).astype(np.float32)
+    coeffs[0] = 2.0                                   # positive everywhere: no clamp acts
+    o, d = ray_grid((0.3, -0.4, 3.0), 24, half=0.6)
+    t, alpha, nrm = intersect_all(s, o, d)
+    base = {"type": "claygs", "visibility": "off", "indirect": "off", "aovs": "alpha,albedo",
+            "clay_reflectance": rho, "clay_light": "sh", "clay_shading": "forward"}
+    env = {"env": envmap(smooth_env(8, 16))}   # unused by the SH light, but a scene needs one
+
+    def trace(surfels, albedo):
+        scene = surfel_scene(surfels, integrator={**base, "clay_albedo": albedo}, extra=env)
+        params = mi.traverse(scene)
+        params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
+        params.update()
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(0, len(o))
+        L, _, aov = scene.integrator().sample(dr.ADMode.Primal, scene, sampler, to_ray(o, d),
+                                              active=mi.Bool(True))[:3]
+        return (np.stack([np.array(L[c]) for c in range(3)], 1),
+                np.stack([np.array(a) for a in aov], 1))   # alpha, albedo R, G, B
+
+    got, aov = trace(s, "surfels")
+    flat = nrm.reshape(-1, 3)
+    E = np.stack(sh_eval_rgb(coeffs.ravel(), 2, flat[:, 0], flat[:, 1], flat[:, 2]), -1).reshape(nrm.shape)
+    rho_i = clay.mean(1)
+    want, want_rho = np.zeros((len(o), 3)), np.zeros(len(o))
+    for r in range(len(o)):
+        T = 1.0
+        for i in [i for i in np.argsort(t[r]) if t[r, i] > 0 and alpha[r, i] > 0]:
+            want[r] += alpha[r, i] * T * rho_i[i] * E[r, i]
+            want_rho[r] += alpha[r, i] * T * rho_i[i]
+            T *= 1.0 - alpha[r, i]
+            if T <= 1e-3:
+                break
+    assert np.abs(got - want).max() < 1e-5, np.abs(got - want).max()
+    for c in (1, 2, 3):
+        assert np.abs(aov[:, c] - want_rho).max() < 1e-5
+    # The constant clay is far from this twin, and equal to the surfel albedo at rho_i = rho.
+    const, _ = trace(s, "constant")
+    assert np.abs(const - want).max() > 0.05
+    flat_clay = SurfelSet.create(centers, scales=scales, opacities=opacities, clay=rho, seed=2)
+    same, same_aov = trace(flat_clay, "surfels")
+    np.testing.assert_allclose(same, trace(flat_clay, "constant")[0], atol=1e-6)
+    np.testing.assert_allclose(same_aov[:, 1], rho * same_aov[:, 0], atol=1e-6)
+
+    scene = surfel_scene(s, integrator={**base, "clay_albedo": "surfels"},
+                         sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)], extra=env)
+    params = mi.traverse(scene)
+    params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
+    params.update()
+    report = ad_vs_fd(scene, ["surfels.clay", "surfels.quaternions", "integrator.clay_light_sh"],
+                      lambda k: 1e-2 if k.startswith("integrator") else 1e-3 if k == "surfels.clay" else 1e-4,
+                      lambda k, ad, size: (np.arange(size) if k.startswith("integrator") else
+                                           np.random.default_rng(0).choice(size, 6, replace=False)))
+    for k, err, mag in report:
+        assert mag > 1e-3, k
+        assert err < 2e-2, (k, err)
+    with pytest.raises(Exception, match='clay_albedo="surfels" gives each hit .* set clay_shading="forward"'):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_albedo": "surfels"})
+    with pytest.raises(Exception, match='clay_albedo="surfels" and clay_shadows do not combine'):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "forward",
+                      "clay_albedo": "surfels", "clay_shadows": True})
+    with pytest.raises(Exception, match="clay_albedo='learned' is not one of constant, surfels"):
+        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "forward",
+                      "clay_albedo": "learned"})
+
+
 def _plane_points(u, v, normal, extent_u, extent_v, spacing=0.05) -> tuple[np.ndarray, np.ndarray]:
     """(centres, normals) of a grid covering [0, extent_u] u + [-extent_v/2, extent_v/2] v, each
     centre moved off the plane by up to 1 mm: coplanar discs meet a ray at one t, and the traversal

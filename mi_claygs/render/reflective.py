@@ -109,6 +109,18 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
      per hit; the ``environment`` light is then its degree-2 SH projection
      (irradiance is nearly band-limited to it), and the clamp at 0 acts on
      the blend. (Default: ``deferred``)
+ * - clay_albedo
+   - |string|
+   - The reflectance of the forward-shaded clay: ``constant``
+     (``clay_reflectance`` for every hit) or ``surfels`` (each hit's own clay
+     colour, the mean of its three channels, learnable: rho_i E(N_s,i) / pi
+     per hit). A clay image is the radiosity of a white Lambertian surface,
+     view-independent like a surfel's clay colour, and it holds self-shadowing
+     and inter-reflection that the unshadowed shading cannot; the per-surfel
+     reflectance can hold them instead of bent normals. The ``albedo`` AOV is
+     then the blended rho_i (premultiplied by alpha), for a prior that keeps it
+     near ``clay_reflectance``. Needs ``clay_shading="forward"``. (Default:
+     ``constant``)
  * - clay_transfer
    - |bool|
    - Shadow the forward-shaded clay and add one bounce of clay light, from a
@@ -185,7 +197,8 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
 }
 
 _CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off"),
-            "clay_light": ("environment", "sh"), "clay_shading": ("deferred", "forward")}
+            "clay_light": ("environment", "sh"), "clay_shading": ("deferred", "forward"),
+            "clay_albedo": ("constant", "surfels")}
 
 #: Resolution (height; the width is twice it) of the lat-long quadrature that projects the
 #: environment's irradiance onto degree-2 SH for forward-shaded clay.
@@ -205,13 +218,15 @@ def reflect(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
 
 
 def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None, *,
-                     material: bool = True, clay_basis: Any = None) -> Features:
+                     material: bool = True, clay_basis: Any = None,
+                     clay_albedo: Any = None) -> Features:
     """Per-hit G-buffer channels (plus indirect SH colours in ``sh`` mode, and the depth
     distortion's channels when ``planes`` = (near, far) is given).
 
     ``material=False`` leaves out albedo, metallic and roughness (the shaded clay has none).
     ``clay_basis``, a function of the hit giving nine Floats, adds them as the channels
-    ``clay_basis`` (forward-shaded clay: the degree-2 SH basis at the hit's normal)."""
+    ``clay_basis`` (forward-shaded clay: the degree-2 SH basis at the hit's normal);
+    ``clay_albedo``, a function of the hit giving one Float, adds it as ``clay_albedo``."""
     f = Features()
     if material:
         f.add("albedo", 3, lambda h: gather_rows(h.shape.albedo, h.index, 3, h.valid))
@@ -219,6 +234,8 @@ def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None, *
         f.add("roughness", 1, lambda h: gather_rows(h.shape.roughness, h.index, 1, h.valid))
     if clay_basis is not None:
         f.add("clay_basis", CLAY_LIGHT_SHAPE[0], clay_basis)
+    if clay_albedo is not None:
+        f.add("clay_albedo", 1, clay_albedo)
     f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
     f.add("one", 1, lambda h: [mi.Float(1.0)])
     f.add("t", 1, lambda h: [h.t])
@@ -289,6 +306,13 @@ def _make_class() -> type:
             self.clay_shadows = bool(props.get("clay_shadows", False))
             if self.clay_shadows and self.clay_reflectance == 0.0:
                 raise ValueError("claygs: clay_shadows shadows the shaded clay; set clay_reflectance > 0")
+            self.clay_albedo = _choice(props, "clay_albedo", "constant")
+            if self.clay_albedo == "surfels" and self.clay_shading != "forward":
+                raise ValueError('claygs: clay_albedo="surfels" gives each hit of the forward-shaded clay its '
+                                 'own reflectance; set clay_shading="forward" (and clay_reflectance > 0)')
+            if self.clay_albedo == "surfels" and self.clay_shadows:
+                raise ValueError('claygs: clay_albedo="surfels" and clay_shadows do not combine; drop one '
+                                 '(clay_transfer shadows the forward-shaded clay)')
             self.clay_transfer = bool(props.get("clay_transfer", False))
             self.clay_transfer_rays = int(props.get("clay_transfer_rays", 32))
             self.clay_transfer_offset = (float(props["clay_transfer_offset"])
@@ -324,7 +348,8 @@ def _make_class() -> type:
             self.gbuffer = gbuffer_features(
                 self.indirect, planes if "distortion" in names else None,
                 material=self.clay_reflectance == 0.0,
-                clay_basis=self._hit_clay_basis if self.clay_shading == "forward" else None)
+                clay_basis=self._hit_clay_basis if self.clay_shading == "forward" else None,
+                clay_albedo=self._hit_clay_albedo if self.clay_albedo == "surfels" else None)
             # Features of the one secondary ray per sample: the shadow ray of the shaded clay
             # (clay_shadows) or the reflected ray (visibility, traced indirect light).
             self.secondary = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
@@ -363,7 +388,8 @@ def _make_class() -> type:
 
         def _hit_clay_basis(self, h: Any) -> list:
             """Y_k(N_s,i) of one hit, N_s,i = (1 - lam) sg(n_i) + lam n_i (unit: both terms are
-            n_i), less the transfer P of the side it meets (``clay_transfer``)."""
+            n_i), less the transfer P of the side it meets (``clay_transfer``), times the hit's
+            reflectance rho_i with ``clay_albedo="surfels"``."""
             n = h.shading_normal
             n = (1.0 - self._lam) * dr.detach(n) + self._lam * n
             basis = sh_basis(2, n.x, n.y, n.z)
@@ -371,7 +397,15 @@ def _make_class() -> type:
                 base = (h.index * 2 + dr.select(h.front, 0, 1)) * COEFFS
                 basis = [b - dr.gather(mi.Float, self._transfer, base + k, h.valid)
                          for k, b in enumerate(basis)]
+            if self.clay_albedo == "surfels":
+                (rho,) = self._hit_clay_albedo(h)
+                basis = [b * rho for b in basis]
             return basis
+
+        def _hit_clay_albedo(self, h: Any) -> list:
+            """rho_i of one hit with ``clay_albedo="surfels"``: the mean of its clay colour."""
+            r, g, b = gather_rows(h.shape.clay, h.index, 3, h.valid)
+            return [(r + g + b) * (1.0 / 3.0)]
 
         def update_clay_transfer(self, scene: mi.Scene, seed: int = 0) -> None:
             """Recomputes the shadowing and bounce of ``clay_transfer`` for the surfels' current
@@ -508,8 +542,13 @@ def _make_class() -> type:
                     # sum_i w_i E(N_s,i) = sum_k c_k sum_i w_i Y_k(N_s,i): the light after the blend.
                     basis = f.slice(blend, "clay_basis")
                     coeffs = self.clay_light_coefficients(light, dr.width(alpha))
-                    rgb = sh_combine_rgb(coeffs, basis)
-                    diff = albedo * dr.maximum(mi.Color3f(*rgb), 0.0) * inv
+                    rgb = dr.maximum(mi.Color3f(*sh_combine_rgb(coeffs, basis)), 0.0) * inv
+                    if self.clay_albedo == "surfels":   # rho_i is inside the blended basis
+                        (rho,) = f.slice(blend, "clay_albedo")
+                        albedo = mi.Color3f(rho * inv)
+                        diff = rgb
+                    else:
+                        diff = albedo * rgb
                 else:
                     diff = albedo * self.clay_irradiance(light, n_s)
                 spec, chi, l_ind = mi.Color3f(0.0), mi.Float(1.0), mi.Color3f(0.0)

@@ -106,6 +106,16 @@ class LossConfig:
     #: ``forward`` (at each surfel's normal, then blended, as a clay image's pixel that straddles
     #: two surfaces holds the blend of their shadings; the claygs integrator's ``clay_shading``).
     clay_shading: str = "deferred"
+    #: The reflectance of the forward-shaded clay: ``constant`` (the clay's, 0.8, at every surfel)
+    #: or ``surfels`` (each surfel's own, the mean of its clay colour, learned from 0.8 in the clay
+    #: phase; the claygs integrator's ``clay_albedo``). A clay image's self-shadowing and
+    #: inter-reflection are view-independent, like a surfel's reflectance: the surfels can darken
+    #: there instead of bending their normals. ``lambda_clay_albedo`` keeps the reflectance near 0.8.
+    clay_albedo: str = "constant"
+    #: Weight of the prior |rho - 0.8| on the clay render's blended reflectance (mean over the
+    #: pixels, alpha-weighted) with ``clay_albedo="surfels"``. The clay L1 term's gradient on a
+    #: reflectance is 0.2 x the irradiance (about 0.1), SSIM's on top of it.
+    lambda_clay_albedo: float = 0.05
     #: Shadow the forward-shaded clay and add one bounce of clay light from a per-surfel
     #: radiance transfer (the claygs integrator's ``clay_transfer``): noise-free, unlike
     #: ``clay_shadows``, and refreshed every ``clay_transfer_every`` iterations and whenever
@@ -250,6 +260,7 @@ class Config:
             ("loss", "clay_branch"): ("colour", "shaded"),
             ("loss", "clay_light"): ("sh", "environment"),
             ("loss", "clay_shading"): ("deferred", "forward"),
+            ("loss", "clay_albedo"): ("constant", "surfels"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),
@@ -289,6 +300,14 @@ class Config:
         if self.loss.clay_transfer and (self.loss.clay_branch, self.loss.clay_shading) != ("shaded", "forward"):
             raise ValueError("config: clay_transfer shadows the forward-shaded clay; add --clay-branch shaded "
                              "--clay-shading forward or drop --clay-transfer")
+        if self.loss.clay_albedo != "constant" and (self.loss.clay_branch, self.loss.clay_shading) != (
+                "shaded", "forward"):
+            raise ValueError(f"config: clay_albedo={self.loss.clay_albedo!r} gives each surfel of the "
+                             f"forward-shaded clay its own reflectance; add --clay-branch shaded "
+                             f"--clay-shading forward or drop --clay-albedo")
+        if self.loss.clay_albedo != "constant" and self.loss.clay_shadows:
+            raise ValueError("config: clay_albedo='surfels' and clay_shadows do not combine; drop "
+                             "--clay-shadows (--clay-transfer shadows the forward-shaded clay)")
         if self.loss.clay_transfer and self.loss.clay_shadows:
             raise ValueError("config: clay_transfer and clay_shadows both shadow the clay; drop one of "
                              "--clay-transfer and --clay-shadows")

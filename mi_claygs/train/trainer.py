@@ -247,6 +247,10 @@ class Trainer:
         # The geometry AOVs every branch renders (and the distortion with its term), so that
         # the regularisers act on whichever render moves the geometry in each phase.
         geometry = "alpha,depth,normal" + (",distortion" if c.loss.lambda_dist > 0 else "")
+        # The shaded clay's blended per-surfel reflectance, for its prior (the reflective
+        # render lays out the same AOVs: there it is the material's albedo, unused).
+        surfel_albedo = c.loss.clay_branch == "shaded" and c.loss.clay_albedo == "surfels"
+        geometry += ",albedo" if surfel_albedo else ""
         self.refl = mi.load_dict({"type": "claygs", "aovs": geometry,
                                   "indirect": c.render.indirect,
                                   "visibility": "off" if c.render.visibility == "mesh" else c.render.visibility,
@@ -261,6 +265,7 @@ class Trainer:
                                       "clay_light_init": c.model.env_init,
                                       "clay_shadows": c.loss.clay_shadows,
                                       "clay_shading": c.loss.clay_shading,
+                                      "clay_albedo": c.loss.clay_albedo,
                                       "clay_transfer": c.loss.clay_transfer,
                                       "clay_transfer_rays": c.loss.clay_transfer_rays,
                                       **({"clay_transfer_offset": c.loss.clay_transfer_offset}
@@ -285,7 +290,7 @@ class Trainer:
                "surfels.log_scales": o.lr_log_scales, "surfels.opacity_logits": o.lr_opacity,
                "surfels.albedo": o.lr_albedo, "surfels.metallic": o.lr_metallic,
                "surfels.roughness": o.lr_roughness, "surfels.ind_sh": o.lr_ind, "env.data": o.lr_env}
-        if c.clay_enabled and c.model.learn_clay and c.loss.clay_branch == "colour":
+        if c.clay_enabled and c.model.learn_clay and (c.loss.clay_branch == "colour" or surfel_albedo):
             lrs["surfels.clay"] = o.lr_clay
         if c.clay_enabled and "clay_light_sh" in self.clay_params:
             lrs["clay_light_sh"] = o.lr_env
@@ -364,6 +369,14 @@ class Trainer:
             loss = loss + c.loss.lambda_clay * loss_clay
             terms["clay"] = loss_clay
             geo = cimg
+            if "albedo.R" in ch and c.loss.lambda_clay_albedo > 0:   # clay_albedo="surfels"
+                from ..synth.materials import CLAY_REFLECTANCE
+
+                a = ch["albedo.R"]
+                loss_alb = dr.mean(dr.abs(cimg[:, :, a:a + 1] - CLAY_REFLECTANCE * cimg[:, :, ch["alpha"]:ch["alpha"] + 1]),
+                                   axis=None)
+                loss = loss + c.loss.lambda_clay_albedo * loss_alb
+                terms["clay_albedo"] = loss_alb
         alpha = geo[:, :, ch["alpha"]:ch["alpha"] + 1]
         if view.has_mask and c.loss.lambda_mask > 0:
             loss_mask = dr.mean(dr.abs(alpha - view.mask), axis=None)
