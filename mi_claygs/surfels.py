@@ -21,7 +21,9 @@ name               shape         meaning
 ``albedo``         [N, 3]        base colour in [0, 1] (linear)
 ``metallic``       [N]           in [0, 1]
 ``roughness``      [N]           in [0, 1]
-``clay``           [N, 3]        view-independent clay colour in [0, 1] (linear)
+``clay``           [N, 3]        view-independent clay colour in [0, 1] (linear); the
+                                 forward-shaded clay's per-surfel reflectance (the mean
+                                 of the three) with ``clay_albedo="surfels"``
 ``ind_sh``         [N, K', 3]    indirect-light SH colour l_ind, K'=(d'+1)^2
 =================  ============  =====================================================
 
