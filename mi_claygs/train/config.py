@@ -114,8 +114,10 @@ class LossConfig:
     clay_albedo: str = "constant"
     #: Weight of the prior |rho - 0.8| on the clay render's blended reflectance (mean over the
     #: pixels, alpha-weighted) with ``clay_albedo="surfels"``. The clay L1 term's gradient on a
-    #: reflectance is 0.2 x the irradiance (about 0.1), SSIM's on top of it.
-    lambda_clay_albedo: float = 0.05
+    #: reflectance is 0.2 x the irradiance (about 0.1), SSIM's on top of it. Measured (knot, torus;
+    #: 64², 2400 iterations): 0.2 gave Chamfer 0.0086 / 0.0092 against 0.0090 / 0.0102 at 0.05, at
+    #: the same or lower normal MAE (10.63° / 4.85° against 10.62° / 4.99°).
+    lambda_clay_albedo: float = 0.2
     #: Shadow the forward-shaded clay and add one bounce of clay light from a per-surfel
     #: radiance transfer (the claygs integrator's ``clay_transfer``): noise-free, unlike
     #: ``clay_shadows``, and refreshed every ``clay_transfer_every`` iterations and whenever
