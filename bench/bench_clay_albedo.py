@@ -37,16 +37,12 @@ def shading_ratio(data: Path, views, rho: float) -> list[np.ndarray]:
     import drjit as dr
     import mitsuba as mi
 
+    from mi_claygs.clay.rendered import clay_environment
     from mi_claygs.data.loaders import load_dataset
-    from mi_claygs.synth.environments import Environment
 
     dataset = load_dataset(data)
-    rec = dict(dataset.metadata["scene"]["environment"])
-    if rec.get("path"):
-        rec["path"] = str(data / rec["path"])
-    rec["sun_direction"] = tuple(rec.get("sun_direction", (0, 0, 1)))
     integrator = mi.load_dict({"type": "claygs", "indirect": "off", "visibility": "off"})
-    scene = mi.load_dict({"type": "scene", "light": Environment(**rec).emitter_dict(),
+    scene = mi.load_dict({"type": "scene", "light": clay_environment(dataset).emitter_dict(),
                           "integrator": integrator})
     light = integrator.environment(scene)
     out = []

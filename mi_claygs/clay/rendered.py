@@ -74,21 +74,12 @@ class RenderedClay:
         import mitsuba as mi
 
         from ..runtime import check_variant
-        from ..synth.environments import Environment
         from ..synth.materials import clay_bsdf_dict
         from ..synth.scene import render_rgba, scene_dict
 
         check_variant()
         rec = dataset.metadata.get("scene", {})
-        env_rec = rec.get("environment")
-        if env_rec:
-            env_rec = dict(env_rec)
-            if env_rec.get("path"):
-                env_rec["path"] = str(Path(dataset.root) / env_rec["path"])
-            env_rec["sun_direction"] = tuple(env_rec.get("sun_direction", (0, 0, 1)))
-            env = Environment(**env_rec)
-        else:
-            env = Environment("constant", "uniform-white")
+        env = clay_environment(dataset)
         max_depth = int(rec.get("config", {}).get("max_depth", 8))
         refl = float(rec.get("config", {}).get("clay_reflectance", 0.8))
         scene = mi.load_dict(scene_dict(Path(dataset.mesh_path), clay_bsdf_dict(refl), env,
@@ -98,6 +89,21 @@ class RenderedClay:
             rgba, _ = render_rgba(scene, v.camera.sensor(far_clip=1e4), self.spp, seed=k)
             out[v.key] = linear_to_srgb(rgba[:, :, :3])
         return out
+
+
+def clay_environment(dataset: Dataset):
+    """The light the clay is rendered under: the environment ``scene.json`` records (its
+    file relative to the dataset), else uniform white light."""
+    from ..synth.environments import Environment
+
+    env_rec = dataset.metadata.get("scene", {}).get("environment")
+    if not env_rec:
+        return Environment("constant", "uniform-white")
+    env_rec = dict(env_rec)
+    if env_rec.get("path"):
+        env_rec["path"] = str(Path(dataset.root) / env_rec["path"])
+    env_rec["sun_direction"] = tuple(env_rec.get("sun_direction", (0, 0, 1)))
+    return Environment(**env_rec)
 
 
 def _factory(arg: str | None, options: frozenset[str]) -> RenderedClay:
