@@ -367,9 +367,10 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
     with pytest.raises(Exception, match="clay_transfer and clay_shadows both shadow the clay"):
         mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "forward",
                       "clay_transfer": True, "clay_shadows": True})
-    with pytest.raises(Exception, match="clay_transfer_offset=-1.0 must be >= 0"):
-        mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "forward",
-                      "clay_transfer": True, "clay_transfer_offset": -1.0})
+    for bad in (-1.0, 0.0):
+        with pytest.raises(Exception, match=f"clay_transfer_offset={bad} must be > 0 .*leave it out"):
+            mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_shading": "forward",
+                          "clay_transfer": True, "clay_transfer_offset": bad})
     with pytest.raises(Exception, match='clay_shading="forward" shades the shaded clay; set clay_reflectance'):
         mi.load_dict({"type": "claygs", "clay_shading": "forward"})
     with pytest.raises(Exception, match="clay_shading='early' is not one of deferred, forward"):

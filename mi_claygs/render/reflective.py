@@ -142,7 +142,8 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
      from that close shadow each surfel with its own layer (measured on a
      trained torus of bounding radius 1.6: the residual of the best-fitting
      clay light 0.054 from 0.9% of it, 0.034 from 2.5% and from 6%,
-     unshadowed 0.031). (Default: 3% of the surfels' bounding-sphere radius)
+     unshadowed 0.031). Must be positive. (Default: 3% of the surfels'
+     bounding-sphere radius)
  * - clay_light_init
    - |float|
    - The uniform radiance the ``sh`` clay light starts as; ignored with
@@ -317,8 +318,10 @@ def _make_class() -> type:
             self.clay_transfer_rays = int(props.get("clay_transfer_rays", 32))
             self.clay_transfer_offset = (float(props["clay_transfer_offset"])
                                          if "clay_transfer_offset" in props else None)
-            if self.clay_transfer_offset is not None and not self.clay_transfer_offset >= 0:
-                raise ValueError(f"claygs: clay_transfer_offset={self.clay_transfer_offset} must be >= 0")
+            if self.clay_transfer_offset is not None and not self.clay_transfer_offset > 0:
+                raise ValueError(f"claygs: clay_transfer_offset={self.clay_transfer_offset} must be > 0 "
+                                 "(rays from the surfel's own centre start inside its layer; "
+                                 "leave it out for 3% of the surfels' bounding radius)")
             if self.clay_transfer and self.clay_shading != "forward":
                 raise ValueError('claygs: clay_transfer shadows the forward-shaded clay; set '
                                  'clay_shading="forward" (and clay_reflectance > 0)')
