@@ -112,6 +112,30 @@ def ad_vs_fd(scene, keys, step, pick) -> list[tuple[str, float, float]]:
     return report
 
 
+def assert_ad_matches_fd(scene, keys, step, pick, *, min_grad: float = 1e-3, tol: float = 2e-2,
+                         title: str | None = None) -> None:
+    """:func:`ad_vs_fd` for ``keys``: each gradient is non-trivial (max |FD| > ``min_grad``) and
+    AD is within ``tol`` of it, relative to max |FD|; with ``title``, the report is printed."""
+    report = ad_vs_fd(scene, keys, step, pick)
+    if title:
+        print(f"\n{title}: worst relative error |AD - FD| / max|FD|:")
+        for k, err, mag in report:
+            print(f"  {k:24s} {err:.2e}   (max |dL/dx| = {mag:.3g})")
+    for k, err, mag in report:
+        assert mag > min_grad, k
+        assert err < tol, (k, err)
+
+
+def pick_entries(k: str, ad, size: int):
+    """The entries to difference: all of a small integrator parameter, the six largest env texels
+    (the halo columns get no gradient), six random ones of anything else."""
+    if k.startswith("integrator"):
+        return np.arange(size)
+    if k == "env.data":
+        return np.argsort(-np.abs(ad))[:6]
+    return np.random.default_rng(0).choice(size, min(6, size), replace=False)
+
+
 def test_gradients_match_central_differences(variant):
     """AD vs central differences: albedo, metallic, roughness, rotation (normal), env texels."""
     rng = np.random.default_rng(2)
@@ -131,13 +155,7 @@ def test_gradients_match_central_differences(variant):
         return pick_rng.choice(size, size=min(6, size), replace=False)
 
     # The image is linear in the texels: a large step is exact there.
-    report = ad_vs_fd(scene, keys, lambda k: 0.1 if k == "env.data" else 1e-4, pick)
-    print("\nclaygs: worst relative error |AD - FD| / max|FD|:")
-    for k, err, mag in report:
-        print(f"  {k:22s} {err:.2e}   (max |dL/dx| = {mag:.3g})")
-    for k, err, mag in report:
-        assert mag > 1e-3, k
-        assert err < 2e-2, (k, err)
+    assert_ad_matches_fd(scene, keys, lambda k: 0.1 if k == "env.data" else 1e-4, pick, title="claygs")
 
 
 def test_geometry_gradients_with_visibility_and_indirect_light(variant):
@@ -155,14 +173,9 @@ def test_geometry_gradients_with_visibility_and_indirect_light(variant):
                          extra={"env": envmap(smooth_env(8, 16))})
     keys = ["surfels.centers", "surfels.log_scales", "surfels.opacity_logits", "surfels.quaternions",
             "surfels.ind_sh"]
-    report = ad_vs_fd(scene, keys, lambda k: 1e-2 if k == "surfels.ind_sh" else 1e-4,
-                      lambda k, ad, size: np.argsort(-np.abs(ad))[:6])
-    print("\nclaygs (visibility=surfels, indirect=sh): worst relative error |AD - FD| / max|FD|:")
-    for k, err, mag in report:
-        print(f"  {k:24s} {err:.2e}   (max |dL/dx| = {mag:.3g})")
-    for k, err, mag in report:
-        assert mag > 1e-2, k
-        assert err < 5e-2, (k, err)
+    assert_ad_matches_fd(scene, keys, lambda k: 1e-2 if k == "surfels.ind_sh" else 1e-4,
+                         lambda k, ad, size: np.argsort(-np.abs(ad))[:6],
+                         min_grad=1e-2, tol=5e-2, title="claygs (visibility=surfels, indirect=sh)")
 
 
 def test_visibility_sees_the_self_occlusion_of_a_torus(variant):
@@ -261,13 +274,8 @@ def test_shaded_clay(variant):
                          opacities=rng.uniform(0.5, 0.9, n), seed=2)
     scene = surfel_scene(s, integrator=clay, sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
                          extra={"env": envmap(smooth_env(8, 16))})
-    report = ad_vs_fd(scene, ["surfels.quaternions", "env.data"],
-                      lambda k: 0.1 if k == "env.data" else 1e-4,
-                      lambda k, ad, size: (np.argsort(-np.abs(ad))[:6] if k == "env.data" else
-                                           np.random.default_rng(0).choice(size, 6, replace=False)))
-    for k, err, mag in report:
-        assert mag > 1e-3, k
-        assert err < 2e-2, (k, err)
+    assert_ad_matches_fd(scene, ["surfels.quaternions", "env.data"],
+                         lambda k: 0.1 if k == "env.data" else 1e-4, pick_entries)
     with pytest.raises(Exception, match="clay_reflectance"):
         mi.load_dict({"type": "claygs", "clay_reflectance": 1.5})
 
@@ -342,14 +350,9 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
             params = mi.traverse(scene)
             params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
             params.update()
-        report = ad_vs_fd(scene, ["surfels.quaternions", "surfels.centers", key],
-                          lambda k: 1e-2 if k.startswith("integrator") else 0.1 if k == "env.data" else 1e-4,
-                          lambda k, ad, size: (np.arange(size) if k.startswith("integrator") else
-                                               np.argsort(-np.abs(ad))[:6] if k == "env.data" else
-                                               np.random.default_rng(0).choice(size, 6, replace=False)))
-        for k, err, mag in report:
-            assert mag > 1e-3, k
-            assert err < 2e-2, (k, err)
+        assert_ad_matches_fd(scene, ["surfels.quaternions", "surfels.centers", key],
+                             lambda k: 1e-2 if k.startswith("integrator") else 0.1 if k == "env.data" else 1e-4,
+                             pick_entries)
     # N_smooth per hit: lam scales only the normals' share of the rotations' gradient, so the
     # gradient is affine in lam (the normal's share vanishes at lam = 0).
     grads = {}
@@ -442,13 +445,9 @@ def test_forward_shaded_clay_with_surfel_albedo(variant):
     params = mi.traverse(scene)
     params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
     params.update()
-    report = ad_vs_fd(scene, ["surfels.clay", "surfels.quaternions", "integrator.clay_light_sh"],
-                      lambda k: 1e-2 if k.startswith("integrator") else 1e-3 if k == "surfels.clay" else 1e-4,
-                      lambda k, ad, size: (np.arange(size) if k.startswith("integrator") else
-                                           np.random.default_rng(0).choice(size, 6, replace=False)))
-    for k, err, mag in report:
-        assert mag > 1e-3, k
-        assert err < 2e-2, (k, err)
+    assert_ad_matches_fd(scene, ["surfels.clay", "surfels.quaternions", "integrator.clay_light_sh"],
+                         lambda k: 1e-2 if k.startswith("integrator") else 1e-3 if k == "surfels.clay" else 1e-4,
+                         pick_entries)
     with pytest.raises(Exception, match='clay_albedo="surfels" gives each hit .* set clay_shading="forward"'):
         mi.load_dict({"type": "claygs", "clay_reflectance": 0.8, "clay_albedo": "surfels"})
     with pytest.raises(Exception, match='clay_albedo="surfels" and clay_shadows do not combine'):
@@ -600,11 +599,7 @@ def test_shaded_clay_shadows_against_a_numpy_twin(variant):
     scene = surfel_scene(small, integrator={**base, "aovs": "alpha", "clay_shadows": True},
                          sensors=[perspective_sensor((0.3, -3.0, 0.8), width=20)],
                          extra={"env": envmap(smooth_env(8, 16))})
-    report = ad_vs_fd(scene, ["env.data"], lambda k: 0.1,
-                      lambda k, ad, size: np.argsort(-np.abs(ad))[:6])
-    for k, err, mag in report:
-        assert mag > 1e-3, k
-        assert err < 2e-2, (k, err)
+    assert_ad_matches_fd(scene, ["env.data"], lambda k: 0.1, pick_entries)
     with pytest.raises(Exception, match="clay_shadows shadows the shaded clay; set clay_reflectance > 0"):
         mi.load_dict({"type": "claygs", "clay_shadows": True})
 
@@ -646,13 +641,8 @@ def test_shaded_clay_with_its_own_sh_light(variant):
     params = mi.traverse(scene)
     params["integrator.clay_light_sh"] = mi.TensorXf(coeffs)
     params.update()
-    report = ad_vs_fd(scene, ["surfels.quaternions", "integrator.clay_light_sh"],
-                      lambda k: 1e-2 if k.startswith("integrator") else 1e-4,
-                      lambda k, ad, size: (np.arange(size) if k.startswith("integrator") else
-                                           np.random.default_rng(0).choice(size, 6, replace=False)))
-    for k, err, mag in report:
-        assert mag > 1e-3, k
-        assert err < 2e-2, (k, err)
+    assert_ad_matches_fd(scene, ["surfels.quaternions", "integrator.clay_light_sh"],
+                         lambda k: 1e-2 if k.startswith("integrator") else 1e-4, pick_entries)
     with pytest.raises(Exception, match='clay_light="sh" lights the shaded clay'):
         mi.load_dict({"type": "claygs", "clay_light": "sh"})
     with pytest.raises(Exception, match="clay_light='lamp' is not one of environment, sh"):
