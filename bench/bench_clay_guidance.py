@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Iterable
 from dataclasses import replace
 from pathlib import Path
 
@@ -317,15 +318,17 @@ def parse_set(parser: argparse.ArgumentParser, items: list[str], *,
     return settings
 
 
-def split_methods(text: str) -> tuple[list[str], list[str]]:
-    """(the methods named in the comma-separated ``text``, the parts that name none). Some
-    method names hold a comma themselves: at each part the longest run of parts that names a
-    method is taken; a part that starts none is reported alone and reading goes on after it."""
+def split_methods(text: str, names: Iterable[str] = METHODS) -> tuple[list[str], list[str]]:
+    """(the methods of ``names`` named in the comma-separated ``text``, the parts that name
+    none). Some method names hold a comma themselves: at each part the longest run of parts
+    that names a method is taken; a part that starts none is reported alone and reading goes
+    on after it."""
+    names = set(names)
     pieces = [p.strip() for p in text.split(",")]
     methods, unknown, i = [], [], 0
     while i < len(pieces):
         for j in range(len(pieces), i, -1):
-            if ", ".join(pieces[i:j]) in METHODS:
+            if ", ".join(pieces[i:j]) in names:
                 methods.append(", ".join(pieces[i:j]))
                 i = j
                 break

@@ -18,6 +18,7 @@ over its interval.
 
     python bench/bench_step.py                       # chrome dimpled sphere, 64², 6k surfels
     python bench/bench_step.py --scene gold-knot --surfels 24000
+    python bench/bench_step.py --methods "shaded clay (SH light, forward),shaded clay (SH light, forward, surfel albedo)"
 """
 
 from __future__ import annotations
@@ -41,7 +42,10 @@ METHODS = (("RGS baseline", {"lambda_clay": 0.0}), ("clay colour", {}),
            ("shaded clay (SH light, forward)", {"clay_branch": "shaded", "clay_light": "sh",
                                                 "clay_shading": "forward"}),
            ("shaded clay (SH light, forward, transfer)", {"clay_branch": "shaded", "clay_light": "sh",
-                                                          "clay_shading": "forward", "clay_transfer": True}))
+                                                          "clay_shading": "forward", "clay_transfer": True}),
+           ("shaded clay (SH light, forward, surfel albedo)", {"clay_branch": "shaded", "clay_light": "sh",
+                                                               "clay_shading": "forward",
+                                                               "clay_albedo": "surfels"}))
 
 
 def timed(fn, reps: int) -> float:
@@ -72,7 +76,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--name", default="step", help="results file stem in bench/results")
+    p.add_argument("--methods", default="",
+                   help="comma-separated labels of the methods to time (default: all; the RGS "
+                        "baseline is always timed, as the ratios' reference)")
     args = p.parse_args(argv)
+    labels = [label for label, _ in METHODS]
+    chosen, unknown = bcg.split_methods(args.methods, labels)
+    if unknown:
+        p.error(f"--methods: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(labels)}")
+    methods = [(label, extra) for label, extra in METHODS
+               if not chosen or label in chosen or label == "RGS baseline"]
     for key in ("steps", "reps", "warmup", "surfels", "res", "views", "spp"):
         if getattr(args, key) < 1:
             p.error(f"--{key} must be >= 1")
@@ -87,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     data = bcg.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
     iters = 10 * (args.warmup + args.steps * args.reps)   # the clay phase covers every timed step
     trainers = {label: bcg.make_trainer(data, None, iters=iters, clay_iters=iters,
-                                        surfels=args.surfels, **extra) for label, extra in METHODS}
+                                        surfels=args.surfels, **extra) for label, extra in methods}
     for t in trainers.values():
         for _ in range(args.warmup):
             t.step()

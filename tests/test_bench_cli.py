@@ -36,3 +36,16 @@ def test_every_method_name_round_trips_alone_and_together():
 ])
 def test_unknown_parts_are_named_alone(text, methods, unknown):
     assert split_methods(text) == (methods, unknown)
+
+
+def test_the_step_bench_reads_its_method_labels_and_names_an_unknown_one(capsys):
+    import bench_step
+
+    labels = [label for label, _ in bench_step.METHODS]
+    assert any("," in label for label in labels)
+    two = ["shaded clay (SH light, forward)", "shaded clay (SH light, forward, surfel albedo)"]
+    assert split_methods(",".join(two), labels) == (two, [])
+    with pytest.raises(SystemExit):
+        bench_step.main(["--methods", "shaded clay (SH light, forward),bogus"])
+    err = capsys.readouterr().err
+    assert "--methods: unknown 'bogus'; choose from RGS baseline, clay colour" in err
