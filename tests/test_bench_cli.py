@@ -45,7 +45,9 @@ def test_the_step_bench_reads_its_method_labels_and_names_an_unknown_one(capsys)
     assert any("," in label for label in labels)
     two = ["shaded clay (SH light, forward)", "shaded clay (SH light, forward, surfel albedo)"]
     assert split_methods(",".join(two), labels) == (two, [])
+    # --steps 0 is refused too, later: without the method check the test fails at once
+    # (on the other message) instead of running the bench.
     with pytest.raises(SystemExit):
-        bench_step.main(["--methods", "shaded clay (SH light, forward),bogus"])
+        bench_step.main(["--methods", "shaded clay (SH light, forward),bogus", "--steps", "0"])
     err = capsys.readouterr().err
     assert "--methods: unknown 'bogus'; choose from RGS baseline, clay colour" in err
