@@ -351,6 +351,20 @@ def test_config_round_trip_and_errors(tmp_path):
         preset("quick")
 
 
+def test_cli_help_lists_every_option(capsys):
+    """``--help`` prints (argparse %-formats help texts, so a field's doc that says "3% of"
+    once made it crash) and names every configuration field's flag."""
+    from mi_claygs.optimize import main
+    from mi_claygs.train.config import field_index
+
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for name in field_index(Config()):
+        assert "--" + name.replace("_", "-") in out, name
+
+
 def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
     from mi_claygs.optimize import main
 

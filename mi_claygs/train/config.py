@@ -501,13 +501,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         flag = "--" + name.replace("_", "-")
         doc = _field_doc(sname, name)
         if isinstance(default, bool):
-            parser.add_argument(flag, dest=name, action="store_true", default=None, help=doc)
+            # argparse %-formats help texts; a doc's "3% of" must not read as a format.
+            parser.add_argument(flag, dest=name, action="store_true", default=None,
+                                help=doc.replace("%", "%%"))
             parser.add_argument("--no-" + name.replace("_", "-"), dest=name, action="store_false",
                                 default=None, help=argparse.SUPPRESS)
         else:
             parser.add_argument(flag, dest=name, type=type(default) if default is not None else str,
                                 default=None, metavar=type(default).__name__.upper(),
-                                help=f"{doc} [{sname}; default {default!r}]")
+                                help=f"{doc} [{sname}; default {default!r}]".replace("%", "%%"))
 
 
 def _field_doc(section: str, name: str) -> str:
