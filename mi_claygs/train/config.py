@@ -134,6 +134,10 @@ class LossConfig:
     lambda_normal: float = 0.05
     #: Iteration from which the normal-consistency loss is on.
     normal_from: int = 0
+    #: Depth normals taken across a depth edge (a strand in front of another, a fold's rim):
+    #: ``keep`` them in the normal consistency (2DGS), or ``skip`` them
+    #: (:func:`~mi_claygs.train.losses.depth_edge_weight`).
+    normal_edges: str = "keep"
     #: Weight of the 2DGS depth-distortion loss (on the render that moves the geometry: the clay
     #: branch's in the clay phase, the reflective branch's after it and without clay).
     lambda_dist: float = 0.0
@@ -263,6 +267,7 @@ class Config:
             ("loss", "clay_light"): ("sh", "environment"),
             ("loss", "clay_shading"): ("deferred", "forward"),
             ("loss", "clay_albedo"): ("constant", "surfels"),
+            ("loss", "normal_edges"): ("keep", "skip"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),

@@ -383,9 +383,12 @@ class Trainer:
             loss = loss + c.loss.lambda_mask * loss_mask
             terms["mask"] = loss_mask
         if c.loss.lambda_normal > 0 and it >= c.loss.normal_from:
-            n_depth = losses.depth_to_normal(geo[:, :, ch["depth"]], view.camera, near_clip=NEAR_CLIP)
+            depth = geo[:, :, ch["depth"]]
+            n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
+            edges = (losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
+                     if c.loss.normal_edges == "skip" else None)
             loss_n = losses.normal_consistency(geo[:, :, ch["normal.X"]:ch["normal.X"] + 3], n_depth,
-                                               geo[:, :, ch["alpha"]])
+                                               geo[:, :, ch["alpha"]], edges)
             loss = loss + c.loss.lambda_normal * loss_n
             terms["normal"] = loss_n
         if c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
