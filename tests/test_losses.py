@@ -276,6 +276,82 @@ def test_normal_consistency_is_continuous_where_a_depth_switches_on(variant):
     assert abs(loss(on) - loss(off)) < 1e-4
 
 
+def _edge_weight_twin(depth: np.ndarray, cam: Camera, ratio: float = 2.0) -> np.ndarray:
+    """depth_edge_weight, pixel by pixel: the steps of each axis in distance from the camera."""
+    h, w = depth.shape
+    dirs = cam.ray_directions(np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
+                              .reshape(-1, 2)).reshape(h, w, 3)
+    r = np.linalg.norm(depth[..., None] * dirs, axis=-1)     # ray distances from the centre
+    out = np.zeros((h, w))
+    for y in range(1, h - 1):
+        for x in range(1, w - 1):
+            if min(depth[y - 1, x], depth[y + 1, x], depth[y, x - 1], depth[y, x + 1]) <= 0 \
+                    or depth[y, x] <= 0:     # (its own: no footprint, infinite steps)
+                continue
+            wgt = 1.0
+            for (dy, dx), f in (((0, 1), cam.K[0, 0]), ((1, 0), cam.K[1, 1])):
+                steps = sorted([abs(r[y + dy, x + dx] - r[y, x]), abs(r[y, x] - r[y - dy, x - dx])])
+                foot = r[y, x] / f
+                wgt *= min(max(1 - (steps[1] - ratio * steps[0] - foot) / foot, 0.0), 1.0)
+            out[y, x] = wgt
+    return out
+
+
+def test_depth_edge_weight_keeps_smooth_surfaces_and_drops_steps(variant):
+    """1 on a tilted plane, 0 on both sides of a depth step (a surface in front of another),
+    the twin's values everywhere, including the linear ramp between (a small step)."""
+    cam = _camera(16)
+    plane = _plane_depth(cam, np.array([0.2, -1.0, 0.3]) / np.linalg.norm([0.2, -1.0, 0.3]), -0.2)
+    w_plane = np.array(losses.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam))
+    assert w_plane.shape == (16, 16)
+    np.testing.assert_allclose(w_plane[1:-1, 1:-1], 1.0)
+    assert np.all(w_plane[0] == 0) and np.all(w_plane[:, -1] == 0)
+
+    step = plane.copy()
+    step[:, 8:] += 0.5                      # columns 8.. lie on a surface behind
+    w_step = np.array(losses.depth_edge_weight(mi.TensorXf(step.astype(np.float32)), cam))
+    assert np.all(w_step[2:-2, 7:9] == 0)   # the two columns whose x-difference spans the step
+    np.testing.assert_allclose(w_step[2:-2, 2:6], 1.0)
+    np.testing.assert_allclose(w_step[2:-2, 10:14], 1.0)
+
+    # A sphere with a hole, a step of about a footprint and a half (0.1 at this distance: the
+    # ramp) and a larger one: every value against the twin.
+    u, v = np.meshgrid(np.linspace(-1, 1, 16), np.linspace(-1, 1, 16))
+    bumpy = (3.0 - 0.3 * np.sqrt(np.clip(1 - 0.5 * (u ** 2 + v ** 2), 0, 1))
+             + np.where(u > 0.3, 0.15, 0.0) + np.where(v > 0.1, 0.5, 0.0)).astype(np.float32)
+    bumpy[4, 11] = 0.0                       # no surface: its neighbours get 0
+    got = np.array(losses.depth_edge_weight(mi.TensorXf(bumpy), cam))
+    want = _edge_weight_twin(bumpy.astype(np.float64), cam)
+    np.testing.assert_allclose(got, want, atol=2e-4)
+    assert np.any((want > 0.05) & (want < 0.95))     # the ramp is exercised
+    assert got[3, 11] == 0 and got[4, 10] == 0 and got[5, 11] == 0
+    with pytest.raises(ValueError, match="ratio=1.0; it must be > 1"):
+        losses.depth_edge_weight(mi.TensorXf(bumpy), cam, ratio=1.0)
+
+
+def test_normal_consistency_weight_multiplies_the_pixel_weights(variant):
+    """The optional weight scales each pixel's share (and its zeros leave pixels out), and it
+    is detached: no gradient flows into it."""
+    cam = _camera(12)
+    rng = np.random.default_rng(5)
+    n = np.array([0.1, -1.0, 0.2])
+    depth = _plane_depth(cam, n / np.linalg.norm(n), 0.0).astype(np.float32)
+    rn = rng.standard_normal((12, 12, 3)).astype(np.float32)
+    alpha = rng.uniform(0.2, 1.0, (12, 12)).astype(np.float32)
+    extra = rng.uniform(0.0, 1.0, (12, 12)).astype(np.float32)
+    extra[:, :5] = 0.0
+    dn = np.array(losses.depth_to_normal(mi.TensorXf(depth), cam))
+    v = np.linalg.norm(dn, axis=2) > 0.5
+    a = _stencil_min(alpha) * v * extra
+    want = (a * (1 - (rn * dn).sum(2))).sum() / a.sum()
+    x, r = mi.TensorXf(extra), mi.TensorXf(rn)
+    dr.enable_grad(x, r)
+    got = losses.normal_consistency(r, mi.TensorXf(dn), mi.TensorXf(alpha), x)
+    assert float(got[0]) == pytest.approx(want, rel=1e-5)
+    dr.backward(got)
+    assert np.all(np.array(dr.grad(x)) == 0) and np.abs(np.array(dr.grad(r))).max() > 0
+
+
 def test_srgb_for_loss_pulls_over_exposed_pixels_back(variant):
     """An over-exposed render gets a gradient unless the 8-bit target is saturated too."""
     from mi_claygs.train.trainer import srgb, srgb_for_loss

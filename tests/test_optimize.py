@@ -118,6 +118,33 @@ def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     assert np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max() > 0
 
 
+def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path):
+    """--normal-edges skip: the trainer's normal term is the normal consistency of its render
+    weighted by depth_edge_weight of that render's depth, and on the untrained surfels (whose
+    depth has steps) it differs from 2DGS's unweighted term."""
+    from mi_claygs.render.differentiable import render
+    from mi_claygs.train import losses
+    from mi_claygs.train.trainer import NEAR_CLIP, Trainer
+
+    tr = Trainer(tiny_config(tmp_path, lambda_clay=0.0, normal_edges="skip"), tiny_dataset,
+                 progress=False)
+    view, seed = tr.views[3], 11
+    with dr.suspend_grad():
+        _, terms, _, _ = tr.objective(0, view, seed)
+        img = render(tr.scene, tr.params, view.sensor, tr.refl, seed, tr.config.render.spp)
+        ch = tr.channels
+        depth, alpha = img[:, :, ch["depth"]], img[:, :, ch["alpha"]]
+        nrm = img[:, :, ch["normal.X"]:ch["normal.X"] + 3]
+        n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
+        edges = losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
+        skip = float(losses.normal_consistency(nrm, n_depth, alpha, edges)[0])
+        keep = float(losses.normal_consistency(nrm, n_depth, alpha)[0])
+    assert float(np.array(terms["normal"]).ravel()[0]) == pytest.approx(skip, rel=1e-5)
+    w = np.array(edges)
+    share = float(np.mean(w[np.array(depth).reshape(w.shape) > 0] < 1))   # of the covered pixels
+    assert share > 0.01 and abs(skip - keep) > 1e-4 * keep, (share, skip, keep)
+
+
 def test_surfel_clay_albedo_and_its_prior(tiny_dataset, tmp_path):
     """--clay-albedo surfels: the forward-shaded clay's per-surfel reflectance (the surfels' clay
     colours) is learned in the clay phase, and its prior lambda_clay_albedo |rho - 0.8| is the
@@ -347,6 +374,8 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_transfer_offset": -0.1}, source="t").validate()
     with pytest.raises(ValueError, match="clay_shading='late' is not one of deferred, forward"):
         apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "late"}, source="t").validate()
+    with pytest.raises(ValueError, match=r"normal_edges='drop' is not one of keep, skip \(--normal-edges\)"):
+        apply_overrides(Config(), {"normal_edges": "drop"}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
 

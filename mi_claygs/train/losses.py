@@ -441,6 +441,7 @@ def depth_edge_weight(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_di
     x, y = idx % w, idx // w
     valid = (x > 0) & (x < w - 1) & (y > 0) & (y < h - 1)
     d_sg = dr.detach(depth.array)
+    valid &= d_sg > 0.0          # its own surface too: the steps are measured from it
     for off in (-1, 1, -w, w):
         valid &= dr.gather(mi.Float, d_sg, mi.UInt32(idx + off), valid) > 0.0
     weight = mi.Float(1.0)
