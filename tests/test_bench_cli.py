@@ -1,4 +1,5 @@
-"""The benchmark scripts' command-line parsing (their runs are too long for the tests)."""
+"""The benchmark scripts' command-line parsing (their runs are too long for the tests), and the
+depth-normal bench's measurement, which is short."""
 
 from __future__ import annotations
 
@@ -51,3 +52,28 @@ def test_the_step_bench_reads_its_method_labels_and_names_an_unknown_one(capsys)
         bench_step.main(["--methods", "shaded clay (SH light, forward),bogus", "--steps", "0"])
     err = capsys.readouterr().err
     assert "--methods: unknown 'bogus'; choose from RGS baseline, clay colour" in err
+
+
+def test_the_depth_normal_bench_names_an_unknown_scene(capsys):
+    import bench_depth_normals
+
+    with pytest.raises(SystemExit):
+        bench_depth_normals.main(["--scenes", "gold-knot,teapot"])
+    assert "unknown ['teapot']" in capsys.readouterr().err
+
+
+def test_skipping_depth_edges_lowers_the_depth_normal_error_of_a_knot(tmp_path, variant):
+    """The depth-normal bench's measurement on a small knot of its own: across the strands'
+    crossings the kept depth normals are far better than all of them."""
+    from dataclasses import replace
+
+    import bench_depth_normals
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+
+    cfg = replace(default_scene_config(), mesh="knot", views=1, test_views=3, width=48, height=48,
+                  spp=1, clay_spp=1)
+    stats, picture = bench_depth_normals.measure(render_dataset(cfg, tmp_path / "knot", progress=False))
+    keep, skip = stats["keep"], stats["skip"]
+    assert keep["weight_kept"] == 1.0 and 0.6 < skip["weight_kept"] < 0.97
+    assert skip["mean_deg"] < 0.7 * keep["mean_deg"] and skip["over_30deg"] < 0.5 * keep["over_30deg"]
+    assert picture.shape == (4 * 48, 3 * 4 * 48)

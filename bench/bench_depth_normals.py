@@ -1,0 +1,120 @@
+"""How far off are the normals from depth that the normal consistency pulls towards?
+
+2DGS's normal consistency pulls each pixel's rendered normal towards the normal of its rendered
+depth, taken by central differences (``losses.depth_to_normal``). Where a pixel's neighbours lie
+on different surfaces (one strand of a knot in front of another, the rim of a fold) that normal
+is meaningless, and the stronger the weight the more it bends the surfels. This measures it on
+the *true* depth of the benchmark scenes' test views, against their true normals, with every
+depth normal kept (2DGS; ``--normal-edges keep``) and with the ones across depth edges weighted
+out (``--normal-edges skip``, ``losses.depth_edge_weight``):
+
+* the share of the depth normals' weight that is kept;
+* the weighted mean and median angle to the true normal, and the weighted share above 30°.
+
+A picture per scene (first test view, enlarged 4x): angle error of every depth normal (black 0°,
+white 45° and above) | edge weight | error of the kept ones.
+
+    python bench/bench_depth_normals.py --scenes gold-knot,ceramic-torus,chrome-dimpled
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from results_io import RESULTS_DIR, write_results  # noqa: E402
+
+
+def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    c = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(c, 0.5 * c[-1])])
+
+
+def measure(data: Path) -> tuple[dict[str, dict[str, float]], np.ndarray]:
+    """{keep|skip: statistics} over the test views of ``data``, and the first view's picture."""
+    import mitsuba as mi
+
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.train import losses
+
+    views = load_dataset(data).views("test")
+    if not views or views[0].depth() is None or views[0].normals() is None:
+        raise SystemExit(f"{data}: its test views need depth and normal maps")
+    angles, weights, picture = [], {"keep": [], "skip": []}, None
+    for k, v in enumerate(views):
+        h, w = v.height, v.width
+        depth = mi.TensorXf(v.depth().reshape(h, w).astype(np.float32))
+        truth = v.normals().reshape(h, w, 3)
+        nd = np.array(losses.depth_to_normal(depth, v.camera))
+        ok = (np.linalg.norm(nd, axis=-1) > 0.5) & (np.linalg.norm(truth, axis=-1) > 0.5)
+        cos = (nd * truth).sum(-1) / np.maximum(np.linalg.norm(truth, axis=-1), 1e-9)
+        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        edge = np.array(losses.depth_edge_weight(depth, v.camera)).reshape(h, w)
+        angles.append(ang[ok])
+        weights["keep"].append(np.ones(ok.sum()))
+        weights["skip"].append(edge[ok])
+        if k == 0:
+            err = np.clip(ang / 45.0, 0, 1) * ok
+            tiles = [err, edge * ok, err * (edge > 0.5)]
+            picture = np.kron(np.concatenate(tiles, 1), np.ones((4, 4)))
+    a = np.concatenate(angles)
+    out = {}
+    for mode, ws in weights.items():
+        wt = np.concatenate(ws)
+        out[mode] = {"pixels": int(len(a)), "weight_kept": float(wt.sum() / len(a)),
+                     "mean_deg": float((wt * a).sum() / wt.sum()),
+                     "median_deg": weighted_median(a, wt),
+                     "over_30deg": float((wt * (a > 30)).sum() / wt.sum())}
+    return out, picture
+
+
+def main(argv: list[str] | None = None) -> int:
+    import bench_clay_guidance as bcg
+
+    names = [s[0] for s in bcg.SCENES]
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scenes", default="gold-knot,ceramic-torus,chrome-dimpled",
+                   help=f"comma-separated, of: {', '.join(names)}")
+    p.add_argument("--res", type=int, default=64)
+    p.add_argument("--views", type=int, default=32)
+    p.add_argument("--spp", type=int, default=32, help="samples per pixel of the dataset")
+    p.add_argument("--variant", default="llvm_ad_rgb")
+    p.add_argument("--name", default="depth_normals", help="results stem")
+    args = p.parse_args(argv)
+    scenes = [s for s in args.scenes.split(",") if s]
+    unknown = [s for s in scenes if s not in names]
+    if unknown or not scenes:
+        p.error(f"--scenes: unknown {unknown or 'none given'}; choose from {', '.join(names)}")
+
+    import cv2
+
+    import mi_claygs
+
+    mi_claygs.set_variant(args.variant)
+    t0 = time.perf_counter()
+    rows, lines = {}, ["| scene | depth normals | weight kept | mean | median | > 30° |",
+                       "|---|---|---|---|---|---|"]
+    for scene in scenes:
+        data = bcg.build_named_scene(p, scene, res=args.res, views=args.views, spp=args.spp)
+        rows[scene], picture = measure(data)
+        for mode, r in rows[scene].items():
+            lines.append(f"| {scene} | {mode} | {r['weight_kept']:.1%} | {r['mean_deg']:.2f}° | "
+                         f"{r['median_deg']:.2f}° | {r['over_30deg']:.1%} |")
+        RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(RESULTS_DIR / f"{args.name}_{scene}.png"), (picture * 255).round().astype(np.uint8))
+    md = (f"# Normals from the true depth against the true normals ({args.res}², test views)\n\n"
+          + "\n".join(lines) + "\n\nPictures: `" + args.name + "_<scene>.png` (error of every depth "
+          "normal, 0-45° | edge weight | error of the kept ones).\n")
+    write_results(args.name, md, {"args": vars(args), "rows": rows}, time.perf_counter() - t0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
