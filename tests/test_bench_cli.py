@@ -63,17 +63,30 @@ def test_the_depth_normal_bench_names_an_unknown_scene(capsys):
 
 
 def test_skipping_depth_edges_lowers_the_depth_normal_error_of_a_knot(tmp_path, variant):
-    """The depth-normal bench's measurement on a small knot of its own: across the strands'
-    crossings the kept depth normals are far better than all of them."""
+    """The depth-normal bench's measurement on a small knot of its own, of its true depth and of
+    surfels on it: across the strands' crossings the kept depth normals are far better than all
+    of them."""
     from dataclasses import replace
 
     import bench_depth_normals
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.train.init import initial_surfels
+
     cfg = replace(default_scene_config(), mesh="knot", views=1, test_views=3, width=48, height=48,
                   spp=1, clay_spp=1)
-    stats, picture = bench_depth_normals.measure(render_dataset(cfg, tmp_path / "knot", progress=False))
+    data = render_dataset(cfg, tmp_path / "knot", progress=False)
+    stats, picture = bench_depth_normals.measure(data)
     keep, skip = stats["keep"], stats["skip"]
     assert keep["weight_kept"] == 1.0 and 0.6 < skip["weight_kept"] < 0.97
     assert skip["mean_deg"] < 0.7 * keep["mean_deg"] and skip["over_30deg"] < 0.5 * keep["over_30deg"]
     assert picture.shape == (4 * 48, 3 * 4 * 48)
+    # --run: surfels on the true surface, whose expected depth blends the steps over a pixel.
+    run = tmp_path / "run"
+    run.mkdir()
+    initial_surfels(load_dataset(data), method="mesh", count=8000, opacity=0.99, ind_degree=1,
+                    seed=0).save_ply(run / "surfels.ply")
+    stats, _ = bench_depth_normals.measure(data, run)
+    keep, skip = stats["keep"], stats["skip"]
+    assert skip["weight_kept"] < 0.97 and skip["over_30deg"] < 0.5 * keep["over_30deg"], stats
