@@ -158,6 +158,34 @@ def test_gradients_match_central_differences(variant):
     assert_ad_matches_fd(scene, keys, lambda k: 0.1 if k == "env.data" else 1e-4, pick, title="claygs")
 
 
+def test_median_depth_aov_matches_the_clay_integrators_and_its_gradient(variant):
+    """claygs's ``median_depth`` AOV: the value claygs_clay renders for the same rays, and
+    AD against central differences through it alone (centres, rotations)."""
+    rng = np.random.default_rng(4)
+    n = 10
+    s = SurfelSet.create(rng.uniform(-0.25, 0.25, (n, 3)), scales=rng.uniform(0.25, 0.45, (n, 2)),
+                         opacities=rng.uniform(0.5, 0.9, n), seed=4)
+    sensor = perspective_sensor((0.3, -3.0, 0.8), width=20)
+    extra = {"env": envmap(smooth_env(8, 16))}
+    refl = surfel_scene(s, integrator={"type": "claygs", "aovs": "alpha,median_depth"},
+                        sensors=[sensor], extra=extra)
+    clay = surfel_scene(s, integrator={"type": "claygs_clay", "aovs": "alpha,median_depth"},
+                        sensors=[sensor])
+    a = np.array(mi.render(refl, spp=1, seed=0))[..., -1]
+    b = np.array(mi.render(clay, spp=1, seed=0))[..., -1]
+    assert (b > 0).mean() > 0.3
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    # Under a black sky the colour is 0: the gradient is the median depth's alone.
+    only_depth = surfel_scene(s, integrator={"type": "claygs", "aovs": "median_depth",
+                                             "visibility": "off", "indirect": "off"},
+                              sensors=[sensor], extra={"env": {"type": "constant", "radiance": 0.0}})
+    assert np.abs(np.array(mi.render(only_depth, spp=1, seed=0))[..., :3]).max() == 0
+    # (Not the scales: a plane's hit distance does not depend on them.)
+    assert_ad_matches_fd(only_depth, ["surfels.centers", "surfels.quaternions"],
+                         lambda k: 1e-4, lambda k, ad, size: np.argsort(-np.abs(ad))[:6],
+                         min_grad=1e-2, tol=1e-2, title="claygs median_depth")
+
+
 def test_geometry_gradients_with_visibility_and_indirect_light(variant):
     """AD vs central differences for what the optimiser moves through the reflective branch:
     centres, scales, opacities, rotations and indirect SH, with surfel visibility and SH indirect."""

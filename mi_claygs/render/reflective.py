@@ -54,8 +54,9 @@ Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
    - Extra AOVs, comma separated (Default: none): ``diffuse``, ``specular``
      (RGB), ``visibility`` (chi), ``indirect`` (L_ind, RGB), and the
      G-buffer ``albedo``, ``metallic``, ``roughness``, ``normal`` (blended),
-     ``alpha``, ``depth`` (expected), and ``distortion`` (the 2DGS depth
-     distortion, as ``claygs_clay`` computes it).
+     ``alpha``, ``depth`` (expected), ``median_depth`` (2DGS's median depth,
+     0 without hits; differentiable, as in ``claygs_clay``) and ``distortion``
+     (the 2DGS depth distortion, as ``claygs_clay`` computes it).
  * - indirect
    - |string|
    - ``sh`` (per-surfel indirect SH ``ind_sh`` evaluated at each surfel's
@@ -194,6 +195,7 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
     "normal": ("normal.X", "normal.Y", "normal.Z"),
     "alpha": ("alpha",),
     "depth": ("depth",),
+    "median_depth": ("median_depth",),
     "distortion": ("distortion",),
 }
 
@@ -526,8 +528,10 @@ def _make_class() -> type:
             w = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(sample))
             return mi.Ray3f(x, w), hit
 
-        def _shade(self, light: Any, blend: list, refl: list | None, ray: mi.Ray3f):
-            """Shading of the blended G-buffer (differentiable in ``blend``, ``refl`` and the light)."""
+        def _shade(self, light: Any, blend: list, refl: list | None, ray: mi.Ray3f,
+                   median: Any = None):
+            """Shading of the blended G-buffer (differentiable in ``blend``, ``refl``, the light
+            and ``median``, the median depth that the ``median_depth`` AOV reports)."""
             f = self.gbuffer
             (alpha,) = f.slice(blend, "one")
             inv = dr.rcp(dr.maximum(alpha, 1e-4))
@@ -578,7 +582,7 @@ def _make_class() -> type:
             out = {"diffuse": diff * alpha, "specular": spec * alpha, "visibility": chi,
                    "indirect": l_ind, "albedo": albedo * alpha, "metallic": metallic * alpha,
                    "roughness": rough * alpha, "normal": n, "alpha": alpha,
-                   "depth": dr.select(alpha > 1e-4, bt * inv, 0.0)}
+                   "depth": dr.select(alpha > 1e-4, bt * inv, 0.0), "median_depth": median}
             if "distortion" in self.names:
                 out["distortion"] = distortion(f, blend)
             aovs: list = []
@@ -648,7 +652,8 @@ def _make_class() -> type:
                                      options=self.secondary_options)
                     refl = rres
                 light = self.environment(scene)
-                L, aovs = self._shade(light, res.blend, refl.blend if refl is not None else None, ray)
+                L, aovs = self._shade(light, res.blend, refl.blend if refl is not None else None, ray,
+                                      res.median_t)
                 return L, res.transmittance < 1.0, aovs, (res, refl)
 
             res, refl = state_in
@@ -656,15 +661,18 @@ def _make_class() -> type:
                 raise NotImplementedError("claygs: forward-mode derivatives are not implemented; "
                                           "use mi.render + dr.backward (reverse mode)")
             with dr.resume_grad():
-                blend = leaves(list(res.blend))
+                *blend, med = leaves(list(res.blend) + [res.median_t])
                 rblend = leaves(list(refl.blend)) if refl is not None else None
                 light = self.environment(scene)
-                L, aovs = self._shade(light, blend, rblend, ray)
+                L, aovs = self._shade(light, blend, rblend, ray, med)
                 backward_outputs(δL, L, δaovs, aovs)
                 grad_blend = [dr.grad(b) for b in blend]
                 grad_refl = [dr.grad(b) for b in rblend] if rblend is not None else None
+                # Only the AOV reaches the median depth's adjoint: the reflected rays leave
+                # from it, but their origins are not differentiated.
+                grad_med = dr.grad(med) if "median_depth" in self.names else None
             march(mode, scene, shape, ray, active, g, g.count, options=self.options,
-                  primal=res, grad_blend=grad_blend)
+                  primal=res, grad_blend=grad_blend, grad_median=grad_med)
             needs_reflected = refl is not None and not self.clay_shadows and (
                 self.indirect == "traced" or (self.visibility == "surfels" and self.visibility_soft))
             if needs_reflected:
