@@ -118,22 +118,28 @@ def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     assert np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max() > 0
 
 
-def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path):
+@pytest.mark.parametrize("depth_kind", ["expected", "median"])
+def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path, depth_kind):
     """--normal-edges skip: the trainer's normal term is the normal consistency of its render
-    weighted by depth_edge_weight of that render's depth, and on the untrained surfels (whose
-    depth has steps) it differs from 2DGS's unweighted term."""
+    weighted by depth_edge_weight of that render's depth (--normal-depth: the expected or the
+    median depth), and on the untrained surfels (whose depth has steps) it differs from 2DGS's
+    unweighted term."""
     from mi_claygs.render.differentiable import render
     from mi_claygs.train import losses
     from mi_claygs.train.trainer import NEAR_CLIP, Trainer
 
-    tr = Trainer(tiny_config(tmp_path, lambda_clay=0.0, normal_edges="skip"), tiny_dataset,
-                 progress=False)
+    tr = Trainer(tiny_config(tmp_path, lambda_clay=0.0, normal_edges="skip", normal_depth=depth_kind),
+                 tiny_dataset, progress=False)
     view, seed = tr.views[3], 11
     with dr.suspend_grad():
         _, terms, _, _ = tr.objective(0, view, seed)
         img = render(tr.scene, tr.params, view.sensor, tr.refl, seed, tr.config.render.spp)
         ch = tr.channels
-        depth, alpha = img[:, :, ch["depth"]], img[:, :, ch["alpha"]]
+        assert ("median_depth" in ch) == (depth_kind == "median")
+        depth = img[:, :, ch["median_depth" if depth_kind == "median" else "depth"]]
+        alpha = img[:, :, ch["alpha"]]
+        if depth_kind == "median":   # a depth of its own, not the expected one
+            assert np.abs(np.array(depth) - np.array(img[:, :, ch["depth"]])).max() > 1e-3
         nrm = img[:, :, ch["normal.X"]:ch["normal.X"] + 3]
         n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
         edges = losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
@@ -376,6 +382,8 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "late"}, source="t").validate()
     with pytest.raises(ValueError, match=r"normal_edges='drop' is not one of keep, skip \(--normal-edges\)"):
         apply_overrides(Config(), {"normal_edges": "drop"}, source="t").validate()
+    with pytest.raises(ValueError, match=r"normal_depth='mean' is not one of expected, median"):
+        apply_overrides(Config(), {"normal_depth": "mean"}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
 

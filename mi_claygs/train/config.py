@@ -138,6 +138,10 @@ class LossConfig:
     #: ``keep`` them in the normal consistency (2DGS), or ``skip`` them
     #: (:func:`~mi_claygs.train.losses.depth_edge_weight`).
     normal_edges: str = "keep"
+    #: The depth whose normals the normal consistency pulls towards: ``expected`` (the
+    #: alpha-blended depth; 2DGS's default), or ``median`` (where the transmittance falls
+    #: through 0.5: 2DGS's ``depth_ratio 1``, its choice for bounded objects such as DTU's).
+    normal_depth: str = "expected"
     #: Weight of the 2DGS depth-distortion loss (on the render that moves the geometry: the clay
     #: branch's in the clay phase, the reflective branch's after it and without clay).
     lambda_dist: float = 0.0
@@ -268,6 +272,7 @@ class Config:
             ("loss", "clay_shading"): ("deferred", "forward"),
             ("loss", "clay_albedo"): ("constant", "surfels"),
             ("loss", "normal_edges"): ("keep", "skip"),
+            ("loss", "normal_depth"): ("expected", "median"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),

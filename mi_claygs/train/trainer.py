@@ -247,6 +247,7 @@ class Trainer:
         # The geometry AOVs every branch renders (and the distortion with its term), so that
         # the regularisers act on whichever render moves the geometry in each phase.
         geometry = "alpha,depth,normal" + (",distortion" if c.loss.lambda_dist > 0 else "")
+        geometry += ",median_depth" if c.loss.normal_depth == "median" else ""
         # The shaded clay's blended per-surfel reflectance, for its prior (the reflective
         # render lays out the same AOVs: there it is the material's albedo, unused).
         surfel_albedo = c.loss.clay_branch == "shaded" and c.loss.clay_albedo == "surfels"
@@ -383,7 +384,7 @@ class Trainer:
             loss = loss + c.loss.lambda_mask * loss_mask
             terms["mask"] = loss_mask
         if c.loss.lambda_normal > 0 and it >= c.loss.normal_from:
-            depth = geo[:, :, ch["depth"]]
+            depth = geo[:, :, ch["median_depth" if c.loss.normal_depth == "median" else "depth"]]
             n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
             edges = (losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
                      if c.loss.normal_edges == "skip" else None)
