@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 
 import drjit as dr
 import mitsuba as mi
@@ -276,12 +278,14 @@ def test_normal_consistency_is_continuous_where_a_depth_switches_on(variant):
     assert abs(loss(on) - loss(off)) < 1e-4
 
 
-def _edge_weight_twin(depth: np.ndarray, cam: Camera, ratio: float = 2.0) -> np.ndarray:
-    """depth_edge_weight, pixel by pixel: the steps of each axis in distance from the camera."""
+def _edge_weight_twin(depth: np.ndarray, cam: Camera, near: float = 0.0, ratio: float = 2.0) -> np.ndarray:
+    """depth_edge_weight, pixel by pixel: the steps of each axis in distance from the camera
+    (the ray distance plus the stretch of the ray from the centre to the near plane z = near,
+    near * |K^-1 (u, v, 1)|)."""
     h, w = depth.shape
-    dirs = cam.ray_directions(np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), -1)
-                              .reshape(-1, 2)).reshape(h, w, 3)
-    r = np.linalg.norm(depth[..., None] * dirs, axis=-1)     # ray distances from the centre
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays = np.linalg.inv(cam.K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    r = depth + near * np.linalg.norm(rays, axis=0).reshape(h, w)
     out = np.zeros((h, w))
     for y in range(1, h - 1):
         for x in range(1, w - 1):
@@ -325,6 +329,14 @@ def test_depth_edge_weight_keeps_smooth_surfaces_and_drops_steps(variant):
     np.testing.assert_allclose(got, want, atol=2e-4)
     assert np.any((want > 0.05) & (want < 0.95))     # the ramp is exercised
     assert got[3, 11] == 0 and got[4, 10] == 0 and got[5, 11] == 0
+    # Non-square pixels (each axis its own focal length) and depths from a near plane.
+    K = cam.K.copy()
+    K[1, 1] *= 1.7
+    wide = replace(cam, K=K)
+    for near in (0.0, 0.3):
+        got = np.array(losses.depth_edge_weight(mi.TensorXf(bumpy), wide, near_clip=near))
+        np.testing.assert_allclose(got, _edge_weight_twin(bumpy.astype(np.float64), wide, near), atol=2e-4)
+    assert np.abs(got - _edge_weight_twin(bumpy.astype(np.float64), wide, 0.0)).max() > 0.05
     with pytest.raises(ValueError, match="ratio=1.0; it must be > 1"):
         losses.depth_edge_weight(mi.TensorXf(bumpy), cam, ratio=1.0)
 

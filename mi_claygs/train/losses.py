@@ -70,11 +70,11 @@ def _same_shape(img: mi.TensorXf, ref: mi.TensorXf, fn: str) -> tuple[int, int, 
     return _shape3(img, fn)
 
 
-def _pixel_weights(mask: mi.TensorXf, h: int, w: int, fn: str) -> mi.Float:
+def _pixel_weights(mask: mi.TensorXf, h: int, w: int, fn: str, what: str = "mask") -> mi.Float:
     """Flat ``[H*W]`` weights from a mask of shape ``[H, W]`` or ``[H, W, 1]``."""
     shape = tuple(mask.shape)
     if shape not in ((h, w), (h, w, 1)):
-        raise ValueError(f"{fn}(): mask has shape {shape}; expected ({h}, {w}) or "
+        raise ValueError(f"{fn}(): {what} has shape {shape}; expected ({h}, {w}) or "
                          f"({h}, {w}, 1) to match the image")
     return mask.array
 
@@ -375,13 +375,7 @@ def depth_to_normal(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_dist
     """
     h, w = camera.height, camera.width
     p = depth_to_points(depth, camera, kind=kind, near_clip=near_clip)
-    n = h * w
-    idx = mi.Int32(dr.arange(mi.UInt32, n))
-    x, y = idx % w, idx // w
-    valid = (x > 0) & (x < w - 1) & (y > 0) & (y < h - 1)
-    d_sg = dr.detach(depth.array)
-    for off in (-1, 1, -w, w):
-        valid &= dr.gather(mi.Float, d_sg, mi.UInt32(idx + off), valid) > 0.0
+    idx, valid = _depth_stencil(depth, w)
 
     def at(off: int) -> mi.Vector3f:
         return dr.gather(mi.Vector3f, p, mi.UInt32(idx + off), valid)
@@ -393,8 +387,22 @@ def depth_to_normal(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_dist
     return _interleave3(nrm, h, w)
 
 
-#: :func:`depth_edge_weight`: a pixel is across a depth edge along an axis when the larger of
-#: its two one-sided depth steps exceeds this many times the smaller, plus one pixel footprint.
+def _depth_stencil(depth: mi.TensorXf, w: int) -> tuple[mi.Int32, mi.Bool]:
+    """(flat pixel index, whether the pixel is off the border and its four neighbours have a
+    surface: depth > 0) of a ``[H, W]`` / ``[H, W, 1]`` depth map ``w`` pixels wide."""
+    d_sg = dr.detach(depth.array)
+    n = dr.width(d_sg)
+    idx = mi.Int32(dr.arange(mi.UInt32, n))
+    x, y = idx % w, idx // w
+    valid = (x > 0) & (x < w - 1) & (y > 0) & (y < n // w - 1)
+    for off in (-1, 1, -w, w):
+        valid &= dr.gather(mi.Float, d_sg, mi.UInt32(idx + off), valid) > 0.0
+    return idx, valid
+
+
+#: :func:`depth_edge_weight`: along an axis, a pixel's weight starts to fall where the larger of
+#: its two one-sided depth steps exceeds this many times the smaller plus one pixel footprint,
+#: and reaches 0 one footprint further.
 DEPTH_EDGE_RATIO = 2.0
 
 
@@ -419,6 +427,12 @@ def depth_edge_weight(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_di
     knot's / ceramic torus's / chrome sphere's depth normals, and lowers their weighted mean
     error against the true normals 13.4° → 5.8°, 3.3° → 2.1° and 2.1° → 1.9°.
 
+    The footprint is the on-axis one (off-axis it is about cos² of the angle smaller, 7% at the
+    edge of a 30° field of view). A plane seen at more than about 80° from its normal has
+    growing steps and falls out too. A step that the expected depth blends over two or more
+    pixels has two near-equal steps at its middle pixels and is *not* detected; the median
+    depth (``--normal-depth median``) keeps steps sharp.
+
     Args:
         depth: ``[H, W]`` or ``[H, W, 1]`` (not differentiated).
         camera: the view's :class:`~mi_claygs.data.cameras.Camera`.
@@ -433,17 +447,12 @@ def depth_edge_weight(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_di
         raise ValueError(f"depth_edge_weight(): ratio={ratio}; it must be > 1 (the default is "
                          f"{DEPTH_EDGE_RATIO})")
     h, w = camera.height, camera.width
-    p = dr.detach(depth_to_points(depth, camera, kind=kind, near_clip=near_clip))
+    depth = dr.detach(depth)
+    p = depth_to_points(depth, camera, kind=kind, near_clip=near_clip)
     o = camera.center
     r = dr.norm(p - mi.Vector3f(float(o[0]), float(o[1]), float(o[2])))
-    n = h * w
-    idx = mi.Int32(dr.arange(mi.UInt32, n))
-    x, y = idx % w, idx // w
-    valid = (x > 0) & (x < w - 1) & (y > 0) & (y < h - 1)
-    d_sg = dr.detach(depth.array)
-    valid &= d_sg > 0.0          # its own surface too: the steps are measured from it
-    for off in (-1, 1, -w, w):
-        valid &= dr.gather(mi.Float, d_sg, mi.UInt32(idx + off), valid) > 0.0
+    idx, valid = _depth_stencil(depth, w)
+    valid &= depth.array > 0.0      # its own surface too: the steps are measured from it
     weight = mi.Float(1.0)
     for off, focal in ((1, float(camera.K[0, 0])), (w, float(camera.K[1, 1]))):
         s1 = dr.abs(dr.gather(mi.Float, r, mi.UInt32(idx + off), valid) - r)
@@ -505,7 +514,7 @@ def normal_consistency(rendered_normal: mi.TensorXf, depth_normal: mi.TensorXf,
     nd2 = sum(dr.square(comp(depth_normal, i)) for i in range(3))
     wgt = dr.select(inner & (dr.detach(nd2) > 0.25), a_min, 0.0)
     if weight is not None:
-        wgt *= dr.detach(_pixel_weights(weight, h, w, "normal_consistency"))
+        wgt *= dr.detach(_pixel_weights(weight, h, w, "normal_consistency", what="weight"))
     return dr.sum(wgt * (1.0 - dot)) / dr.maximum(dr.sum(wgt), 1e-12)
 
 
