@@ -509,17 +509,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name, (sname, f) in index.items():
         default = f.default if f.default is not MISSING else None
         flag = "--" + name.replace("_", "-")
-        doc = _field_doc(sname, name)
+        # argparse %-formats help texts: a doc's "3% of" must not read as a format.
+        doc = _field_doc(sname, name).replace("%", "%%")
         if isinstance(default, bool):
-            # argparse %-formats help texts; a doc's "3% of" must not read as a format.
-            parser.add_argument(flag, dest=name, action="store_true", default=None,
-                                help=doc.replace("%", "%%"))
+            parser.add_argument(flag, dest=name, action="store_true", default=None, help=doc)
             parser.add_argument("--no-" + name.replace("_", "-"), dest=name, action="store_false",
                                 default=None, help=argparse.SUPPRESS)
         else:
             parser.add_argument(flag, dest=name, type=type(default) if default is not None else str,
                                 default=None, metavar=type(default).__name__.upper(),
-                                help=f"{doc} [{sname}; default {default!r}]".replace("%", "%%"))
+                                help=f"{doc} [{sname}; default {repr(default).replace('%', '%%')}]")
 
 
 def _field_doc(section: str, name: str) -> str:
