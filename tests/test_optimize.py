@@ -384,6 +384,10 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"normal_edges": "drop"}, source="t").validate()
     with pytest.raises(ValueError, match=r"normal_depth='mean' is not one of expected, median"):
         apply_overrides(Config(), {"normal_depth": "mean"}, source="t").validate()
+    for name, value in (("normal_edges", "skip"), ("normal_depth", "median")):   # no-op without the term
+        with pytest.raises(ValueError, match=rf"{name}='{value}' .* lambda_normal=0 turns it off; give "
+                                             rf"--lambda-normal > 0 or drop --{name.replace('_', '-')}"):
+            apply_overrides(Config(), {name: value, "lambda_normal": 0.0}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
 

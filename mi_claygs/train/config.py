@@ -326,6 +326,12 @@ class Config:
         for name in ("clay_transfer_every", "clay_transfer_rays"):
             if getattr(self.loss, name) < 1:
                 raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
+        if self.loss.lambda_normal == 0:   # the two choices of the normal consistency, without it
+            for name, default in (("normal_edges", "keep"), ("normal_depth", "expected")):
+                if getattr(self.loss, name) != default:
+                    raise ValueError(f"config: {name}={getattr(self.loss, name)!r} chooses how the normal "
+                                     f"consistency is taken, and lambda_normal=0 turns it off; give "
+                                     f"--lambda-normal > 0 or drop --{name.replace('_', '-')}")
         if self.loss.clay_shading != "deferred" and self.loss.clay_branch != "shaded":
             raise ValueError(f"config: clay_shading={self.loss.clay_shading!r} shades the shaded clay; add "
                              f"--clay-branch shaded or drop --clay-shading")
