@@ -116,7 +116,9 @@ class LossConfig:
     #: pixels, alpha-weighted) with ``clay_albedo="surfels"``. The clay L1 term's gradient on a
     #: reflectance is 0.2 x the irradiance (about 0.1), SSIM's on top of it. Measured (knot, torus;
     #: 64², 2400 iterations): 0.2 gave Chamfer 0.0086 / 0.0092 against 0.0090 / 0.0102 at 0.05, at
-    #: the same or lower normal MAE (10.63° / 4.85° against 10.62° / 4.99°).
+    #: the same or lower normal MAE (10.63° / 4.85° against 10.62° / 4.99°). At λn 0.5 with
+    #: skipped depth edges, 0.8 was worse than 0.2 on the knot and the torus (0.0086 / 0.0062
+    #: against 0.0082 / 0.0060) and better only on the chrome sphere (0.0151 against 0.0153).
     lambda_clay_albedo: float = 0.2
     #: Shadow the forward-shaded clay and add one bounce of clay light from a per-surfel
     #: radiance transfer (the claygs integrator's ``clay_transfer``): noise-free, unlike
