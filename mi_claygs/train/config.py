@@ -329,8 +329,8 @@ class Config:
             if getattr(self.loss, name) < 1:
                 raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
         if self.loss.lambda_normal == 0:   # the two choices of the normal consistency, without it
-            for name, default in (("normal_edges", "keep"), ("normal_depth", "expected")):
-                if getattr(self.loss, name) != default:
+            for name in ("normal_edges", "normal_depth"):
+                if getattr(self.loss, name) != getattr(LossConfig, name):   # the field's default
                     raise ValueError(f"config: {name}={getattr(self.loss, name)!r} chooses how the normal "
                                      f"consistency is taken, and lambda_normal=0 turns it off; give "
                                      f"--lambda-normal > 0 or drop --{name.replace('_', '-')}")
