@@ -66,11 +66,18 @@ def test_loss_decreases(tiny_dataset, tmp_path):
     # (over all views 0.366 -> 0.409 at iteration 20 of this scene, measured).
     tr = Trainer(tiny_config(tmp_path, densify_from=40), tiny_dataset, progress=False)
     seen = [_terms_over_views(tr)]
+    center_lrs = []
 
     def at_the_end_of_the_clay_phase(it, _terms):
+        center_lrs.append(float(tr.opt.learning_rate("surfels.centers")))
         if it == tr.config.schedule.clay_iters:
             seen.append(_terms_over_views(tr))
     hist = tr.train(callback=at_the_end_of_the_clay_phase)
+    # The position steps the trainer took are the ones `center_reach` sums.
+    o, iters = tr.config.optim, tr.config.schedule.iters
+    assert len(center_lrs) == iters
+    assert center_lrs[-1] == pytest.approx(o.center_lr(iters - 1, iters) * tr.radius, rel=1e-6)
+    assert sum(center_lrs) == pytest.approx(o.center_reach(iters) * tr.radius, rel=1e-6)
     seen.append(_terms_over_views(tr))
     (start, clay_end, end) = seen
     print(f"\nover all views: clay {start['clay']:.4f} -> {clay_end['clay']:.4f}, mask "
@@ -323,6 +330,20 @@ def test_checkpoint_of_another_format_is_refused(tiny_dataset, tmp_path):
     np.savez(tmp_path / "old.npz", **data)
     with pytest.raises(TrainingError, match=r"has format 1; .*per pixel.*--force"):
         tr.load_checkpoint(tmp_path / "old.npz")
+
+
+def test_center_reach_sums_the_decaying_position_steps():
+    o = preset("default").optim
+    assert o.center_lr(0, 2400) == o.lr_centers
+    assert o.center_lr(2400, 2400) == pytest.approx(o.lr_centers * o.lr_centers_final)
+    # The geometric series in closed form: lr (1 - f) / (1 - f^(1/T)).
+    f = o.lr_centers_final
+    for iters in (1, 300, 2400, 50000):
+        assert o.center_reach(iters) == pytest.approx(
+            o.lr_centers * (1 - f) / (1 - f ** (1 / iters)), rel=1e-9)
+    assert o.center_reach(0) == 0.0
+    # The default schedule cannot reach 0.1 radii below the visual hull in 2400 iterations.
+    assert o.center_reach(2400) == pytest.approx(0.0826, abs=1e-4)
 
 
 def test_config_round_trip_and_errors(tmp_path):

@@ -188,6 +188,23 @@ class OptimConfig:
     lr_ind: float = 2.5e-3
     lr_env: float = 1e-2
 
+    def center_lr(self, it: int, iters: int) -> float:
+        """The position learning rate at iteration ``it`` of ``iters``, in scene radii:
+        ``lr_centers``, decaying exponentially to ``lr_centers * lr_centers_final`` at the end."""
+        return self.lr_centers * self.lr_centers_final ** min(it / max(iters, 1), 1.0)
+
+    def center_reach(self, iters: int) -> float:
+        """How far, in scene radii, a surfel centre can travel over ``iters`` iterations.
+
+        The sum of the position learning rates: an Adam step is about the learning rate long
+        when the gradient keeps its sign, and shorter when it does not. A surface farther than
+        this from its start (a concavity below the visual hull, an init far from the object)
+        cannot be reached, however good the gradient; give more iterations, a larger
+        ``lr_centers`` or a slower decay (``lr_centers_final`` nearer 1). The defaults reach
+        0.034 radii in the default preset's 1000 iterations, 0.083 in 2400, 1.72 in the paper's 50k.
+        """
+        return sum(self.center_lr(it, iters) for it in range(max(iters, 0)))
+
 
 @dataclass
 class DensifyConfig:

@@ -520,9 +520,7 @@ class Trainer:
 
     def _schedule_lr(self, it: int) -> None:
         c = self.config
-        frac = min(it / max(c.schedule.iters, 1), 1.0)
-        lr = self.base_lr["surfels.centers"] * c.optim.lr_centers_final ** frac
-        self.opt.set_learning_rate({"surfels.centers": lr})
+        self.opt.set_learning_rate({"surfels.centers": c.optim.center_lr(it, c.schedule.iters) * self.radius})
 
     # ------------------------------------------------------------- the loop
 
