@@ -287,7 +287,7 @@ class Trainer:
         # The clay integrator's own parameters (the shaded clay's SH light), if any.
         self.clay_params = mi.traverse(self.clay)
         o = c.optim
-        lrs = {"surfels.centers": o.lr_centers * self.radius, "surfels.quaternions": o.lr_quaternions,
+        lrs = {"surfels.centers": o.center_lr(0, c.schedule.iters) * self.radius, "surfels.quaternions": o.lr_quaternions,
                "surfels.log_scales": o.lr_log_scales, "surfels.opacity_logits": o.lr_opacity,
                "surfels.albedo": o.lr_albedo, "surfels.metallic": o.lr_metallic,
                "surfels.roughness": o.lr_roughness, "surfels.ind_sh": o.lr_ind, "env.data": o.lr_env}
@@ -295,7 +295,6 @@ class Trainer:
             lrs["surfels.clay"] = o.lr_clay
         if c.clay_enabled and "clay_light_sh" in self.clay_params:
             lrs["clay_light_sh"] = o.lr_env
-        self.base_lr = lrs
         self.opt = mi.ad.Adam(lr=1e-3)
         for key, lr in lrs.items():
             self.opt[key] = (self.clay_params if key in self.clay_params else self.params)[key]
