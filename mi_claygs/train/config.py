@@ -144,6 +144,11 @@ class LossConfig:
     #: alpha-blended depth; 2DGS's default), or ``median`` (where the transmittance falls
     #: through 0.5: 2DGS's ``depth_ratio 1``, its choice for bounded objects such as DTU's).
     normal_depth: str = "expected"
+    #: Which side of the normal consistency its gradient moves: ``none`` detached (2DGS: the
+    #: rendered normals turn towards the depth normals and the depth bends towards the rendered
+    #: normals), or ``rendered`` (the rendered normals are detached in this term: they follow the
+    #: image losses only, and the depth -- the centres -- follows them).
+    normal_detach: str = "none"
     #: Weight of the 2DGS depth-distortion loss (on the render that moves the geometry: the clay
     #: branch's in the clay phase, the reflective branch's after it and without clay).
     lambda_dist: float = 0.0
@@ -296,6 +301,7 @@ class Config:
             ("loss", "clay_albedo"): ("constant", "surfels"),
             ("loss", "normal_edges"): ("keep", "skip"),
             ("loss", "normal_depth"): ("expected", "median"),
+            ("loss", "normal_detach"): ("none", "rendered"),
             ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),
@@ -350,7 +356,7 @@ class Config:
             if getattr(self.loss, name) < 1:
                 raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
         if self.loss.lambda_normal == 0:   # the two choices of the normal consistency, without it
-            for name in ("normal_edges", "normal_depth"):
+            for name in ("normal_edges", "normal_depth", "normal_detach"):
                 if getattr(self.loss, name) != getattr(LossConfig, name):   # the field's default
                     raise ValueError(f"config: {name}={getattr(self.loss, name)!r} chooses how the normal "
                                      f"consistency is taken, and lambda_normal=0 turns it off; give "

@@ -387,8 +387,10 @@ class Trainer:
             n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
             edges = (losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
                      if c.loss.normal_edges == "skip" else None)
-            loss_n = losses.normal_consistency(geo[:, :, ch["normal.X"]:ch["normal.X"] + 3], n_depth,
-                                               geo[:, :, ch["alpha"]], edges)
+            n_rendered = geo[:, :, ch["normal.X"]:ch["normal.X"] + 3]
+            if c.loss.normal_detach == "rendered":
+                n_rendered = dr.detach(n_rendered)
+            loss_n = losses.normal_consistency(n_rendered, n_depth, geo[:, :, ch["alpha"]], edges)
             loss = loss + c.loss.lambda_normal * loss_n
             terms["normal"] = loss_n
         if c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
