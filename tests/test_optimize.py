@@ -158,6 +158,51 @@ def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path
     assert share > 0.01 and abs(skip - keep) > 1e-4 * keep, (share, skip, keep)
 
 
+def test_normal_detach_rendered_moves_only_the_depth_side(tiny_dataset, tmp_path):
+    """--normal-detach rendered: the trainer's normal term has the same value as 2DGS's, and its
+    geometry gradient is exactly the depth side of it, i.e. 2DGS's gradient minus the gradient
+    of the same consistency with the *depth* normals detached (computed here from the render)."""
+    from mi_claygs.render.differentiable import render
+    from mi_claygs.train import losses
+    from mi_claygs.train.trainer import NEAR_CLIP, Trainer
+
+    keys = ("surfels.centers", "surfels.quaternions", "surfels.log_scales")
+    seed = 5
+
+    def grads(tr, term) -> tuple[float, dict[str, np.ndarray]]:
+        for k in tr.opt.keys():
+            dr.clear_grad(tr.opt[k])
+        value = term(tr)
+        dr.backward(value)
+        return float(np.array(value).ravel()[0]), {k: np.array(dr.grad(tr.opt[k])) for k in keys}
+
+    def trainer_term(tr):
+        return tr.objective(0, tr.views[4], seed)[1]["normal"]
+
+    def rendered_side(tr):   # 2DGS's term with the depth normals held still: the rendered side
+        v = tr.views[4]
+        img = render(tr.scene, tr.params, v.sensor, tr.refl, seed, tr.config.render.spp)
+        ch = tr.channels
+        n_depth = losses.depth_to_normal(img[:, :, ch["depth"]], v.camera, near_clip=NEAR_CLIP)
+        return losses.normal_consistency(img[:, :, ch["normal.X"]:ch["normal.X"] + 3],
+                                         dr.detach(n_depth), img[:, :, ch["alpha"]])
+
+    both = Trainer(tiny_config(tmp_path / "both", lambda_clay=0.0, lambda_normal=0.5), tiny_dataset,
+                   progress=False)
+    depth_only = Trainer(tiny_config(tmp_path / "depth", lambda_clay=0.0, lambda_normal=0.5,
+                                     normal_detach="rendered"), tiny_dataset, progress=False)
+    v_both, g_both = grads(both, trainer_term)
+    v_depth, g_depth = grads(depth_only, trainer_term)
+    v_side, g_side = grads(both, rendered_side)
+    assert v_depth == pytest.approx(v_both, rel=1e-6) and v_side == pytest.approx(v_both, rel=1e-5)
+    for k in keys:
+        scale = np.abs(g_both[k]).max()
+        assert np.abs(g_side[k]).max() > 1e-2 * scale, k   # the rendered side is not negligible
+        assert np.abs(g_depth[k] - (g_both[k] - g_side[k])).max() < 1e-3 * scale, k
+    with pytest.raises(ValueError, match=r"normal_detach='depth' is not one of none, rendered"):
+        apply_overrides(Config(), {"normal_detach": "depth"}, source="t").validate()
+
+
 def test_surfel_clay_albedo_and_its_prior(tiny_dataset, tmp_path):
     """--clay-albedo surfels: the forward-shaded clay's per-surfel reflectance (the surfels' clay
     colours) is learned in the clay phase, and its prior lambda_clay_albedo |rho - 0.8| is the
@@ -405,7 +450,8 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"normal_edges": "drop"}, source="t").validate()
     with pytest.raises(ValueError, match=r"normal_depth='mean' is not one of expected, median"):
         apply_overrides(Config(), {"normal_depth": "mean"}, source="t").validate()
-    for name, value in (("normal_edges", "skip"), ("normal_depth", "median")):   # no-op without the term
+    for name, value in (("normal_edges", "skip"), ("normal_depth", "median"),
+                        ("normal_detach", "rendered")):   # no-op without the term
         with pytest.raises(ValueError, match=rf"{name}='{value}' .* lambda_normal=0 turns it off; give "
                                              rf"--lambda-normal > 0 or drop --{name.replace('_', '-')}"):
             apply_overrides(Config(), {name: value, "lambda_normal": 0.0}, source="t").validate()
