@@ -72,6 +72,17 @@ def load_data(config: Config, *, progress: bool):
     return dataset
 
 
+def start_line(config, trainer) -> str:
+    """What a run is about to do, printed before its first iteration: iterations and clay phase,
+    training views, surfels, and how far a centre can move (``OptimConfig.center_reach``)."""
+    s = config.schedule
+    clay = f", clay for the first {s.clay_iters}" if config.clay_enabled else ", no clay"
+    reach = config.optim.center_reach(s.iters)
+    return (f"training: {s.iters} iterations{clay}, {len(trainer.views)} views, "
+            f"{trainer.surfel_count} surfels; a centre can move at most {reach:.3g} scene radii "
+            f"(--lr-centers, --lr-centers-final)")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -100,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         dataset = load_data(config, progress=not args.no_progress)
         trainer = Trainer(config, dataset, progress=not args.no_progress)
+        print(start_line(config, trainer), flush=True)
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.toml").write_text(to_toml(config))
         if args.resume:

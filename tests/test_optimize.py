@@ -459,6 +459,23 @@ def test_config_round_trip_and_errors(tmp_path):
         preset("quick")
 
 
+def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path):
+    """The optimiser's first line: iterations, clay phase, views, surfels, and the centres' reach
+    (the sum of the position learning rates, in scene radii)."""
+    from mi_claygs.optimize import start_line
+    from mi_claygs.train.trainer import Trainer
+
+    c = tiny_config(tmp_path)
+    line = start_line(c, Trainer(c, tiny_dataset, progress=False))
+    reach = c.optim.center_reach(60)
+    assert 0.001 < reach < 0.01
+    assert line.startswith("training: 60 iterations, clay for the first 30, 16 views, 1500 surfels;")
+    assert f"at most {reach:.3g} scene radii" in line
+    c = tiny_config(tmp_path, lambda_clay=0.0, lr_centers_final=1.0)
+    line = start_line(c, Trainer(c, tiny_dataset, progress=False))
+    assert ", no clay, " in line and f"at most {60 * 1.6e-4:.3g} scene radii" in line
+
+
 def test_cli_help_lists_every_option(capsys):
     """``--help`` prints (argparse %-formats help texts, so a field's doc that says "3% of"
     once made it crash) and names every configuration field's flag."""

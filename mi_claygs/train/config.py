@@ -209,7 +209,8 @@ class OptimConfig:
         when the gradient keeps its sign, and shorter when it does not. A surface farther than
         this from its start (a concavity below the visual hull, an init far from the object)
         cannot be reached, however good the gradient; give more iterations, a larger
-        ``lr_centers`` or a slower decay (``lr_centers_final`` nearer 1). The defaults reach
+        ``lr_centers`` or a slower decay (``lr_centers_final`` nearer 1); ``python -m
+        mi_claygs.optimize`` prints it before the first iteration. The defaults reach
         0.034 radii in the default preset's 1000 iterations, 0.083 in 2400, 1.72 in the paper's 50k.
         """
         return sum(self.center_lr(it, iters) for it in range(max(iters, 0)))
