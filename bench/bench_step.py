@@ -33,8 +33,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from results_io import write_results  # noqa: E402
 
+#: The label of the reference every ratio is taken against (always timed).
+BASELINE = "RGS baseline"
 #: The timed methods: (label, overrides of make_trainer's settings).
-METHODS = (("RGS baseline", {"lambda_clay": 0.0}), ("clay colour", {}),
+METHODS = ((BASELINE, {"lambda_clay": 0.0}), ("clay colour", {}),
            ("shaded clay (SH light)", {"clay_branch": "shaded", "clay_light": "sh"}),
            ("shaded clay (environment light)", {"clay_branch": "shaded", "clay_light": "environment"}),
            ("shaded clay (SH light, shadows)", {"clay_branch": "shaded", "clay_light": "sh",
@@ -85,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         p.error(f"--methods: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(labels)}")
     methods = [(label, extra) for label, extra in METHODS
-               if not chosen or label in chosen or label == "RGS baseline"]
+               if not chosen or label in chosen or label == BASELINE]
     for key in ("steps", "reps", "warmup", "surfels", "res", "views", "spp"):
         if getattr(args, key) < 1:
             p.error(f"--{key} must be >= 1")
@@ -136,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             refresh[label] = {"seconds": timed(lambda t=t: t.clay.update_clay_transfer(t.scene, seed=1), args.reps),
                               "every": t.config.loss.clay_transfer_every, "surfels": t.surfel_count}
 
-    base = step["RGS baseline"]
+    base = step[BASELINE]
     lines = [f"# One training iteration, {args.scene} ({args.res}², {args.views} views, "
              f"{args.surfels} initial surfels, {args.variant})", "",
              "| method | s / iteration | × baseline |", "|---|---|---|"]
