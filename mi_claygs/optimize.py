@@ -12,8 +12,12 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .train.config import PRESETS, Config, add_arguments, apply_overrides, load_toml, preset, to_toml
+
+if TYPE_CHECKING:
+    from .train.trainer import Trainer
 
 #: Where the default scene is built (once) when no dataset is given.
 DEFAULT_DATA = Path("data") / "default"
@@ -72,14 +76,14 @@ def load_data(config: Config, *, progress: bool):
     return dataset
 
 
-def start_line(config, trainer) -> str:
+def start_line(config: Config, trainer: Trainer) -> str:
     """What a run is about to do, printed before its first iteration: iterations and clay phase,
     training views, surfels, and how far a centre can move (``OptimConfig.center_reach``)."""
     s = config.schedule
     clay = f", clay for the first {s.clay_iters}" if config.clay_enabled else ", no clay"
     reach = config.optim.center_reach(s.iters)
     return (f"training: {s.iters} iterations{clay}, {len(trainer.views)} views, "
-            f"{trainer.surfel_count} surfels; a centre can move at most {reach:.3g} scene radii "
+            f"{trainer.surfel_count} surfels; a centre can travel at most about {reach:.3g} scene radii "
             f"(--lr-centers, --lr-centers-final)")
 
 

@@ -470,10 +470,10 @@ def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path)
     reach = c.optim.center_reach(60)
     assert 0.001 < reach < 0.01
     assert line.startswith("training: 60 iterations, clay for the first 30, 16 views, 1500 surfels;")
-    assert f"at most {reach:.3g} scene radii" in line
+    assert f"at most about {reach:.3g} scene radii" in line
     c = tiny_config(tmp_path, lambda_clay=0.0, lr_centers_final=1.0)
     line = start_line(c, Trainer(c, tiny_dataset, progress=False))
-    assert ", no clay, " in line and f"at most {60 * 1.6e-4:.3g} scene radii" in line
+    assert ", no clay, " in line and f"at most about {60 * 1.6e-4:.3g} scene radii" in line
 
 
 def test_cli_help_lists_every_option(capsys):

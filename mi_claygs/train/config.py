@@ -144,10 +144,12 @@ class LossConfig:
     #: alpha-blended depth; 2DGS's default), or ``median`` (where the transmittance falls
     #: through 0.5: 2DGS's ``depth_ratio 1``, its choice for bounded objects such as DTU's).
     normal_depth: str = "expected"
-    #: Which side of the normal consistency its gradient moves: ``none`` detached (2DGS: the
-    #: rendered normals turn towards the depth normals and the depth bends towards the rendered
-    #: normals), or ``rendered`` (the rendered normals are detached in this term: they follow the
-    #: image losses only, and the depth -- the centres -- follows them).
+    #: What the normal consistency may not move: ``none`` (2DGS: the rendered normals turn
+    #: towards the depth normals and the depth bends towards the rendered normals), or
+    #: ``rendered`` (the rendered normals are detached in this term, so they follow the image
+    #: losses only and the depth follows them). On the chrome dimpled sphere (2400 iterations,
+    #: lambda_normal 0.5, skip) ``rendered`` lowers the share of pixels more than 15 degrees off
+    #: but raises the median error, and carves no dimple (bench/optimiser.md).
     normal_detach: str = "none"
     #: Weight of the 2DGS depth-distortion loss (on the render that moves the geometry: the clay
     #: branch's in the clay phase, the reflective branch's after it and without clay).
@@ -356,7 +358,7 @@ class Config:
         for name in ("clay_transfer_every", "clay_transfer_rays"):
             if getattr(self.loss, name) < 1:
                 raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
-        if self.loss.lambda_normal == 0:   # the two choices of the normal consistency, without it
+        if self.loss.lambda_normal == 0:   # the choices of how the normal consistency is taken, without it
             for name in ("normal_edges", "normal_depth", "normal_detach"):
                 if getattr(self.loss, name) != getattr(LossConfig, name):   # the field's default
                     raise ValueError(f"config: {name}={getattr(self.loss, name)!r} chooses how the normal "
