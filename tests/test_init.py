@@ -45,6 +45,12 @@ def test_soft_hull_follows_the_silhouettes_to_a_fraction_of_a_pixel():
     print(f"\nhull radius: median {np.median(r):.4f}, 5-95% {np.percentile(r, 5):.4f}-"
           f"{np.percentile(r, 95):.4f}")
     assert mesh.is_watertight
+    # Faces wind outwards (as the fused meshes'), so the surfels started on it face out too.
+    assert mesh.volume > 0
+    assert np.mean(np.einsum("ij,ij->i", mesh.vertex_normals, mesh.vertices) > 0) > 0.99
+    from mi_claygs.train.init import initial_surfels
+    s = initial_surfels(ds, method="hull", count=500, opacity=0.5, ind_degree=0, seed=0)
+    assert np.mean(np.einsum("ij,ij->i", s.normals, s.centers) > 0) > 0.99
     # A visual hull of 24 views bulges out between the silhouette cones; it must not lie inside.
     assert 0.995 < np.median(r) < 1.03
     assert np.percentile(r, 5) > 0.985

@@ -82,7 +82,9 @@ def hull_mesh(dataset: Dataset, *, resolution: int = 96, level: float = 0.5):
         raise ValueError("visual hull: the masks carve away everything; check the cameras "
                          "and masks of the dataset, or use --init sphere")
     vol = np.pad(field, 1)   # zero outside the grid: the surface closes
-    verts, faces, _, _ = marching_cubes(vol, level=level)
+    # The field is high inside: faces towards increasing values (skimage's default) would face
+    # in, so ask for the other winding; normals then point out, as the fused meshes' do.
+    verts, faces, _, _ = marching_cubes(vol, level=level, gradient_direction="ascent")
     verts = (verts - 1 + 0.5) * voxel + origin
     mesh = trimesh.Trimesh(verts, faces, process=True)
     parts = mesh.split(only_watertight=False)
