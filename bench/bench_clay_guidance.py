@@ -155,13 +155,22 @@ class Reference:
             self._trees[which] = (pts, cKDTree(pts), mesh.face_normals[faces])
         return self._trees[which]
 
-    def signed_offsets(self, points):
-        """(signed distance of each of ``points`` from the true surface in bounding radii, the
-        outward normal there): the offset along the outward normal of the nearest surface
-        sample, negative inside."""
+    @classmethod
+    def from_meshes(cls, truth, hull, radius: float, *, samples: int = 2_000_000) -> "Reference":
+        """A reference of two given surfaces (``trimesh.Trimesh``, faces wound outwards) and
+        the scene's bounding radius, without a dataset: its distances work, :meth:`chamfer` does not."""
+        ref = cls.__new__(cls)
+        ref.path, ref.dataset, ref.radius = None, None, float(radius)
+        ref.truth, ref.hull, ref.samples, ref._trees = truth, hull, samples, {}
+        return ref
+
+    def signed_offsets(self, points, which: str = "truth"):
+        """(signed distance of each of ``points`` from the ``which`` surface (``"truth"`` or
+        ``"hull"``) in bounding radii, the outward normal there): the offset along the outward
+        normal of the nearest surface sample, negative inside."""
         import numpy as np
 
-        pts, tree, normals = self._tree("truth")
+        pts, tree, normals = self._tree(which)
         _, i = tree.query(points)
         return np.einsum("ij,ij->i", points - pts[i], normals[i]) / self.radius, normals[i]
 

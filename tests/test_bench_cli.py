@@ -90,3 +90,38 @@ def test_skipping_depth_edges_lowers_the_depth_normal_error_of_a_knot(tmp_path, 
     stats, _ = bench_depth_normals.measure(data, run)
     keep, skip = stats["keep"], stats["skip"]
     assert skip["weight_kept"] < 0.97 and skip["over_30deg"] < 0.5 * keep["over_30deg"], stats
+
+
+def test_the_concavity_bench_measures_descent_into_a_dent():
+    """bench_concavity's descent on a sphere with one dent (the truth) under the undented
+    sphere (the hull): surfels left on the hull descend 0, surfels on the truth 1, and an
+    inward drift shared by every surfel does not count as descent."""
+    import numpy as np
+    import trimesh
+    from bench_clay_guidance import Reference
+    from bench_concavity import descent_by_band
+
+    hull = trimesh.creation.icosphere(subdivisions=5)
+    v = hull.vertices.copy()
+    depth = 0.12 * np.clip((v[:, 2] - 0.7) / 0.3, 0, 1) ** 2   # a dent at the north pole
+    truth = trimesh.Trimesh(v * (1 - depth)[:, None], hull.faces.copy())
+    assert hull.volume > 0 and truth.volume > 0
+    ref = Reference.from_meshes(truth, hull, 1.0, samples=100_000)
+    on_hull = trimesh.sample.sample_surface(hull, 20_000, seed=1)[0]
+    on_truth = trimesh.sample.sample_surface(truth, 20_000, seed=2)[0]
+    ones = np.ones(20_000)
+    for points, expected in ((on_hull, 0.0), (on_truth, 1.0), (on_hull * 0.97, 0.0)):
+        rows = descent_by_band(ref, points, ones)
+        assert rows[0]["descent"] is None and rows[0]["surfels"] > 10_000
+        deep = rows[-1]
+        assert deep["surfels"] > 100 and deep["mean_gap"] > 0.06, deep
+        assert abs(deep["descent"] - expected) < 0.15, (expected, deep)
+    assert descent_by_band(ref, on_hull, np.zeros(20_000))[-1]["descent"] is None   # none opaque
+
+
+def test_the_concavity_bench_names_a_folder_without_surfels(tmp_path, capsys):
+    import bench_concavity
+
+    with pytest.raises(SystemExit):
+        bench_concavity.main([str(tmp_path)])
+    assert "has no surfels.ply" in capsys.readouterr().err

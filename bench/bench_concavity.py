@@ -1,0 +1,136 @@
+"""How far did a run's surfels descend into the concavities that the visual hull covers?
+
+Every run starts on the visual hull, which spans a concavity (the chrome sphere's dimples) at
+the height of its rim. For each surfel of a trained run (its ``surfels.ply``) this measures the
+*gap* at the surfel: how far the hull stands above the true surface there (the surfel's signed
+distance from the truth minus that from the hull, in bounding radii). It bands the surfels by
+the gap and reports, per band, the opaque surfels' (opacity above 0.5) median signed distance
+from the hull and from the truth, and the **descent**: how much deeper below the hull they sit
+than the opaque surfels where the hull lies on the truth (the first band), as a fraction of the
+band's mean gap. 0 is a run that drifts over a concavity as it drifts everywhere; 1 is a run
+that reaches the true floor. Results go to ``bench/results/<name>.{json,md}``.
+
+    python bench/bench_concavity.py --scene chrome-dimpled RUN_FOLDER [RUN_FOLDER ...]
+    python bench/bench_concavity.py --scene chrome-dimpled \\
+        results/runs/64px-32v-32spp-6000s-2400it-2400clay/lambda_normal-0.5/normal_edges-skip/chrome-dimpled/*
+
+Run folders are as ``bench_clay_guidance.py`` writes them (relative paths are taken from the
+current directory, then from ``bench/``); the data are that bench's, built if missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_clay_guidance import SCENES, Reference, build_named_scene  # noqa: E402
+from results_io import write_results  # noqa: E402
+
+#: Bands of the gap (radii): where the hull lies within 1% of the radius of the truth (the
+#: reference band), and three depths of concavity.
+BANDS = ((-np.inf, 0.01), (0.01, 0.03), (0.03, 0.06), (0.06, np.inf))
+
+
+def descent_by_band(ref: Reference, centers: np.ndarray, opacities: np.ndarray,
+                    bands=BANDS) -> list[dict]:
+    """Per gap band: surfels, opaque share, the opaque surfels' median signed distances from
+    the hull and the truth, the band's mean gap, and the descent (see the module docstring;
+    ``None`` in the reference band, or where a band has no opaque surfel)."""
+    centers = np.asarray(centers, dtype=np.float64)
+    opaque = np.asarray(opacities).ravel() > 0.5
+    from_truth = ref.signed_offsets(centers, "truth")[0]
+    from_hull = ref.signed_offsets(centers, "hull")[0]
+    gap = from_truth - from_hull
+    rows = []
+    for lo, hi in bands:
+        band = (gap >= lo) & (gap < hi)
+        sel = band & opaque
+        row = {"band": [None if np.isinf(lo) else float(lo), None if np.isinf(hi) else float(hi)],
+               "surfels": int(band.sum()),
+               "opaque_fraction": float(sel.sum() / band.sum()) if band.any() else None,
+               "mean_gap": float(gap[band].mean()) if band.any() else None,
+               "from_hull": float(np.median(from_hull[sel])) if sel.any() else None,
+               "from_truth": float(np.median(from_truth[sel])) if sel.any() else None}
+        rows.append(row)
+    base = rows[0]["from_hull"]
+    for row in rows:
+        row["descent"] = None
+        if row is not rows[0] and base is not None and row["from_hull"] is not None and row["mean_gap"]:
+            row["descent"] = (base - row["from_hull"]) / row["mean_gap"]
+    return rows
+
+
+def _run_folder(parser: argparse.ArgumentParser, name: str) -> Path:
+    for p in (Path(name), Path(__file__).resolve().parent / name):
+        if (p / "surfels.ply").is_file():
+            return p
+    parser.error(f"run folder {name!r} has no surfels.ply (looked in {Path(name).resolve()} and "
+                 f"under bench/); give a folder that bench_clay_guidance.py or "
+                 f"python -m mi_claygs.optimize wrote")
+
+
+def _label(folder: Path) -> str:
+    """A run folder as the table names it: the part after ``runs/<sizes>/`` when it has one."""
+    parts = folder.resolve().parts
+    if "runs" in parts:
+        i = len(parts) - 1 - parts[::-1].index("runs")
+        return "/".join(parts[i + 2:]) or folder.name
+    return str(folder)
+
+
+def _cell(v, fmt: str) -> str:
+    return "—" if v is None else format(v, fmt)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", help="run folders (each with a surfels.ply)")
+    ap.add_argument("--scene", default="chrome-dimpled", choices=[s[0] for s in SCENES])
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--views", type=int, default=32)
+    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--samples", type=int, default=400_000, help="points sampled on each surface")
+    ap.add_argument("--name", default="concavity")
+    ap.add_argument("--variant", default="llvm_ad_rgb")
+    args = ap.parse_args(argv)
+    folders = [_run_folder(ap, r) for r in args.runs]
+    if args.samples < 1000:
+        ap.error("--samples must be >= 1000")
+
+    import mi_claygs
+    from mi_claygs.surfels import SurfelSet
+
+    mi_claygs.set_variant(args.variant)
+    t0 = time.perf_counter()
+    ref = Reference(build_named_scene(ap, args.scene, res=args.res, views=args.views, spp=args.spp),
+                    samples=args.samples)
+    runs = {}
+    for f in folders:
+        s = SurfelSet.load_ply(f / "surfels.ply")
+        runs[str(f)] = descent_by_band(ref, np.asarray(s.centers), np.asarray(s.opacities))
+    wall = time.perf_counter() - t0
+    names = ["hull within 0.01 of the truth" if np.isinf(lo) else f"gap {lo:.2f}–{hi:.2f}"
+             if np.isfinite(hi) else f"gap ≥ {lo:.2f}" for lo, hi in BANDS]
+    lines = [f"# Descent into the hull's concavities, {args.scene}", "",
+             "Per band of the gap (how far the hull stands above the truth at the surfel, radii): "
+             "surfels, opaque share, the opaque surfels' median signed distance from the hull / "
+             "from the truth, and the descent (0: as deep as where the hull is right; 1: the "
+             "true floor).", "",
+             "| run | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for run, rows in runs.items():
+        cells = [f"{r['surfels']}, {_cell(r['opaque_fraction'], '.2f')}, "
+                 f"{_cell(r['from_hull'], '+.4f')} / {_cell(r['from_truth'], '+.4f')}"
+                 + ("" if r["descent"] is None else f", **{r['descent']:.2f}**") for r in rows]
+        lines.append(f"| {_label(Path(run))} | " + " | ".join(cells) + " |")
+    write_results(args.name, "\n".join(lines) + "\n",
+                  {"args": vars(args), "runs": runs}, wall)
+
+
+if __name__ == "__main__":
+    main()
