@@ -646,7 +646,13 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
         assert (g_sh > 0) == (phase in ("clay-shaded", "clay-shaded-forward")), g_sh
 
     g = grad()
-    picks = np.argsort(-np.abs(g))[:12]
+    # The largest component of each of the 12 surfels with the largest gradients: one entry per
+    # surfel, so that a surfel sitting on a kink (where a hit's order or cut-off changes under
+    # the step: its three coordinates' one-sided differences disagree even at 1e-4, measured)
+    # takes one of the allowed outliers, not three.
+    per = np.abs(g).reshape(-1, 3)
+    surfels = np.argsort(-per.max(1))[:12]
+    picks = surfels * 3 + per[surfels].argmax(1)
     fd = central_differences(tr.params, key, picks, 1e-3, loss)
     errs = np.sort(np.abs(fd - g[picks]) / np.abs(fd).max())
     # As in test_differentiable: a few entries sit within the step of a discontinuity.
