@@ -131,10 +131,11 @@ class Reference:
 
         self.path = dataset_path
         self.dataset = load_dataset(dataset_path)
-        self.radius = float(self.dataset.bounding_sphere()[1])
-        self.truth = trimesh.load(dataset_path / "mesh_gt.ply", force="mesh")
-        self.hull = hull_mesh(self.dataset)
-        self.samples = samples
+        self._surfaces(trimesh.load(dataset_path / "mesh_gt.ply", force="mesh"), hull_mesh(self.dataset),
+                       float(self.dataset.bounding_sphere()[1]), samples)
+
+    def _surfaces(self, truth, hull, radius: float, samples: int) -> None:
+        self.truth, self.hull, self.radius, self.samples = truth, hull, float(radius), samples
         self._trees: dict = {}
 
     def chamfer(self, mesh) -> float:
@@ -160,8 +161,8 @@ class Reference:
         """A reference of two given surfaces (``trimesh.Trimesh``, faces wound outwards) and
         the scene's bounding radius, without a dataset: its distances work, :meth:`chamfer` does not."""
         ref = cls.__new__(cls)
-        ref.path, ref.dataset, ref.radius = None, None, float(radius)
-        ref.truth, ref.hull, ref.samples, ref._trees = truth, hull, samples, {}
+        ref.path = ref.dataset = None
+        ref._surfaces(truth, hull, radius, samples)
         return ref
 
     def signed_offsets(self, points, which: str = "truth"):
@@ -274,8 +275,12 @@ def where_cell(r: dict) -> str:
             f"{'—' if signed is None else f'{signed:+.4f}'}")
 
 
-def fmt(v) -> str:
-    return "—" if v is None else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
+def fmt(v, spec: str | None = None) -> str:
+    """A table cell: "—" for a missing value, else ``v`` by ``spec`` (default: 4 decimals
+    below 1, 2 above)."""
+    if v is None:
+        return "—"
+    return format(v, spec) if spec else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
 
 
 #: Configuration fields this bench (and bench_drift) set through options of their own.

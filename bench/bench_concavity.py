@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_clay_guidance import SCENES, Reference, build_named_scene  # noqa: E402
+from bench_clay_guidance import SCENES, Reference, build_named_scene, fmt  # noqa: E402
 from results_io import write_results  # noqa: E402
 
 #: Bands of the gap (radii): where the hull lies within 1% of the radius of the truth (the
@@ -60,9 +60,8 @@ def descent_by_band(ref: Reference, centers: np.ndarray, opacities: np.ndarray,
         rows.append(row)
     base = rows[0]["from_hull"]
     for row in rows:
-        row["descent"] = None
-        if row is not rows[0] and base is not None and row["from_hull"] is not None and row["mean_gap"]:
-            row["descent"] = (base - row["from_hull"]) / row["mean_gap"]
+        known = row is not rows[0] and None not in (base, row["from_hull"]) and row["mean_gap"]
+        row["descent"] = (base - row["from_hull"]) / row["mean_gap"] if known else None
     return rows
 
 
@@ -82,10 +81,6 @@ def _label(folder: Path) -> str:
         i = len(parts) - 1 - parts[::-1].index("runs")
         return "/".join(parts[i + 2:]) or folder.name
     return str(folder)
-
-
-def _cell(v, fmt: str) -> str:
-    return "—" if v is None else format(v, fmt)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -124,8 +119,8 @@ def main(argv: list[str] | None = None) -> None:
              "true floor).", "",
              "| run | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for run, rows in runs.items():
-        cells = [f"{r['surfels']}, {_cell(r['opaque_fraction'], '.2f')}, "
-                 f"{_cell(r['from_hull'], '+.4f')} / {_cell(r['from_truth'], '+.4f')}"
+        cells = [f"{r['surfels']}, {fmt(r['opaque_fraction'], '.2f')}, "
+                 f"{fmt(r['from_hull'], '+.4f')} / {fmt(r['from_truth'], '+.4f')}"
                  + ("" if r["descent"] is None else f", **{r['descent']:.2f}**") for r in rows]
         lines.append(f"| {_label(Path(run))} | " + " | ".join(cells) + " |")
     write_results(args.name, "\n".join(lines) + "\n",
