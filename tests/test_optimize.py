@@ -241,11 +241,11 @@ def test_surfel_clay_albedo_and_its_prior(tiny_dataset, tmp_path):
     assert "clay" not in after and "clay_albedo" not in after
 
 
-@pytest.mark.parametrize("detach", ["none", "p", "pts", "ptsn"])
+@pytest.mark.parametrize("detach", ["none", "p", "pts", "ptsn", "ptso"])
 def test_detach_policy(tiny_dataset, tmp_path, detach):
     """The RGB term of Trainer.objective: during the clay phase it moves none of the detached
     geometry (p centres, t rotations as tangents, s scales, n the shading normal, which
-    also comes from the rotation); after it, it moves all of it; opacity always learns."""
+    also comes from the rotation, o opacities); after it, it moves all of it."""
     from mi_claygs.train.trainer import Trainer
 
     tr = Trainer(tiny_config(tmp_path, detach=detach), tiny_dataset, progress=False)
@@ -258,9 +258,9 @@ def test_detach_policy(tiny_dataset, tmp_path, detach):
         g = {k: np.abs(np.array(dr.grad(tr.opt[f"surfels.{n}"]))).max() for k, n in names.items()}
         for n in names.values():
             dr.clear_grad(tr.opt[f"surfels.{n}"])
-        assert g["o"] > 0
         if it == 5:     # the clay phase
             assert (g["p"] == 0) == ("p" in detached) and (g["s"] == 0) == ("s" in detached), g
+            assert (g["o"] == 0) == ("o" in detached), g
             # The rotation is free unless both its roles (tangents, normal) are detached.
             assert (g["t"] == 0) == ("n" in detached), g
         else:
@@ -413,7 +413,7 @@ def test_config_round_trip_and_errors(tmp_path):
     (tmp_path / "bad.toml").write_text("[schedule]\nitres = 5\n")
     with pytest.raises(ValueError, match="unknown option 'itres'"):
         load_toml(tmp_path / "bad.toml")
-    with pytest.raises(ValueError, match="detach='xyz' is not one of none, p, pts, ptsn"):
+    with pytest.raises(ValueError, match="detach='xyz' is not one of none, p, pts, ptsn, ptso"):
         apply_overrides(Config(), {"detach": "xyz"}, source="t").validate()
     with pytest.raises(ValueError, match="clay_iters=20 must lie in"):
         apply_overrides(Config(), {"iters": 10, "clay_iters": 20}, source="t").validate()

@@ -66,7 +66,8 @@ class MarchOptions:
         median: also compute the 2DGS median depth.
         detach: surfel parameters to treat as constants in the intersection
             (alpha, depth): any of ``"p"`` (centres), ``"t"`` (rotations),
-            ``"s"`` (scales); with ``"n"`` the shading normal is detached too.
+            ``"s"`` (scales), ``"o"`` (opacities); with ``"n"`` the shading normal is
+            detached too.
             The optimiser uses it to keep one loss from moving the geometry.
     """
 
@@ -80,8 +81,9 @@ class MarchOptions:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "detach", frozenset(self.detach))
-        if not self.detach <= {"p", "t", "s", "n"}:
-            raise ValueError(f"MarchOptions: detach={sorted(self.detach)} may only hold 'p', 't', 's', 'n'")
+        if not self.detach <= {"p", "t", "s", "n", "o"}:
+            raise ValueError(f"MarchOptions: detach={sorted(self.detach)} may only hold 'p', 't', 's', "
+                             "'n', 'o'")
         if self.max_hits < 1:
             raise ValueError(f"MarchOptions: max_hits={self.max_hits} must be >= 1")
         if not 0.0 <= self.min_transmittance < 1.0:
@@ -139,7 +141,8 @@ def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
         q_shading = dr.detach(q) if "n" in detach else q
         q = dr.detach(q) if "t" in detach else q
     tu, tv, n = frame(q)
-    opacity = dr.rcp(1.0 + dr.exp(-dr.gather(mi.Float, shape.opacity_logits.array, index, active)))
+    logit = dr.gather(mi.Float, shape.opacity_logits.array, index, active)
+    opacity = dr.rcp(1.0 + dr.exp(-(dr.detach(logit) if "o" in detach else logit)))
 
     denom = dr.dot(d, n)
     ok = active & (dr.abs(denom) > 1e-9)

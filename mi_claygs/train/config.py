@@ -172,7 +172,9 @@ class ScheduleConfig:
     batch_views: int = 1
     #: T_clay: iterations of the clay phase (the paper: 10k of 50k).
     clay_iters: int = 600
-    #: Geometry the RGB loss may not move during the clay phase: ``none``, ``p``, ``pts``, ``ptsn``.
+    #: Geometry the RGB loss may not move during the clay phase: ``none``, ``p``, ``pts``, ``ptsn``
+    #: (the paper's four), or ``ptso``: p, t, s and the opacities, so that only the clay, mask and
+    #: normal terms shape the surface then (the RGB loss still trains the shading normals).
     detach: str = "pts"
     #: Blend the split-sum normal as N_smooth = (1 - t/T) sg(N) + (t/T) N during the clay phase.
     smooth_normal: bool = True
@@ -305,7 +307,7 @@ class Config:
             ("loss", "normal_edges"): ("keep", "skip"),
             ("loss", "normal_depth"): ("expected", "median"),
             ("loss", "normal_detach"): ("none", "rendered"),
-            ("schedule", "detach"): ("none", "p", "pts", "ptsn"),
+            ("schedule", "detach"): ("none", "p", "pts", "ptsn", "ptso"),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),
         }

@@ -34,7 +34,7 @@ UNIT_PARAMS = ("albedo", "metallic", "roughness", "clay")
 
 #: Detach option -> parameters the RGB loss may not move during the clay phase.
 DETACH_SETS = {"none": frozenset(), "p": frozenset("p"), "pts": frozenset("pts"),
-               "ptsn": frozenset("ptsn")}
+               "ptsn": frozenset("ptsn"), "ptso": frozenset("ptso")}
 
 CHECKPOINT = "checkpoint.npz"
 #: Version of what a checkpoint holds. 2: the densification statistics are screen-space
