@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from results_io import RESULTS_DIR, write_results  # noqa: E402
+from results_io import RESULTS_DIR, run_folder, write_results  # noqa: E402
 
 
 def shading_ratio(data: Path, views, rho: float) -> list[np.ndarray]:
@@ -76,9 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--name", default="", help="results stem (default clay_albedo_<scene>)")
     args = p.parse_args(argv)
-    ply = Path(args.run) / "surfels.ply"
-    if not ply.is_file():
-        p.error(f"--run {args.run}: no surfels.ply there; give the folder of a finished run")
+    ply = run_folder(p, "--run", args.run) / "surfels.ply"
 
     import mitsuba as mi
 

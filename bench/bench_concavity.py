@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_clay_guidance import SCENES, Reference, build_named_scene, fmt  # noqa: E402
-from results_io import write_results  # noqa: E402
+from results_io import run_folder, write_results  # noqa: E402
 
 #: Bands of the gap (radii): where the hull lies within 1% of the radius of the truth (the
 #: reference band), and three depths of concavity.
@@ -65,15 +65,6 @@ def descent_by_band(ref: Reference, centers: np.ndarray, opacities: np.ndarray,
     return rows
 
 
-def _run_folder(parser: argparse.ArgumentParser, name: str) -> Path:
-    for p in (Path(name), Path(__file__).resolve().parent / name):
-        if (p / "surfels.ply").is_file():
-            return p
-    parser.error(f"run folder {name!r} has no surfels.ply (looked in {Path(name).resolve()} and "
-                 f"under bench/); give a folder that bench_clay_guidance.py or "
-                 f"python -m mi_claygs.optimize wrote")
-
-
 def _label(folder: Path) -> str:
     """A run folder as the table names it: the part after ``runs/<sizes>/`` when it has one."""
     parts = folder.resolve().parts
@@ -94,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--name", default="concavity")
     ap.add_argument("--variant", default="llvm_ad_rgb")
     args = ap.parse_args(argv)
-    folders = [_run_folder(ap, r) for r in args.runs]
+    folders = [run_folder(ap, "run folder", r) for r in args.runs]
     if args.samples < 1000:
         ap.error("--samples must be >= 1000")
 

@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from results_io import RESULTS_DIR, write_results  # noqa: E402
+from results_io import RESULTS_DIR, run_folder, write_results  # noqa: E402
 
 
 def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
@@ -126,9 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [s for s in scenes if s not in names]
     if unknown or not scenes:
         p.error(f"--scenes: unknown {unknown or 'none given'}; choose from {', '.join(names)}")
-    run = Path(args.run) if args.run else None
-    if run is not None and not (run / "surfels.ply").is_file():
-        p.error(f"--run {args.run}: no surfels.ply there; give the folder of a finished run")
+    run = run_folder(p, "--run", args.run) if args.run else None
     if run is not None and len(scenes) != 1:
         p.error(f"--run measures one run: give the one scene it was trained on (--scenes {names[0]})")
 

@@ -119,9 +119,15 @@ def test_the_concavity_bench_measures_descent_into_a_dent():
     assert descent_by_band(ref, on_hull, np.zeros(20_000))[-1]["descent"] is None   # none opaque
 
 
-def test_the_concavity_bench_names_a_folder_without_surfels(tmp_path, capsys):
-    import bench_concavity
+@pytest.mark.parametrize("bench, args, flag", [("bench_concavity", [], "run folder"),
+                                               ("bench_clay_albedo", ["--run"], "--run"),
+                                               ("bench_depth_normals", ["--run"], "--run")])
+def test_benches_name_a_run_folder_without_surfels(tmp_path, capsys, bench, args, flag):
+    """Every bench that reads a trained run refuses a folder without surfels.ply, before any
+    work, with one message: the flag, where it looked, and what to give."""
+    import importlib
 
     with pytest.raises(SystemExit):
-        bench_concavity.main([str(tmp_path)])
-    assert "has no surfels.ply" in capsys.readouterr().err
+        importlib.import_module(bench).main([*args, str(tmp_path)])
+    err = capsys.readouterr().err
+    assert f"{flag} {tmp_path}: no surfels.ply there" in err and "give the folder of a finished run" in err
