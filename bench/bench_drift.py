@@ -26,8 +26,8 @@ from bench_clay_guidance import (RESULTS, SCENES, Reference, add_run_options, bu
                                  make_trainer, parse_set)
 
 #: The loss terms the trainer reports and the configuration weight of each.
-TERMS = {"rgb": None, "clay": "lambda_clay", "mask": "lambda_mask", "normal": "lambda_normal",
-         "dist": "lambda_dist"}
+TERMS = {"rgb": None, "clay": "lambda_clay", "clay_albedo": "lambda_clay_albedo",
+         "mask": "lambda_mask", "normal": "lambda_normal", "dist": "lambda_dist"}
 
 
 def term_pushes(trainer, it: int, normals_at, opaque) -> dict[str, dict[str, float]]:
@@ -64,7 +64,8 @@ def main() -> None:
     ap.add_argument("--scene", default="chrome-dimpled", choices=[s[0] for s in SCENES])
     add_run_options(ap, init_help="initial surfels, as for bench_clay_guidance.py (mesh: on the "
                     "true surface, so that any push at iteration 0 comes from the representation)")
-    ap.add_argument("--checks", default="100,300,600", help="iterations to report at")
+    ap.add_argument("--checks", default="100,300,600", help="iterations to report at (the table "
+                    "names each one's phase: the clay term exists only before --clay-iters)")
     ap.add_argument("--method", default="RGS baseline", choices=("RGS baseline", "clay-guided"))
     ap.add_argument("--name", default="drift")
     args = ap.parse_args()
@@ -95,7 +96,8 @@ def main() -> None:
             p = np.array(trainer.opt["surfels.centers"])
             opaque = np.asarray(trainer.surfels().opacities).ravel() > 0.5
             signed, normals = ref.signed_offsets(p)
-            row = {"iteration": it, "surfels": int(len(p)), "opaque_fraction": float(opaque.mean())}
+            row = {"iteration": it, "phase": "clay" if trainer.phase(it)[0] else "rgb",
+                   "surfels": int(len(p)), "opaque_fraction": float(opaque.mean())}
             if opaque.any():
                 row.update(signed=float(np.median(signed[opaque])),
                            distance=float(np.median(np.abs(signed[opaque]))),
@@ -111,14 +113,14 @@ def main() -> None:
     names = [t for t in TERMS if any(t in r.get("terms", {}) for r in rows)]
     lines = [f"{args.scene}, {args.method}, init {args.init}, {args.iters} iterations, settings {settings or 'none'} "
              f"({wall:.0f} s)", "",
-             "| iteration | surfels | opaque | signed from the truth | distance | "
+             "| iteration | phase | surfels | opaque | signed from the truth | distance | "
              + " | ".join(f"{t}: outward push / inward" for t in names) + " |",
-             "|" + "---|" * (5 + len(names))]
+             "|" + "---|" * (6 + len(names))]
     for r in rows:
         cells = [f"{r['terms'][t]['push']:+.2e} / {r['terms'][t]['inward_fraction']:.2f}"
                  if t in r.get("terms", {}) else "—" for t in names]
         sd = f"{r['signed']:+.4f} | {r['distance']:.4f}" if "signed" in r else "— | —"
-        lines.append(f"| {r['iteration']} | {r['surfels']} | {r['opaque_fraction']:.2f} | {sd} | "
+        lines.append(f"| {r['iteration']} | {r['phase']} | {r['surfels']} | {r['opaque_fraction']:.2f} | {sd} | "
                      + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     (RESULTS / f"{args.name}.md").write_text(text)
