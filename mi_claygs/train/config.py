@@ -15,6 +15,11 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+#: ``--detach`` choices -> the surfel parameters the RGB loss may not move during the clay phase
+#: (the letters of :class:`mi_claygs.render.traversal.MarchOptions`'s ``detach``).
+DETACH_SETS = {"none": frozenset(), "p": frozenset("p"), "pts": frozenset("pts"),
+               "ptsn": frozenset("ptsn"), "ptso": frozenset("ptso")}
+
 
 @dataclass
 class DataConfig:
@@ -307,7 +312,7 @@ class Config:
             ("loss", "normal_edges"): ("keep", "skip"),
             ("loss", "normal_depth"): ("expected", "median"),
             ("loss", "normal_detach"): ("none", "rendered"),
-            ("schedule", "detach"): ("none", "p", "pts", "ptsn", "ptso"),
+            ("schedule", "detach"): tuple(DETACH_SETS),
             ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
             ("run", "mesh_depth"): ("median", "mean"),
         }

@@ -26,15 +26,11 @@ import numpy as np
 
 from ..data.cameras import Camera
 from ..data.dataset import Dataset
-from .config import Config
+from .config import DETACH_SETS, Config
 from .strategy import SURFEL_KEYS, DensifyStrategy, ndc_gradient
 
 #: Parameter groups that must stay in [0, 1].
 UNIT_PARAMS = ("albedo", "metallic", "roughness", "clay")
-
-#: Detach option -> parameters the RGB loss may not move during the clay phase.
-DETACH_SETS = {"none": frozenset(), "p": frozenset("p"), "pts": frozenset("pts"),
-               "ptsn": frozenset("ptsn"), "ptso": frozenset("ptso")}
 
 CHECKPOINT = "checkpoint.npz"
 #: Version of what a checkpoint holds. 2: the densification statistics are screen-space
