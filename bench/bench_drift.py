@@ -30,14 +30,86 @@ TERMS = {"rgb": None, "clay": "lambda_clay", "clay_albedo": "lambda_clay_albedo"
          "mask": "lambda_mask", "normal": "lambda_normal", "dist": "lambda_dist"}
 
 
-def term_pushes(trainer, it: int, normals_at, opaque) -> dict[str, dict[str, float]]:
+#: Pixel regions of ``--regions``: where the true silhouette lies, inside it and outside it.
+REGIONS = ("silhouette", "interior", "exterior")
+
+
+def region_masks(mask: np.ndarray) -> dict[str, np.ndarray]:
+    """The ``REGIONS`` of one view from its true coverage ``mask`` ``[H, W]`` (fractional at the
+    silhouette): the silhouette band is every pixel within one pixel (3 x 3) of a partly covered
+    one or of a covered/uncovered step; the interior and exterior are the rest, covered or not."""
+    partial = (mask > 0.02) & (mask < 0.98)
+    step = np.zeros_like(partial)
+    covered = mask >= 0.5
+    step[:, 1:] |= covered[:, 1:] != covered[:, :-1]
+    step[1:, :] |= covered[1:, :] != covered[:-1, :]
+    seed = partial | step
+    band = np.zeros_like(seed)
+    padded = np.pad(seed, 1)
+    for dy in range(3):
+        for dx in range(3):
+            band |= padded[dy:dy + seed.shape[0], dx:dx + seed.shape[1]]
+    return {"silhouette": band, "interior": covered & ~band, "exterior": ~covered & ~band}
+
+
+class _RegionLoss:
+    """Swaps ``losses.dssim_l1`` for a surrogate whose gradient with respect to the rendered image
+    is the true loss's, zeroed outside one pixel region (``where``, ``[H, W]``, or None: the true
+    loss). The surrogate's value is meaningless; only its gradient is used."""
+
+    def __init__(self) -> None:
+        from mi_claygs.train import losses
+
+        self.losses, self.original, self.where = losses, losses.dssim_l1, None
+
+    def __call__(self, img, ref, lambda_dssim):
+        import drjit as dr
+        import mitsuba as mi
+
+        if self.where is None:
+            return self.original(img, ref, lambda_dssim)
+        x = dr.detach(img)
+        dr.enable_grad(x)
+        dr.backward(self.original(x, ref, lambda_dssim))
+        w = mi.TensorXf(np.repeat(self.where[..., None], img.shape[2], axis=2).astype(np.float32))
+        return dr.sum(img * dr.detach(dr.grad(x) * w), axis=None)
+
+    def __enter__(self) -> "_RegionLoss":
+        self.losses.dssim_l1 = self
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.losses.dssim_l1 = self.original
+
+
+def term_pushes(trainer, it: int, normals_at, opaque, *,
+                regions: bool = False) -> dict[str, dict[str, float]]:
     """Per loss term of iteration ``it``: the mean outward push (descent step along minus the
     centre gradient summed over all training views, dotted with the true outward normal) over the
-    ``opaque`` surfels, and the fraction of them that it pushes inward."""
+    ``opaque`` surfels, and the fraction of them that it pushes inward. With ``regions``, the
+    image terms (RGB, clay) are also split by where their pixels lie (``REGIONS``: terms
+    ``rgb@silhouette`` and so on; the three add up to the whole term)."""
     import drjit as dr
 
     key = "surfels.centers"
     sums: dict[str, np.ndarray] = {}
+    if regions:
+        with _RegionLoss() as swap:
+            for view in trainer.views:
+                masks = region_masks(np.array(view.mask)[..., 0])
+                for r in REGIONS:
+                    swap.where = masks[r]
+                    for name in ("rgb", "clay"):
+                        terms = trainer.objective(it, view, 1)[1]
+                        if name not in terms:
+                            continue
+                        for k in trainer.opt.keys():
+                            dr.clear_grad(trainer.opt[k])
+                        weight = 1.0 if TERMS[name] is None else getattr(trainer.config.loss, TERMS[name])
+                        dr.backward(weight * terms[name])
+                        dr.sync_thread()
+                        tag = f"{name}@{r}"
+                        sums[tag] = sums.get(tag, 0.0) + np.array(dr.grad(trainer.opt[key]))
     for view in trainer.views:
         terms = trainer.objective(it, view, 1)[1]
         for j, name in enumerate(list(terms)):
@@ -67,6 +139,8 @@ def main() -> None:
     ap.add_argument("--checks", default="100,300,600", help="iterations to report at (the table "
                     "names each one's phase: the clay term exists only before --clay-iters)")
     ap.add_argument("--method", default="RGS baseline", choices=("RGS baseline", "clay-guided"))
+    ap.add_argument("--regions", action="store_true", help="also split the RGB and clay terms' "
+                    "pushes by where their pixels lie: the true silhouette's band, inside, outside")
     ap.add_argument("--name", default="drift")
     args = ap.parse_args()
     settings = parse_set(ap, args.set)
@@ -101,7 +175,7 @@ def main() -> None:
             if opaque.any():
                 row.update(signed=float(np.median(signed[opaque])),
                            distance=float(np.median(np.abs(signed[opaque]))),
-                           terms=term_pushes(trainer, it, normals, opaque))
+                           terms=term_pushes(trainer, it, normals, opaque, regions=args.regions))
             rows.append(row)
             print(json.dumps(row), flush=True)
         if it < args.iters:
@@ -110,7 +184,8 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
                                                             "wall_seconds": wall}, indent=2))
-    names = [t for t in TERMS if any(t in r.get("terms", {}) for r in rows)]
+    names = [t for t in [*TERMS, *(f"{n}@{g}" for n in ("rgb", "clay") for g in REGIONS)]
+             if any(t in r.get("terms", {}) for r in rows)]
     lines = [f"{args.scene}, {args.method}, init {args.init}, {args.iters} iterations, settings {settings or 'none'} "
              f"({wall:.0f} s)", "",
              "| iteration | phase | surfels | opaque | signed from the truth | distance | "

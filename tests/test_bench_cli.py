@@ -131,3 +131,44 @@ def test_benches_name_a_run_folder_without_surfels(tmp_path, capsys, bench, args
         importlib.import_module(bench).main([*args, str(tmp_path)])
     err = capsys.readouterr().err
     assert f"{flag} {tmp_path}: no surfels.ply there" in err and "give the folder of a finished run" in err
+
+
+def test_the_drift_bench_splits_a_term_by_pixel_region(tmp_path, variant):
+    """bench_drift's regions partition every pixel, and the clay term's pushes restricted to the
+    silhouette band, the interior and the exterior add up to the whole term's, with the band
+    carrying a share of its own (surfels on the true surface of a small sphere)."""
+    from dataclasses import replace
+
+    import numpy as np
+    from bench_drift import REGIONS, region_masks, term_pushes
+
+    from mi_claygs.clay.registry import attach_clay
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+    from mi_claygs.train.config import apply_overrides, preset
+    from mi_claygs.train.trainer import Trainer
+
+    yy, xx = np.mgrid[:16, :16]
+    disc = np.clip(6.0 - np.hypot(yy - 7.5, xx - 7.5), 0.0, 1.0)
+    masks = region_masks(disc)
+    assert sum(masks[r].astype(int) for r in REGIONS).max() == 1   # a partition
+    assert masks["silhouette"].any() and masks["interior"].any() and masks["exterior"].any()
+    assert not masks["interior"][disc < 0.98].any() and not masks["exterior"][disc > 0.02].any()
+
+    cfg = replace(default_scene_config(), mesh="sphere", views=3, test_views=1, width=24, height=24,
+                  spp=4, clay_spp=4, max_depth=2)
+    data = attach_clay(load_dataset(render_dataset(cfg, tmp_path / "s", progress=False)), "rendered")
+    c = preset("fast")
+    c.model.surfels, c.model.init, c.model.env_height = 800, "mesh", 8
+    c.render.max_hits = 24
+    c.run.out, c.run.checkpoint_every = str(tmp_path / "o"), 0
+    c = apply_overrides(c, {"clay_branch": "shaded", "clay_shading": "forward"}, source="test")
+    tr = Trainer(c, data, progress=False)
+    n = len(np.array(tr.opt["surfels.centers"]))
+    rng = np.random.default_rng(0)
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    out = term_pushes(tr, 0, normals, np.ones(n, bool), regions=True)
+    whole, parts = out["clay"]["push"], [out[f"clay@{r}"]["push"] for r in REGIONS]
+    assert abs(sum(parts) - whole) <= 1e-3 * max(abs(p) for p in parts), (whole, parts)
+    assert abs(parts[0]) > 1e-3 * max(abs(p) for p in parts), parts
