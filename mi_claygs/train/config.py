@@ -149,6 +149,11 @@ class LossConfig:
     #: alpha-blended depth; 2DGS's default), or ``median`` (where the transmittance falls
     #: through 0.5: 2DGS's ``depth_ratio 1``, its choice for bounded objects such as DTU's).
     normal_depth: str = "expected"
+    #: The depth normals' stencil reaches in pixels, comma-separated: the normal consistency is
+    #: the mean of its value with the depth normals taken k pixels apart for each k (2DGS: ``1``).
+    #: Wider stencils compare the rendered normals with the depth's slope at a coarser scale, so
+    #: their gradient moves depth several pixels away at once (e.g. ``1,2,4``).
+    normal_scales: str = "1"
     #: What the normal consistency may not move: ``none`` (2DGS: the rendered normals turn
     #: towards the depth normals and the depth bends towards the rendered normals), or
     #: ``rendered`` (the rendered normals are detached in this term, so they follow the image
@@ -163,6 +168,18 @@ class LossConfig:
     dist_from: int = 0
     #: Weight of the mask loss |alpha - mask| (when masks exist).
     lambda_mask: float = 0.1
+
+    def normal_scales_list(self) -> tuple[int, ...]:
+        """``normal_scales`` as distinct stencil reaches, ascending."""
+        try:
+            ks = tuple(sorted({int(x) for x in self.normal_scales.split(",")}))
+        except ValueError:
+            ks = ()
+        if not ks or ks[0] < 1 or ks[-1] > 16:
+            raise ValueError(f"config: normal_scales={self.normal_scales!r}; give comma-separated "
+                             f"stencil reaches in pixels from 1 to 16, e.g. 1 (2DGS) or 1,2,4 "
+                             f"(--normal-scales)")
+        return ks
 
 
 @dataclass
@@ -365,8 +382,9 @@ class Config:
         for name in ("clay_transfer_every", "clay_transfer_rays"):
             if getattr(self.loss, name) < 1:
                 raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
+        self.loss.normal_scales_list()   # raises on a malformed list
         if self.loss.lambda_normal == 0:   # the choices of how the normal consistency is taken, without it
-            for name in ("normal_edges", "normal_depth", "normal_detach"):
+            for name in ("normal_edges", "normal_depth", "normal_detach", "normal_scales"):
                 if getattr(self.loss, name) != getattr(LossConfig, name):   # the field's default
                     raise ValueError(f"config: {name}={getattr(self.loss, name)!r} chooses how the normal "
                                      f"consistency is taken, and lambda_normal=0 turns it off; give "

@@ -355,47 +355,59 @@ def depth_to_points(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_dist
     return mi.Vector3f(float(o[0]), float(o[1]), float(o[2])) + d * t
 
 
+def _check_step(step: int, fn: str) -> None:
+    if not (isinstance(step, (int, np.integer)) and step >= 1):
+        raise ValueError(f"{fn}(): step={step!r}; give the stencil's reach in pixels, an integer "
+                         f">= 1 (1: 2DGS's central differences)")
+
+
 def depth_to_normal(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_distance",
-                    near_clip: float = 0.0) -> mi.TensorXf:
+                    near_clip: float = 0.0, step: int = 1) -> mi.TensorXf:
     """World-space normals from a depth map by central differences (2DGS's ``depth_to_normal``).
 
-    ``n = normalize((P[y+1,x] - P[y-1,x]) x (P[y,x+1] - P[y,x-1]))`` of the
-    back-projected points P; with OpenCV image axes (x right, y down) this faces
-    the camera, like the ``claygs_clay`` normal AOV. Pixels on the image border,
-    or with a neighbour of depth <= 0 (no surface), get the zero vector.
+    ``n = normalize((P[y+k,x] - P[y-k,x]) x (P[y,x+k] - P[y,x-k]))`` of the
+    back-projected points P, k = ``step`` (2DGS: 1); with OpenCV image axes (x right, y down)
+    this faces the camera, like the ``claygs_clay`` normal AOV. Pixels within k of the image
+    border, or with a stencil neighbour of depth <= 0 (no surface), get the zero vector.
 
     Args:
         depth: ``[H, W]`` or ``[H, W, 1]`` (differentiable).
         camera: the view's :class:`~mi_claygs.data.cameras.Camera`.
         kind: see :func:`depth_to_points`.
         near_clip: see :func:`depth_to_points`.
+        step: the stencil's reach k in pixels. A wider stencil gives the depth's normal at a
+            coarser scale, whose gradient moves depth k pixels away (``--normal-scales``).
 
     Returns:
         ``[H, W, 3]`` unit normals (zero where undefined).
     """
+    _check_step(step, "depth_to_normal")
     h, w = camera.height, camera.width
     p = depth_to_points(depth, camera, kind=kind, near_clip=near_clip)
-    idx, valid = _depth_stencil(depth, w)
+    idx, valid = _depth_stencil(depth, w, step)
+    k = step
 
     def at(off: int) -> mi.Vector3f:
         return dr.gather(mi.Vector3f, p, mi.UInt32(idx + off), valid)
 
-    nrm = dr.cross(at(w) - at(-w), at(1) - at(-1))  # down x right: towards the camera
+    nrm = dr.cross(at(k * w) - at(-k * w), at(k) - at(-k))  # down x right: towards the camera
     length = dr.norm(nrm)
     valid &= length > 1e-20
     nrm = dr.select(valid, nrm / dr.maximum(length, 1e-20), 0.0)
     return _interleave3(nrm, h, w)
 
 
-def _depth_stencil(depth: mi.TensorXf, w: int) -> tuple[mi.Int32, mi.Bool]:
-    """(flat pixel index, whether the pixel is off the border and its four neighbours have a
-    surface: depth > 0) of a ``[H, W]`` / ``[H, W, 1]`` depth map ``w`` pixels wide."""
+def _depth_stencil(depth: mi.TensorXf, w: int, step: int = 1) -> tuple[mi.Int32, mi.Bool]:
+    """(flat pixel index, whether the pixel is at least ``step`` pixels off the border and its
+    four neighbours ``step`` pixels away have a surface: depth > 0) of a ``[H, W]`` /
+    ``[H, W, 1]`` depth map ``w`` pixels wide."""
     d_sg = dr.detach(depth.array)
     n = dr.width(d_sg)
     idx = mi.Int32(dr.arange(mi.UInt32, n))
     x, y = idx % w, idx // w
-    valid = (x > 0) & (x < w - 1) & (y > 0) & (y < n // w - 1)
-    for off in (-1, 1, -w, w):
+    k = step
+    valid = (x >= k) & (x < w - k) & (y >= k) & (y < n // w - k)
+    for off in (-k, k, -k * w, k * w):
         valid &= dr.gather(mi.Float, d_sg, mi.UInt32(idx + off), valid) > 0.0
     return idx, valid
 
@@ -407,7 +419,8 @@ DEPTH_EDGE_RATIO = 2.0
 
 
 def depth_edge_weight(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_distance",
-                      near_clip: float = 0.0, ratio: float = DEPTH_EDGE_RATIO) -> mi.TensorXf:
+                      near_clip: float = 0.0, ratio: float = DEPTH_EDGE_RATIO,
+                      step: int = 1) -> mi.TensorXf:
     """Detached ``[H, W]`` weights in [0, 1] that switch off depth normals taken across edges.
 
     :func:`depth_to_normal` differences the two neighbours on each axis. Where one of them lies
@@ -439,10 +452,13 @@ def depth_edge_weight(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_di
         kind: see :func:`depth_to_points`.
         near_clip: see :func:`depth_to_points`.
         ratio: see above (> 1).
+        step: the stencil's reach k, as :func:`depth_to_normal`'s: the steps are taken to the
+            neighbours k pixels away and the footprint is k pixels'.
 
     Returns:
         ``[H, W]`` weights for :func:`normal_consistency`'s ``weight``.
     """
+    _check_step(step, "depth_edge_weight")
     if not ratio > 1:
         raise ValueError(f"depth_edge_weight(): ratio={ratio}; it must be > 1 (the default is "
                          f"{DEPTH_EDGE_RATIO})")
@@ -451,13 +467,13 @@ def depth_edge_weight(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_di
     p = depth_to_points(depth, camera, kind=kind, near_clip=near_clip)
     o = camera.center
     r = dr.norm(p - mi.Vector3f(float(o[0]), float(o[1]), float(o[2])))
-    idx, valid = _depth_stencil(depth, w)
+    idx, valid = _depth_stencil(depth, w, step)
     valid &= depth.array > 0.0      # its own surface too: the steps are measured from it
     weight = mi.Float(1.0)
-    for off, focal in ((1, float(camera.K[0, 0])), (w, float(camera.K[1, 1]))):
+    for off, focal in ((step, float(camera.K[0, 0])), (step * w, float(camera.K[1, 1]))):
         s1 = dr.abs(dr.gather(mi.Float, r, mi.UInt32(idx + off), valid) - r)
         s2 = dr.abs(r - dr.gather(mi.Float, r, mi.UInt32(idx - off), valid))
-        foot = dr.maximum(r / focal, 1e-12)
+        foot = dr.maximum(step * r / focal, 1e-12)
         e = dr.maximum(s1, s2) - ratio * dr.minimum(s1, s2) - foot
         weight *= dr.clip(1.0 - e / foot, 0.0, 1.0)
     return mi.TensorXf(dr.select(valid, weight, 0.0), (h, w))
@@ -474,7 +490,8 @@ def _interleave3(v: mi.Vector3f, h: int, w: int) -> mi.TensorXf:
 
 
 def normal_consistency(rendered_normal: mi.TensorXf, depth_normal: mi.TensorXf,
-                       alpha: mi.TensorXf, weight: mi.TensorXf | None = None) -> mi.Float:
+                       alpha: mi.TensorXf, weight: mi.TensorXf | None = None, *,
+                       step: int = 1) -> mi.Float:
     """2DGS's normal consistency ``1 - <n_rendered, n_depth>``, alpha-weighted.
 
     ``L = sum_p a_p v_p (1 - <N_p, n_p>) / sum_p a_p v_p`` with ``v`` = 1 where
@@ -493,19 +510,24 @@ def normal_consistency(rendered_normal: mi.TensorXf, depth_normal: mi.TensorXf,
         alpha: ``[H, W]`` or ``[H, W, 1]`` accumulated opacity.
         weight: optional ``[H, W]`` or ``[H, W, 1]`` per-pixel factor (detached), e.g.
             :func:`depth_edge_weight` to leave out depth normals taken across edges.
+        step: the stencil reach that ``depth_normal`` was taken with
+            (:func:`depth_to_normal`'s ``step``): the alpha minimum runs over the four
+            neighbours that far away.
 
     Returns:
         ``mi.Float`` of size 1 (0 when no pixel is covered).
     """
+    _check_step(step, "normal_consistency")
     h, w, c = _same_shape(rendered_normal, depth_normal, "normal_consistency")
     if c != 3:
         raise ValueError(f"normal_consistency(): normals have {c} channels; expected 3")
     a = dr.detach(_pixel_weights(alpha, h, w, "normal_consistency"))
     pix = dr.arange(mi.UInt32, h * w)
     x, y = pix % w, pix // w
-    inner = (x > 0) & (x < w - 1) & (y > 0) & (y < h - 1)
+    k = step
+    inner = (x >= k) & (x < w - k) & (y >= k) & (y < h - k)
     a_min = mi.Float(a)
-    for off in (-1, 1, -w, w):
+    for off in (-k, k, -k * w, k * w):
         a_min = dr.minimum(a_min, dr.gather(mi.Float, a, mi.UInt32(mi.Int32(pix) + off), inner))
 
     def comp(t: mi.TensorXf, i: int) -> mi.Float:

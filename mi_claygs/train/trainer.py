@@ -380,13 +380,19 @@ class Trainer:
             terms["mask"] = loss_mask
         if c.loss.lambda_normal > 0 and it >= c.loss.normal_from:
             depth = geo[:, :, ch["median_depth" if c.loss.normal_depth == "median" else "depth"]]
-            n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
-            edges = (losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
-                     if c.loss.normal_edges == "skip" else None)
             n_rendered = geo[:, :, ch["normal.X"]:ch["normal.X"] + 3]
             if c.loss.normal_detach == "rendered":
                 n_rendered = dr.detach(n_rendered)
-            loss_n = losses.normal_consistency(n_rendered, n_depth, geo[:, :, ch["alpha"]], edges)
+            scales = c.loss.normal_scales_list()
+            loss_n = 0.0
+            for k in scales:   # the mean over the stencil reaches (one: 2DGS's term)
+                n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP, step=k)
+                edges = (losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP, step=k)
+                         if c.loss.normal_edges == "skip" else None)
+                loss_n = loss_n + losses.normal_consistency(n_rendered, n_depth, geo[:, :, ch["alpha"]],
+                                                            edges, step=k)
+            if len(scales) > 1:
+                loss_n = loss_n / len(scales)
             loss = loss + c.loss.lambda_normal * loss_n
             terms["normal"] = loss_n
         if c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
