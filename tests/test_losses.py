@@ -186,10 +186,14 @@ def _plane_depth(cam: Camera, normal: np.ndarray, offset: float) -> np.ndarray:
     return t.reshape(cam.height, cam.width)
 
 
-def test_depth_to_normal_of_a_plane_faces_the_camera(variant):
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_depth_to_normal_of_a_plane_faces_the_camera(variant, step):
+    """At every stencil reach k the plane's own normal, facing the camera, inside a border of k
+    pixels that gets the zero vector."""
     cam = _camera(10)
     n = np.array([0.2, -1.0, 0.3])
     n /= np.linalg.norm(n)
+    k = step
     for kind, near in (("ray_distance", 0.0), ("planar", 0.0), ("ray_distance", 0.05)):
         depth = _plane_depth(cam, n, -0.2)
         if kind == "planar":
@@ -197,11 +201,11 @@ def test_depth_to_normal_of_a_plane_faces_the_camera(variant):
             depth = ray_distance_to_planar_depth(depth, cam)
         depth = depth - near * cam.pixel_ray_norms()
         out = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam,
-                                              kind=kind, near_clip=near))
+                                              kind=kind, near_clip=near, step=k))
         assert out.shape == (10, 10, 3)
-        inner = out[1:-1, 1:-1].reshape(-1, 3)
+        inner = out[k:-k, k:-k].reshape(-1, 3)
         np.testing.assert_allclose(inner, np.broadcast_to(n, inner.shape), atol=2e-3)
-        assert np.all(out[0] == 0) and np.all(out[:, -1] == 0)
+        assert np.all(out[:k] == 0) and np.all(out[:, -k:] == 0) and np.all(out[-k:] == 0)
         assert cam.center @ inner.mean(0) - (-0.2) > 0  # the camera is on the normal's side
 
 
@@ -215,7 +219,10 @@ def test_depth_to_normal_masks_background(variant):
     assert np.linalg.norm(out[2, 2]) == pytest.approx(1.0, abs=1e-5)
 
 
-def test_normal_consistency_value_and_gradient(variant):
+@pytest.mark.parametrize("step", [1, 2])
+def test_normal_consistency_value_and_gradient(variant, step):
+    """The value against a NumPy twin, the depth gradient against central differences, and 0
+    for rendered normals equal to the depth normals, at stencil reaches 1 (2DGS) and 2."""
     cam = _camera(12)
     rng = np.random.default_rng(8)
     n = np.array([0.1, -1.0, 0.2])
@@ -226,13 +233,19 @@ def test_normal_consistency_value_and_gradient(variant):
     alpha = rng.uniform(0.2, 1.0, (12, 12)).astype(np.float32)
 
     def loss(d: mi.TensorXf) -> mi.Float:
-        return losses.normal_consistency(mi.TensorXf(rn), losses.depth_to_normal(d, cam),
-                                         mi.TensorXf(alpha))
+        return losses.normal_consistency(mi.TensorXf(rn), losses.depth_to_normal(d, cam, step=step),
+                                         mi.TensorXf(alpha), step=step)
 
     value, grad = _grad(loss, depth.astype(np.float32))
-    dn = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam))
+    dn = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam, step=step))
     v = np.linalg.norm(dn, axis=2) > 0.5
-    a = _stencil_min(alpha)
+    # The depth normals against a NumPy twin: cross products of the back-projected points k apart.
+    pts = np.array(losses.depth_to_points(mi.TensorXf(depth.astype(np.float32)), cam)).T.reshape(12, 12, 3)
+    k = step
+    twin = np.cross(pts[2 * k:, k:-k] - pts[:-2 * k, k:-k], pts[k:-k, 2 * k:] - pts[k:-k, :-2 * k])
+    twin /= np.linalg.norm(twin, axis=2, keepdims=True)
+    np.testing.assert_allclose(dn[k:-k, k:-k], twin, atol=1e-4)
+    a = _stencil_min(alpha, step)
     want = (a * v * (1 - (rn * dn).sum(2))).sum() / (a * v).sum()
     assert value == pytest.approx(want, rel=1e-5)
     eps = 1e-3
@@ -244,15 +257,16 @@ def test_normal_consistency_value_and_gradient(variant):
         fd = (lp - lm) / (2 * eps)
         assert grad[i, j] == pytest.approx(fd, rel=2e-2, abs=1e-3), (i, j)
     # Rendered normals = depth normals * alpha-free: zero loss.
-    same = losses.normal_consistency(mi.TensorXf(dn), mi.TensorXf(dn), mi.TensorXf(alpha))
+    same = losses.normal_consistency(mi.TensorXf(dn), mi.TensorXf(dn), mi.TensorXf(alpha), step=step)
     assert float(same[0]) == pytest.approx(0.0, abs=1e-6)
 
 
-def _stencil_min(alpha: np.ndarray) -> np.ndarray:
-    """The pixel's alpha or its 4 neighbours', whichever is least (0 on the border)."""
+def _stencil_min(alpha: np.ndarray, k: int = 1) -> np.ndarray:
+    """The pixel's alpha or its 4 neighbours' k pixels away, whichever is least (0 within k of
+    the border)."""
     a = np.zeros_like(alpha)
-    a[1:-1, 1:-1] = np.minimum.reduce([alpha[1:-1, 1:-1], alpha[:-2, 1:-1], alpha[2:, 1:-1],
-                                       alpha[1:-1, :-2], alpha[1:-1, 2:]])
+    a[k:-k, k:-k] = np.minimum.reduce([alpha[k:-k, k:-k], alpha[:-2 * k, k:-k], alpha[2 * k:, k:-k],
+                                       alpha[k:-k, :-2 * k], alpha[k:-k, 2 * k:]])
     return a
 
 
@@ -317,6 +331,19 @@ def test_depth_edge_weight_keeps_smooth_surfaces_and_drops_steps(variant):
     assert np.all(w_step[2:-2, 7:9] == 0)   # the two columns whose x-difference spans the step
     np.testing.assert_allclose(w_step[2:-2, 2:6], 1.0)
     np.testing.assert_allclose(w_step[2:-2, 10:14], 1.0)
+    # Reach 2: the plane keeps 1 inside a 2-pixel border, and the four columns whose
+    # differences span the step drop out.
+    w2 = np.array(losses.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam, step=2))
+    np.testing.assert_allclose(w2[2:-2, 2:-2], 1.0)
+    assert np.all(w2[:2] == 0) and np.all(w2[:, -2:] == 0)
+    step2 = plane.copy()
+    step2[:, 8:] += 1.5                     # a step as many 2-pixel footprints as the first is 1-pixel ones
+    w2 = np.array(losses.depth_edge_weight(mi.TensorXf(step2.astype(np.float32)), cam, step=2))
+    assert np.all(w2[3:-3, 6:10] == 0)
+    np.testing.assert_allclose(w2[3:-3, 2:5], 1.0)
+    np.testing.assert_allclose(w2[3:-3, 11:14], 1.0)
+    with pytest.raises(ValueError, match="step=0"):
+        losses.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam, step=0)
 
     # A sphere with a hole, a step of about a footprint and a half (0.1 at this distance: the
     # ramp) and a larger one: every value against the twin.

@@ -158,6 +158,35 @@ def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path
     assert share > 0.01 and abs(skip - keep) > 1e-4 * keep, (share, skip, keep)
 
 
+def test_normal_scales_average_the_consistency_over_stencils(tiny_dataset, tmp_path):
+    """--normal-scales 1,3: the trainer's normal term is the mean of the normal consistency with
+    depth normals (and edge weights) taken 1 and 3 pixels apart, which differs from 2DGS's
+    one-pixel term; a malformed list is refused before any work."""
+    from mi_claygs.render.differentiable import render
+    from mi_claygs.train import losses
+    from mi_claygs.train.trainer import NEAR_CLIP, Trainer
+
+    tr = Trainer(tiny_config(tmp_path, lambda_clay=0.0, normal_edges="skip", normal_scales="3,1"),
+                 tiny_dataset, progress=False)
+    view, seed = tr.views[2], 7
+    with dr.suspend_grad():
+        _, terms, _, _ = tr.objective(0, view, seed)
+        img = render(tr.scene, tr.params, view.sensor, tr.refl, seed, tr.config.render.spp)
+        ch = tr.channels
+        depth, alpha = img[:, :, ch["depth"]], img[:, :, ch["alpha"]]
+        nrm = img[:, :, ch["normal.X"]:ch["normal.X"] + 3]
+        per_k = [float(losses.normal_consistency(
+            nrm, losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP, step=k), alpha,
+            losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP, step=k), step=k)[0])
+            for k in (1, 3)]
+    got = float(np.array(terms["normal"]).ravel()[0])
+    assert got == pytest.approx(sum(per_k) / 2, rel=1e-5), (got, per_k)
+    assert abs(per_k[1] - per_k[0]) > 1e-3 * per_k[0], per_k
+    for bad in ("0", "1,x", "", "17"):
+        with pytest.raises(ValueError, match="normal_scales"):
+            tiny_config(tmp_path, normal_scales=bad).validate()
+
+
 def test_normal_detach_rendered_moves_only_the_depth_side(tiny_dataset, tmp_path):
     """--normal-detach rendered: the trainer's normal term has the same value as 2DGS's, and its
     geometry gradient is exactly the depth side of it, i.e. 2DGS's gradient minus the gradient
