@@ -125,13 +125,21 @@ def test_distortion_term_in_every_phase(tiny_dataset, tmp_path, case):
     assert np.abs(np.array(dr.grad(tr.opt["surfels.centers"]))).max() > 0
 
 
+def _terms_and_render(tr, view, seed: int):
+    """The baseline trainer's loss terms at iteration 0 on ``view`` and the reflective render
+    they were taken from (same seed), with its channel map: what a test recomputes a term from."""
+    from mi_claygs.render.differentiable import render
+
+    terms = tr.objective(0, view, seed)[1]
+    return terms, render(tr.scene, tr.params, view.sensor, tr.refl, seed, tr.config.render.spp), tr.channels
+
+
 @pytest.mark.parametrize("depth_kind", ["expected", "median"])
 def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path, depth_kind):
     """--normal-edges skip: the trainer's normal term is the normal consistency of its render
     weighted by depth_edge_weight of that render's depth (--normal-depth: the expected or the
     median depth), and on the untrained surfels (whose depth has steps) it differs from 2DGS's
     unweighted term."""
-    from mi_claygs.render.differentiable import render
     from mi_claygs.train import losses
     from mi_claygs.train.trainer import NEAR_CLIP, Trainer
 
@@ -139,9 +147,7 @@ def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path
                  tiny_dataset, progress=False)
     view, seed = tr.views[3], 11
     with dr.suspend_grad():
-        _, terms, _, _ = tr.objective(0, view, seed)
-        img = render(tr.scene, tr.params, view.sensor, tr.refl, seed, tr.config.render.spp)
-        ch = tr.channels
+        terms, img, ch = _terms_and_render(tr, view, seed)
         assert ("median_depth" in ch) == (depth_kind == "median")
         depth = img[:, :, ch["median_depth" if depth_kind == "median" else "depth"]]
         alpha = img[:, :, ch["alpha"]]
@@ -162,7 +168,6 @@ def test_normal_scales_average_the_consistency_over_stencils(tiny_dataset, tmp_p
     """--normal-scales 1,3: the trainer's normal term is the mean of the normal consistency with
     depth normals (and edge weights) taken 1 and 3 pixels apart, which differs from 2DGS's
     one-pixel term; a malformed list is refused before any work."""
-    from mi_claygs.render.differentiable import render
     from mi_claygs.train import losses
     from mi_claygs.train.trainer import NEAR_CLIP, Trainer
 
@@ -170,9 +175,7 @@ def test_normal_scales_average_the_consistency_over_stencils(tiny_dataset, tmp_p
                  tiny_dataset, progress=False)
     view, seed = tr.views[2], 7
     with dr.suspend_grad():
-        _, terms, _, _ = tr.objective(0, view, seed)
-        img = render(tr.scene, tr.params, view.sensor, tr.refl, seed, tr.config.render.spp)
-        ch = tr.channels
+        terms, img, ch = _terms_and_render(tr, view, seed)
         depth, alpha = img[:, :, ch["depth"]], img[:, :, ch["alpha"]]
         nrm = img[:, :, ch["normal.X"]:ch["normal.X"] + 3]
         per_k = [float(losses.normal_consistency(
