@@ -152,7 +152,10 @@ class LossConfig:
     #: The depth normals' stencil reaches in pixels, comma-separated: the normal consistency is
     #: the mean of its value with the depth normals taken k pixels apart for each k (2DGS: ``1``).
     #: Wider stencils compare the rendered normals with the depth's slope at a coarser scale, so
-    #: their gradient moves depth several pixels away at once (e.g. ``1,2,4``).
+    #: their gradient moves depth several pixels away at once (e.g. ``1,2,4``). Measured (64²,
+    #: 2400 iterations, λn 0.5, skip; RGS baseline): ``1,2,4`` collapses the gold knot (Chamfer
+    #: 0.0311, normal MAE 26.4°, against 0.0122 / 10.6° with ``1``; its tube is a few pixels
+    #: wide) and costs the torus 10% (0.0076 against 0.0069), so the default stays ``1``.
     normal_scales: str = "1"
     #: What the normal consistency may not move: ``none`` (2DGS: the rendered normals turn
     #: towards the depth normals and the depth bends towards the rendered normals), or
