@@ -93,35 +93,31 @@ def term_pushes(trainer, it: int, normals_at, opaque, *,
 
     key = "surfels.centers"
     sums: dict[str, np.ndarray] = {}
-    if regions:
-        with _RegionLoss() as swap:
-            for view in trainer.views:
-                masks = region_masks(np.array(view.mask)[..., 0])
-                for r in REGIONS:
-                    swap.where = masks[r]
-                    for name in ("rgb", "clay"):
-                        terms = trainer.objective(it, view, 1)[1]
-                        if name not in terms:
-                            continue
-                        for k in trainer.opt.keys():
-                            dr.clear_grad(trainer.opt[k])
-                        weight = 1.0 if TERMS[name] is None else getattr(trainer.config.loss, TERMS[name])
-                        dr.backward(weight * terms[name])
-                        dr.sync_thread()
-                        tag = f"{name}@{r}"
-                        sums[tag] = sums.get(tag, 0.0) + np.array(dr.grad(trainer.opt[key]))
+
+    def add(tag: str, name: str, terms: dict) -> None:
+        """Adds the centre gradient of term ``name`` (weighted as in the loss) to ``sums[tag]``."""
+        for k in trainer.opt.keys():
+            dr.clear_grad(trainer.opt[k])
+        weight = 1.0 if TERMS.get(name) is None else getattr(trainer.config.loss, TERMS[name])
+        dr.backward(weight * terms[name])
+        dr.sync_thread()
+        sums[tag] = sums.get(tag, 0.0) + np.array(dr.grad(trainer.opt[key]))
+
     for view in trainer.views:
         terms = trainer.objective(it, view, 1)[1]
         for j, name in enumerate(list(terms)):
             if j:   # a fresh render for each further term: a backward pass consumes its graph
                 terms = trainer.objective(it, view, 1)[1]
-            for k in trainer.opt.keys():
-                dr.clear_grad(trainer.opt[k])
-            value = terms[name]
-            weight = 1.0 if TERMS.get(name) is None else getattr(trainer.config.loss, TERMS[name])
-            dr.backward(weight * value)
-            dr.sync_thread()
-            sums[name] = sums.get(name, 0.0) + np.array(dr.grad(trainer.opt[key]))
+            add(name, name, terms)
+    if regions:
+        split = [n for n in ("rgb", "clay") if n in sums]   # the image terms this phase has
+        with _RegionLoss() as swap:
+            for view in trainer.views:
+                masks = region_masks(np.array(view.mask)[..., 0])
+                for r in REGIONS:
+                    swap.where = masks[r]
+                    for name in split:
+                        add(f"{name}@{r}", name, trainer.objective(it, view, 1)[1])
     for k in trainer.opt.keys():
         dr.clear_grad(trainer.opt[k])
     out = {}
