@@ -332,6 +332,16 @@ def parse_set(parser: argparse.ArgumentParser, items: list[str], *,
     return settings
 
 
+def settings_line(args: argparse.Namespace, settings: dict[str, str]) -> str:
+    """The results table's first line: what every row ran with (the data's sizes, the start, the
+    schedule, the seed and each ``--set``), so that a table read later cannot be taken for another
+    schedule's."""
+    return (f"Runs: {args.res}² images, {args.views} training views (+ 6 test), {args.spp} spp; "
+            f"{args.surfels} initial surfels ({args.init}); {args.iters} iterations, clay phase "
+            f"{args.clay_iters}; seed {args.seed}" + "".join(f"; {k}={v}" for k, v in settings.items())
+            + ".")
+
+
 def split_methods(text: str, names: Iterable[str] = METHODS) -> tuple[list[str], list[str]]:
     """(the methods of ``names`` named in the comma-separated ``text``, the parts that name
     none). Some method names hold a comma themselves: at each part the longest run of parts
@@ -468,7 +478,8 @@ def main() -> None:
             ablation.append({"detach": label, **m})
     (RESULTS / f"{args.name}.json").write_text(json.dumps({"args": vars(args), "rows": rows,
                                                             "ablation": ablation}, indent=2))
-    lines = ["| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s | "
+    lines = [settings_line(args, settings), "",
+             "| scene | method | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | surfels | s | "
              "opaque surfels from the hull / from the truth / signed from the truth (median, radii; "
              "− inside) |", "|" + "---|" * 8]
     for r in rows:

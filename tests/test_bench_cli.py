@@ -10,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
-from bench_clay_guidance import METHODS, split_methods  # noqa: E402
+from bench_clay_guidance import METHODS, settings_line, split_methods  # noqa: E402
 
 
 def test_every_method_name_round_trips_alone_and_together():
@@ -21,6 +21,18 @@ def test_every_method_name_round_trips_alone_and_together():
     assert split_methods(",".join(names)) == (names, [])
     assert split_methods(" , ".join(reversed(names))) == (list(reversed(names)), [])
 
+
+
+def test_the_guidance_table_says_what_its_runs_ran_with():
+    import argparse
+
+    args = argparse.Namespace(res=64, views=32, spp=32, surfels=6000, init="hull", iters=600,
+                              clay_iters=200, seed=1)
+    line = settings_line(args, {"lambda_normal": "0.5", "lr_clay": "5e-4"})
+    for part in ("64²", "32 training views", "32 spp", "6000 initial surfels (hull)",
+                 "600 iterations", "clay phase 200", "seed 1", "lambda_normal=0.5", "lr_clay=5e-4"):
+        assert part in line, (part, line)
+    assert "2400" not in line
 
 @pytest.mark.parametrize("text, methods, unknown", [
     ("bogus", [], ["bogus"]),
