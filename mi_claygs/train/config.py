@@ -212,7 +212,9 @@ class OptimConfig:
     #: Initial position learning rate, in scene radii (`center_reach` sums the steps). Measured
     #: (64², 2400 iterations, λn 0.5, skipped edges): 3x with ``lr_centers_final=0.1`` did not
     #: carve the chrome sphere's dimples and drifted every surface about 3x further inward under
-    #: both methods (torus: opaque surfels 0.017 radii inside the truth, against 0.006).
+    #: both methods (torus: opaque surfels 0.017 radii inside the truth, against 0.006). 3x with
+    #: the default's last step (``lr_centers_final=0.003333``), chrome sphere: baseline 0.0174,
+    #: surfel albedo 0.0152 (1x: 0.0170, 0.0153), the surfels twice as deep, the dimples not carved.
     lr_centers: float = 1.6e-4
     #: Final position learning rate, as a fraction of the initial one (exponential decay).
     lr_centers_final: float = 0.01
