@@ -31,6 +31,9 @@ SCENES = (("gold-knot", "knot", "gold", "studio"), ("chrome-dimpled", "dimpled",
           ("ceramic-torus", "torus", "dark-ceramic", "studio"),
           ("chrome-dimpled-courtyard", "dimpled", "chrome", "courtyard"))
 
+#: Test views of every generated scene (beside ``--views`` training views).
+TEST_VIEWS = 6
+
 #: The compared methods: (run folder, overrides of the common settings).
 METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_clay": 0.0}),
            "clay-guided (shaded clay)": ("shaded", {"clay_branch": "shaded"}),
@@ -63,7 +66,7 @@ def build_scene(name: str, mesh: str, material: str, env: str, *, res: int, view
     if (out / "scene.json").is_file():
         return out
     cfg = replace(default_scene_config(), mesh=mesh, material=resolve_material(material),
-                  material_name=material, views=views, test_views=6, width=res, height=res,
+                  material_name=material, views=views, test_views=TEST_VIEWS, width=res, height=res,
                   spp=spp, clay_spp=16 * spp, seed=7, env=env)
     return render_dataset(cfg, out, progress=True)
 
@@ -291,7 +294,7 @@ def add_run_options(parser: argparse.ArgumentParser, *, init_help: str = "") -> 
     """The options that define one training run of these benches (the data's sizes, the
     schedule, the start, ``--set`` and the variant), shared by the benches that train."""
     parser.add_argument("--res", type=int, default=64, help="image size of the generated data")
-    parser.add_argument("--views", type=int, default=32, help="training views (+ 6 test views)")
+    parser.add_argument("--views", type=int, default=32, help=f"training views (+ {TEST_VIEWS} test views)")
     parser.add_argument("--spp", type=int, default=32, help="samples per pixel of the data")
     parser.add_argument("--iters", type=int, default=600)
     parser.add_argument("--clay-iters", type=int, default=200)
@@ -336,7 +339,7 @@ def settings_line(args: argparse.Namespace, settings: dict[str, str]) -> str:
     """The results table's first line: what every row ran with (the data's sizes, the start, the
     schedule, the seed and each ``--set``), so that a table read later cannot be taken for another
     schedule's."""
-    return (f"Runs: {args.res}² images, {args.views} training views (+ 6 test), {args.spp} spp; "
+    return (f"Runs: {args.res}² images, {args.views} training views (+ {TEST_VIEWS} test), {args.spp} spp; "
             f"{args.surfels} initial surfels ({args.init}); {args.iters} iterations, clay phase "
             f"{args.clay_iters}; seed {args.seed}" + "".join(f"; {k}={v}" for k, v in settings.items())
             + ".")

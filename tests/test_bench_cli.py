@@ -22,7 +22,6 @@ def test_every_method_name_round_trips_alone_and_together():
     assert split_methods(" , ".join(reversed(names))) == (list(reversed(names)), [])
 
 
-
 def test_the_guidance_table_says_what_its_runs_ran_with():
     import argparse
 
@@ -33,6 +32,7 @@ def test_the_guidance_table_says_what_its_runs_ran_with():
                  "600 iterations", "clay phase 200", "seed 1", "lambda_normal=0.5", "lr_clay=5e-4"):
         assert part in line, (part, line)
     assert "2400" not in line
+
 
 @pytest.mark.parametrize("text, methods, unknown", [
     ("bogus", [], ["bogus"]),
