@@ -401,7 +401,7 @@ class SurfelSet:
 
     @classmethod
     def on_mesh(cls, mesh: Any, count: int, *, seed: int = 0, scale_factor: float = 2.0,
-                smooth_normals: bool = True, **kwargs: Any) -> "SurfelSet":
+                smooth_normals: bool = True, inset: float = 0.0, **kwargs: Any) -> "SurfelSet":
         """``count`` surfels on the surface of a mesh, tangent to it.
 
         Args:
@@ -413,6 +413,11 @@ class SurfelSet:
             smooth_normals: orient surfels by the interpolated vertex normals
                 (default) rather than the face normals, so that surfels on a
                 flat face are not exactly coplanar.
+            inset: spread half of the surfels through a shell this thick under the
+                surface (in the mesh's units; each moved in along its normal by a uniform
+                random distance in [0, inset)); the other half stay on it. Where the mesh
+                bounds the object from outside, as a visual hull does, surfels then also
+                start at the depth of the concavities it spans. 0 (default): all on it.
             kwargs: forwarded to :meth:`create` (e.g. ``opacities``, ``clay``).
         """
         import trimesh
@@ -426,6 +431,8 @@ class SurfelSet:
             raise ValueError("SurfelSet.on_mesh(): need a triangle mesh with at least one face")
         if count < 1:
             raise ValueError(f"SurfelSet.on_mesh(): count must be >= 1, got {count}")
+        if not inset >= 0:
+            raise ValueError(f"SurfelSet.on_mesh(): inset must be >= 0, got {inset}")
         pts, face = trimesh.sample.sample_surface(mesh, count, seed=seed)
         if smooth_normals:
             # Interpolated vertex normals: surfels on one flat face must not be
@@ -434,6 +441,11 @@ class SurfelSet:
             normals = np.einsum("nk,nkc->nc", bary, mesh.vertex_normals[mesh.faces[face]])
         else:
             normals = mesh.face_normals[face]
+        if inset > 0:
+            unit = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+            rng = np.random.default_rng(seed)
+            depth = rng.uniform(0.0, inset, len(pts)) * (rng.random(len(pts)) < 0.5)
+            pts = pts - unit * depth[:, None]
         scale = math.sqrt(mesh.area / (math.pi * count)) * scale_factor
         kwargs.setdefault("opacities", 0.9)
         return cls.create(pts, scales=scale, normals=normals, seed=seed, **kwargs)

@@ -62,3 +62,34 @@ def test_hull_of_empty_masks_names_the_fix():
     ds = sphere_dataset(6, 16, masks=[np.zeros((16, 16), np.float32)] * 6)
     with pytest.raises(ValueError, match="carve away everything"):
         hull_mesh(ds)
+
+
+def test_shell_spreads_half_of_the_hulls_surfels_under_it():
+    """``shell`` moves half of the surfels in along their normals by a uniform depth in
+    [0, shell x radius) and leaves the other half on the hull; their orientation is kept."""
+    from mi_claygs.train.init import initial_surfels
+    ds = sphere_dataset(24, 32)
+    radius = ds.bounding_sphere()[1]
+    on = initial_surfels(ds, method="hull", count=4000, opacity=0.5, ind_degree=0, seed=3)
+    sh = initial_surfels(ds, method="hull", count=4000, opacity=0.5, ind_degree=0, seed=3, shell=0.2)
+    depth = np.einsum("ij,ij->i", on.centers - sh.centers, on.normals / np.linalg.norm(on.normals, axis=1,
+                                                                                             keepdims=True))
+    lateral = np.linalg.norm((on.centers - sh.centers) - depth[:, None] * on.normals
+                             / np.linalg.norm(on.normals, axis=1, keepdims=True), axis=1)
+    moved = depth > 1e-6
+    assert 0.45 < moved.mean() < 0.55
+    assert np.all(np.abs(depth[~moved]) < 1e-6) and lateral.max() < 1e-5
+    assert depth.max() < 0.2 * radius
+    # uniform over the shell: its quartiles at a quarter, a half and three quarters of it
+    q = np.percentile(depth[moved] / (0.2 * radius), [25, 50, 75])
+    assert np.allclose(q, [0.25, 0.5, 0.75], atol=0.04), q
+    assert np.allclose(np.einsum("ij,ij->i", on.normals, sh.normals) /
+                       (np.linalg.norm(on.normals, axis=1) * np.linalg.norm(sh.normals, axis=1)), 1, atol=1e-5)
+
+
+@pytest.mark.parametrize("kwargs, match", [(dict(method="sphere", shell=0.1), "needs --init hull"),
+                                           (dict(method="hull", shell=1.5), r"must lie in \[0, 1\)")])
+def test_shell_outside_the_hull_or_out_of_range_names_the_fix(kwargs, match):
+    from mi_claygs.train.init import initial_surfels
+    with pytest.raises(ValueError, match=match):
+        initial_surfels(sphere_dataset(6, 16), count=100, opacity=0.5, ind_degree=0, seed=0, **kwargs)

@@ -44,6 +44,12 @@ class ModelConfig:
     #: Initialisation: ``hull`` (visual hull of the masks), ``sphere`` (inside the bounding sphere),
     #: ``points`` (the dataset's sparse points), or ``mesh`` (the ground-truth mesh: for debugging only).
     init: str = "hull"
+    #: Thickness of the shell under the visual hull through which ``hull`` spreads half of the
+    #: initial surfels (each moved in along its normal by a uniform random depth; the other
+    #: half stay on the hull), as a fraction of the bounding radius; 0: all on the hull. The hull bounds the object from outside, so the true
+    #: surface lies under it where it spans a concavity (the chrome sphere's dimples, up to 0.09
+    #: radii): surfels started there can be kept by their opacities instead of travelling.
+    init_shell: float = 0.0
     #: Initial opacity.
     init_opacity: float = 0.5
     #: Degree of the indirect-light SH (0..3).
@@ -365,6 +371,12 @@ class Config:
                              f"(automatic) or 1..8 (--mesh-supersample)")
         if self.model.ind_degree not in (0, 1, 2, 3):
             raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
+        if not 0 <= self.model.init_shell < 1:
+            raise ValueError(f"config: init_shell={self.model.init_shell} must lie in [0, 1) "
+                             f"(a fraction of the bounding radius; --init-shell)")
+        if self.model.init_shell > 0 and self.model.init != "hull":
+            raise ValueError(f"config: init_shell spreads the surfels under the visual hull; use "
+                             f"--init hull (got {self.model.init!r}) or drop --init-shell")
         if not 0 < self.model.init_opacity < 1:
             raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
         if self.loss.clay_shadows and self.loss.clay_branch != "shaded":

@@ -92,19 +92,30 @@ def hull_mesh(dataset: Dataset, *, resolution: int = 96, level: float = 0.5):
 
 
 def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float,
-                    ind_degree: int, seed: int) -> SurfelSet:
+                    ind_degree: int, seed: int, shell: float = 0.0) -> SurfelSet:
     """The initial surfel set for ``method`` (``hull``, ``sphere``, ``points``, ``mesh``).
+
+    ``shell`` (``hull`` only) spreads half of the surfels through a shell under the visual
+    hull, this thick as a fraction of the bounding radius (the other half stay on it): the hull bounds the object from outside, so
+    where it spans a concavity the true surface lies under it, and surfels started there can be
+    kept by their opacities instead of having to travel there.
 
     Raises:
         ValueError: the method needs what the dataset lacks (masks, points, a mesh).
     """
+    if shell != 0 and method != "hull":
+        raise ValueError(f"init shell={shell} spreads the surfels under the visual hull; it needs "
+                         f"--init hull (got {method!r}), or drop --init-shell")
+    if not 0 <= shell < 1:
+        raise ValueError(f"init shell={shell} must lie in [0, 1) (a fraction of the bounding radius)")
     common = dict(opacities=opacity, ind_degree=ind_degree, albedo=0.5, metallic=0.5,
                   roughness=0.4, clay=0.8)
     if method == "hull":
         if all(v.mask().min() >= 1.0 for v in dataset.train[:4]):
             raise ValueError("init 'hull' needs masks, but the dataset's images have none; "
                              "use --init sphere or --init points")
-        return SurfelSet.on_mesh(hull_mesh(dataset), count, seed=seed, **common)
+        inset = shell * dataset.bounding_sphere()[1]
+        return SurfelSet.on_mesh(hull_mesh(dataset), count, seed=seed, inset=inset, **common)
     if method == "sphere":
         center, radius = dataset.bounding_sphere()
         return SurfelSet.in_sphere(count, radius=radius, center=center, seed=seed, **common)
