@@ -8,7 +8,9 @@ the gap and reports, per band, the opaque surfels' (opacity above 0.5) median si
 from the hull and from the truth, and the **descent**: how much deeper below the hull they sit
 than the opaque surfels where the hull lies on the truth (the first band), as a fraction of the
 band's mean gap. 0 is a run that drifts over a concavity as it drifts everywhere; 1 is a run
-that reaches the true floor. Results go to ``bench/results/<name>.{json,md}``.
+that reaches the true floor. Where a run folder has a ``mesh.ply``, a second table bands the
+mesh's points the same way: what share of the mesh's distance from the truth (one side of the
+Chamfer) each depth of concavity holds. Results go to ``bench/results/<name>.{json,md}``.
 
     python bench/bench_concavity.py --scene chrome-dimpled RUN_FOLDER [RUN_FOLDER ...]
     python bench/bench_concavity.py --scene chrome-dimpled \\
@@ -65,6 +67,26 @@ def descent_by_band(ref: Reference, centers: np.ndarray, opacities: np.ndarray,
     return rows
 
 
+def mesh_error_by_band(ref: Reference, points: np.ndarray, bands=BANDS) -> list[dict]:
+    """Where a run's mesh is wrong, by the same bands of the gap: for ``points`` sampled
+    uniformly on the mesh, per band the share of them (so of the mesh's area), their mean
+    unsigned and signed distance from the truth (radii), and the band's share of the whole
+    mean distance (what the band holds of the mesh's one-sided error)."""
+    points = np.asarray(points, dtype=np.float64)
+    from_truth = ref.signed_offsets(points, "truth")[0]
+    gap = from_truth - ref.signed_offsets(points, "hull")[0]
+    total = float(np.abs(from_truth).sum())
+    rows = []
+    for lo, hi in bands:
+        band = (gap >= lo) & (gap < hi)
+        rows.append({"band": [None if np.isinf(lo) else float(lo), None if np.isinf(hi) else float(hi)],
+                     "area_fraction": float(band.mean()),
+                     "mean_error": float(np.abs(from_truth[band]).mean()) if band.any() else None,
+                     "mean_signed": float(from_truth[band].mean()) if band.any() else None,
+                     "error_share": float(np.abs(from_truth[band]).sum() / total) if total > 0 else None})
+    return rows
+
+
 def _label(folder: Path) -> str:
     """A run folder as the table names it: the part after ``runs/<sizes>/`` when it has one."""
     parts = folder.resolve().parts
@@ -89,6 +111,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.samples < 1000:
         ap.error("--samples must be >= 1000")
 
+    import trimesh
+
     import mi_claygs
     from mi_claygs.surfels import SurfelSet
 
@@ -96,10 +120,14 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     ref = Reference(build_named_scene(ap, args.scene, res=args.res, views=args.views, spp=args.spp),
                     samples=args.samples)
-    runs = {}
+    runs, meshes = {}, {}
     for f in folders:
         s = SurfelSet.load_ply(f / "surfels.ply")
         runs[str(f)] = descent_by_band(ref, np.asarray(s.centers), np.asarray(s.opacities))
+        if (f / "mesh.ply").is_file():
+            mesh = trimesh.load(f / "mesh.ply", force="mesh")
+            meshes[str(f)] = mesh_error_by_band(ref, trimesh.sample.sample_surface(mesh, args.samples // 4,
+                                                                                    seed=0)[0])
     wall = time.perf_counter() - t0
     names = ["hull within 0.01 of the truth" if np.isinf(lo) else f"gap {lo:.2f}–{hi:.2f}"
              if np.isfinite(hi) else f"gap ≥ {lo:.2f}" for lo, hi in BANDS]
@@ -114,8 +142,17 @@ def main(argv: list[str] | None = None) -> None:
                  f"{fmt(r['from_hull'], '+.4f')} / {fmt(r['from_truth'], '+.4f')}"
                  + ("" if r["descent"] is None else f", **{r['descent']:.2f}**") for r in rows]
         lines.append(f"| {_label(Path(run))} | " + " | ".join(cells) + " |")
+    if meshes:
+        lines += ["", "Where each run's mesh (`mesh.ply`) is wrong, by the same bands (at the mesh's "
+                  "points): share of its area, mean distance from the truth (signed), and the band's "
+                  "share of the mesh's mean distance.", "",
+                  "| run | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        for run, rows in meshes.items():
+            cells = [f"{r['area_fraction']:.2f}, {fmt(r['mean_error'], '.4f')} "
+                     f"({fmt(r['mean_signed'], '+.4f')}), **{fmt(r['error_share'], '.0%')}**" for r in rows]
+            lines.append(f"| {_label(Path(run))} | " + " | ".join(cells) + " |")
     write_results(args.name, "\n".join(lines) + "\n",
-                  {"args": vars(args), "runs": runs}, wall)
+                  {"args": vars(args), "runs": runs, "meshes": meshes}, wall)
 
 
 if __name__ == "__main__":

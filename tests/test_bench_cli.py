@@ -131,6 +131,32 @@ def test_the_concavity_bench_measures_descent_into_a_dent():
     assert descent_by_band(ref, on_hull, np.zeros(20_000))[-1]["descent"] is None   # none opaque
 
 
+def test_the_concavity_bench_says_where_a_mesh_is_wrong():
+    """bench_concavity's mesh bands on the dented sphere: the hull's error lies in the dent's
+    deep band (as far from the truth as its gap), the truth's own is ~0 everywhere, and the
+    bands' shares add up to the whole."""
+    import numpy as np
+    import trimesh
+    from bench_clay_guidance import Reference
+    from bench_concavity import mesh_error_by_band
+
+    hull = trimesh.creation.icosphere(subdivisions=5)
+    v = hull.vertices.copy()
+    depth = 0.12 * np.clip((v[:, 2] - 0.7) / 0.3, 0, 1) ** 2
+    truth = trimesh.Trimesh(v * (1 - depth)[:, None], hull.faces.copy())
+    ref = Reference.from_meshes(truth, hull, 1.0, samples=100_000)
+    rows = mesh_error_by_band(ref, trimesh.sample.sample_surface(hull, 20_000, seed=1)[0])
+    assert abs(sum(r["error_share"] for r in rows) - 1) < 1e-9
+    assert abs(sum(r["area_fraction"] for r in rows) - 1) < 1e-9
+    deep = rows[-1]
+    assert 0.004 < deep["area_fraction"] < 0.05 and deep["mean_error"] > 0.06
+    assert abs(deep["mean_signed"] - deep["mean_error"]) < 1e-3   # the hull lies outside
+    assert rows[0]["mean_error"] < 0.003
+    assert sum(r["error_share"] for r in rows[1:]) > 0.8   # the dent holds the hull's error
+    rows = mesh_error_by_band(ref, trimesh.sample.sample_surface(truth, 20_000, seed=2)[0])
+    assert all(r["mean_error"] is None or r["mean_error"] < 0.003 for r in rows)
+
+
 @pytest.mark.parametrize("bench, args, flag", [("bench_concavity", [], "run folder"),
                                                ("bench_clay_albedo", ["--run"], "--run"),
                                                ("bench_depth_normals", ["--run"], "--run")])
