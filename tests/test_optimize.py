@@ -740,6 +740,21 @@ def test_fused_mesh_renders_finer_median_depth(tiny_dataset, tmp_path, monkeypat
         tiny_config(tmp_path, mesh_supersample=9).validate()
 
 
+def test_transparent_surfels_fail_the_mesh_with_the_cause(tiny_dataset, tmp_path):
+    """Surfels too transparent to show a surface (an opacity reset not recovered, rays out of
+    hits) make the mesh's fusion fail with what it saw and what to change, not with a hint at
+    the cameras."""
+    from mi_claygs.geometry.tsdf import FusionError
+    from mi_claygs.train.outputs import fuse_mesh
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path, init="mesh", surfels=1500, init_opacity=0.02), tiny_dataset,
+                 progress=False)
+    with pytest.raises(FusionError, match=r"render nearly transparent \(0\.0% of the pixels reach "
+                                          r"alpha 0\.5, against \d+\.\d% inside.*--max-hits \(now 24\)"):
+        fuse_mesh(tr, resolution=64, supersample=1)
+
+
 @pytest.mark.parametrize("branch", ["shaded", "colour"])
 def test_write_outputs_writes_every_result_file(tiny_dataset, tmp_path, branch):
     """Every result file the README lists, from a short run; with the shaded clay's SH light also

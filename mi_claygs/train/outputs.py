@@ -140,7 +140,7 @@ def fuse_depth_maps(trainer: Any, render: Callable[[Any], tuple[np.ndarray, np.n
         supersample: render at this multiple of the training resolution (default
             ``run.mesh_supersample``, 0 = automatic, see :func:`mesh_supersample`).
     """
-    from ..geometry.tsdf import extract_mesh
+    from ..geometry.tsdf import MASK_THRESHOLD, FusionError, extract_mesh
     from .trainer import NEAR_CLIP
 
     res = resolution or trainer.config.run.mesh_resolution
@@ -156,8 +156,25 @@ def fuse_depth_maps(trainer: Any, render: Callable[[Any], tuple[np.ndarray, np.n
         cams.append(cam)
     c, rad = trainer.center, trainer.radius
     bbox = (c - 1.1 * rad, c + 1.1 * rad)
-    return extract_mesh(depths, alphas, cams, bbox=bbox, voxel_size=2.2 * rad / res,
-                        near_clip=NEAR_CLIP)
+    try:
+        return extract_mesh(depths, alphas, cams, bbox=bbox, voxel_size=2.2 * rad / res,
+                            near_clip=NEAR_CLIP)
+    except FusionError as e:
+        # Surfels that render (nearly) transparent leave no pixel to fuse as a surface: say so,
+        # and what makes them so, rather than leaving the user to suspect the cameras.
+        solid = float(np.mean([np.mean(np.asarray(a) >= MASK_THRESHOLD) for a in alphas]))
+        masks = [np.asarray(v.mask()) for v in trainer.dataset.train]
+        inside = float(np.mean([m.mean() for m in masks])) if masks else 0.0
+        if solid >= 0.25 * inside:
+            raise
+        peak = max(float(np.max(a)) for a in alphas)
+        raise FusionError(
+            f"no surface to fuse into a mesh: the surfels render nearly transparent ({solid:.1%} "
+            f"of the pixels reach alpha {MASK_THRESHOLD}, against {inside:.1%} inside the "
+            f"training masks; the most opaque pixel {peak:.2f}). Rays that run out of hits see "
+            f"the surfels beyond as empty: raise --max-hits (now "
+            f"{trainer.config.render.max_hits}); after an opacity reset (--opacity-reset-every) "
+            f"train long enough for the opacities to recover; or check --init-opacity.") from e
 
 
 def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
