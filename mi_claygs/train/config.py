@@ -46,9 +46,14 @@ class ModelConfig:
     init: str = "hull"
     #: Thickness of the shell under the visual hull through which ``hull`` spreads half of the
     #: initial surfels (each moved in along its normal by a uniform random depth; the other
-    #: half stay on the hull), as a fraction of the bounding radius; 0: all on the hull. The hull bounds the object from outside, so the true
-    #: surface lies under it where it spans a concavity (the chrome sphere's dimples, up to 0.09
-    #: radii): surfels started there can be kept by their opacities instead of travelling.
+    #: half stay on the hull), as a fraction of the bounding radius; 0: all on the hull. The hull
+    #: bounds the object from outside, so the true surface lies under it where it spans a
+    #: concavity (the chrome sphere's dimples, up to 0.09 radii): surfels started there can be
+    #: kept by their opacities instead of travelling.
+    #: Measured there (64², 3x early steps, surfel albedo): 0.12 takes the Chamfer from 0.0152 to
+    #: 0.0136 at 2400 iterations, the mesh half-way down the dimples (1-2% at 600, under either
+    #: method); the surfels it starts where the hull is right stay opaque and hidden. Off until
+    #: the baseline and the scenes with tight hulls are measured with it.
     init_shell: float = 0.0
     #: Initial opacity.
     init_opacity: float = 0.5
@@ -220,7 +225,9 @@ class OptimConfig:
     #: carve the chrome sphere's dimples and drifted every surface about 3x further inward under
     #: both methods (torus: opaque surfels 0.017 radii inside the truth, against 0.006). 3x with
     #: the default's last step (``lr_centers_final=0.003333``), chrome sphere: baseline 0.0174,
-    #: surfel albedo 0.0152 (1x: 0.0170, 0.0153), the surfels twice as deep, the dimples not carved.
+    #: surfel albedo 0.0152 (1x: 0.0170, 0.0153), the surfels twice as deep, the dimples not carved;
+    #: surfel albedo on the knot 0.0090 and the torus 0.0077 (1x: 0.0081, 0.0061), sunk 0.007 and
+    #: 0.013 radii inside the truth: the larger reach goes into inward drift, so 1x stays.
     lr_centers: float = 1.6e-4
     #: Final position learning rate, as a fraction of the initial one (exponential decay).
     lr_centers_final: float = 0.01
