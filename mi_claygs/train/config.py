@@ -51,9 +51,9 @@ class ModelConfig:
     #: concavity (the chrome sphere's dimples, up to 0.09 radii): surfels started there can be
     #: kept by their opacities instead of travelling.
     #: Measured there (64², 3x early steps, surfel albedo): 0.12 takes the Chamfer from 0.0152 to
-    #: 0.0136 at 2400 iterations, the mesh half-way down the dimples (1-2% at 600, under either
-    #: method); the surfels it starts where the hull is right stay opaque and hidden. Off until
-    #: the baseline and the scenes with tight hulls are measured with it.
+    #: 0.0136 at 2400 iterations, the mesh half-way down the dimples (the RGS baseline's 0.0174
+    #: to 0.0166, not carving; 1-2% at 600 under either); the surfels it starts where the hull is
+    #: right stay opaque and hidden. Off until the scenes with tight hulls are measured with it.
     init_shell: float = 0.0
     #: Initial opacity.
     init_opacity: float = 0.5
