@@ -39,6 +39,11 @@ from results_io import run_folder, write_results  # noqa: E402
 BANDS = ((-np.inf, 0.01), (0.01, 0.03), (0.03, 0.06), (0.06, np.inf))
 
 
+def _band_key(lo: float, hi: float) -> list:
+    """A band's bounds as the results' JSON holds them (``None`` for an open end)."""
+    return [None if np.isinf(lo) else float(lo), None if np.isinf(hi) else float(hi)]
+
+
 def descent_by_band(ref: Reference, centers: np.ndarray, opacities: np.ndarray,
                     bands=BANDS) -> list[dict]:
     """Per gap band: surfels, opaque share, the opaque surfels' median signed distances from
@@ -53,7 +58,7 @@ def descent_by_band(ref: Reference, centers: np.ndarray, opacities: np.ndarray,
     for lo, hi in bands:
         band = (gap >= lo) & (gap < hi)
         sel = band & opaque
-        row = {"band": [None if np.isinf(lo) else float(lo), None if np.isinf(hi) else float(hi)],
+        row = {"band": _band_key(lo, hi),
                "surfels": int(band.sum()),
                "opaque_fraction": float(sel.sum() / band.sum()) if band.any() else None,
                "mean_gap": float(gap[band].mean()) if band.any() else None,
@@ -79,7 +84,7 @@ def mesh_error_by_band(ref: Reference, points: np.ndarray, bands=BANDS) -> list[
     rows = []
     for lo, hi in bands:
         band = (gap >= lo) & (gap < hi)
-        rows.append({"band": [None if np.isinf(lo) else float(lo), None if np.isinf(hi) else float(hi)],
+        rows.append({"band": _band_key(lo, hi),
                      "area_fraction": float(band.mean()),
                      "mean_error": float(np.abs(from_truth[band]).mean()) if band.any() else None,
                      "mean_signed": float(from_truth[band].mean()) if band.any() else None,

@@ -133,13 +133,17 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     return m.reshape(q.shape[:-1] + (3, 3))
 
 
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """Each row of ``v`` [N, 3] scaled to unit length (zero rows stay zero)."""
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+
+
 def quat_from_normals(normals: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
     """Quaternions [N, 4] whose third axis is ``normals`` [N, 3].
 
     The in-plane angle is random when ``rng`` is given, else fixed.
     """
-    n = np.asarray(normals, dtype=np.float64)
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    n = _unit_rows(np.asarray(normals, dtype=np.float64))
     z = np.array([0.0, 0.0, 1.0])
     # Rotation taking z to n: axis z x n, half-angle form (stable except n = -z).
     w = 1.0 + n @ z
@@ -442,10 +446,9 @@ class SurfelSet:
         else:
             normals = mesh.face_normals[face]
         if inset > 0:
-            unit = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
             rng = np.random.default_rng(seed)
             depth = rng.uniform(0.0, inset, len(pts)) * (rng.random(len(pts)) < 0.5)
-            pts = pts - unit * depth[:, None]
+            pts = pts - _unit_rows(normals) * depth[:, None]
         scale = math.sqrt(mesh.area / (math.pi * count)) * scale_factor
         kwargs.setdefault("opacities", 0.9)
         return cls.create(pts, scales=scale, normals=normals, seed=seed, **kwargs)

@@ -378,12 +378,7 @@ class Config:
                              f"(automatic) or 1..8 (--mesh-supersample)")
         if self.model.ind_degree not in (0, 1, 2, 3):
             raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
-        if not 0 <= self.model.init_shell < 1:
-            raise ValueError(f"config: init_shell={self.model.init_shell} must lie in [0, 1) "
-                             f"(a fraction of the bounding radius; --init-shell)")
-        if self.model.init_shell > 0 and self.model.init != "hull":
-            raise ValueError(f"config: init_shell spreads the surfels under the visual hull; use "
-                             f"--init hull (got {self.model.init!r}) or drop --init-shell")
+        check_init_shell(self.model.init_shell, self.model.init)
         if not 0 < self.model.init_opacity < 1:
             raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
         if self.loss.clay_shadows and self.loss.clay_branch != "shaded":
@@ -422,6 +417,20 @@ class Config:
     def clay_enabled(self) -> bool:
         """Whether the clay branch is trained at all."""
         return self.data.clay != "none" and self.loss.lambda_clay > 0 and self.schedule.clay_iters > 0
+
+
+def check_init_shell(shell: float, init: str) -> None:
+    """The one check of ``init_shell`` (the config's and :func:`~mi_claygs.train.init.initial_surfels`'s).
+
+    Raises:
+        ValueError: ``shell`` outside [0, 1), or a shell with another start than ``hull``.
+    """
+    if not 0 <= shell < 1:
+        raise ValueError(f"init_shell={shell} must lie in [0, 1) (a fraction of the bounding "
+                         f"radius; --init-shell)")
+    if shell > 0 and init != "hull":
+        raise ValueError(f"init_shell={shell} spreads the surfels under the visual hull, so it "
+                         f"needs --init hull (got {init!r}); or drop --init-shell")
 
 
 def _preset_fast() -> Config:

@@ -6,6 +6,7 @@ import numpy as np
 
 from ..data.dataset import Dataset
 from ..surfels import SurfelSet
+from .config import check_init_shell
 
 
 def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -96,18 +97,15 @@ def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float
     """The initial surfel set for ``method`` (``hull``, ``sphere``, ``points``, ``mesh``).
 
     ``shell`` (``hull`` only) spreads half of the surfels through a shell under the visual
-    hull, this thick as a fraction of the bounding radius (the other half stay on it): the hull bounds the object from outside, so
-    where it spans a concavity the true surface lies under it, and surfels started there can be
-    kept by their opacities instead of having to travel there.
+    hull, this thick as a fraction of the bounding radius (the other half stay on it): the hull
+    bounds the object from outside, so where it spans a concavity the true surface lies under it,
+    and surfels started there can be kept by their opacities instead of having to travel there.
 
     Raises:
-        ValueError: the method needs what the dataset lacks (masks, points, a mesh).
+        ValueError: the method needs what the dataset lacks (masks, points, a mesh), or
+            ``shell`` is out of range or given with another method than ``hull``.
     """
-    if shell != 0 and method != "hull":
-        raise ValueError(f"init shell={shell} spreads the surfels under the visual hull; it needs "
-                         f"--init hull (got {method!r}), or drop --init-shell")
-    if not 0 <= shell < 1:
-        raise ValueError(f"init shell={shell} must lie in [0, 1) (a fraction of the bounding radius)")
+    check_init_shell(shell, method)
     common = dict(opacities=opacity, ind_degree=ind_degree, albedo=0.5, metallic=0.5,
                   roughness=0.4, clay=0.8)
     if method == "hull":

@@ -161,10 +161,10 @@ def fuse_depth_maps(trainer: Any, render: Callable[[Any], tuple[np.ndarray, np.n
                             near_clip=NEAR_CLIP)
     except FusionError as e:
         # Surfels that render (nearly) transparent leave no pixel to fuse as a surface: say so,
-        # and what makes them so, rather than leaving the user to suspect the cameras.
+        # and what makes them so, rather than leaving the user to suspect the cameras. The
+        # training views hold their masks (all ones without masks).
         solid = float(np.mean([np.mean(np.asarray(a) >= MASK_THRESHOLD) for a in alphas]))
-        masks = [np.asarray(v.mask()) for v in trainer.dataset.train]
-        inside = float(np.mean([m.mean() for m in masks])) if masks else 0.0
+        inside = float(np.mean([np.mean(np.asarray(v.mask)) for v in trainer.views]))
         if solid >= 0.25 * inside:
             raise
         peak = max(float(np.max(a)) for a in alphas)
