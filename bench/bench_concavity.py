@@ -10,7 +10,12 @@ than the opaque surfels where the hull lies on the truth (the first band), as a 
 band's mean gap. 0 is a run that drifts over a concavity as it drifts everywhere; 1 is a run
 that reaches the true floor. Where a run folder has a ``mesh.ply``, a second table bands the
 mesh's points the same way: what share of the mesh's distance from the truth (one side of the
-Chamfer) each depth of concavity holds. Results go to ``bench/results/<name>.{json,md}``.
+Chamfer) each depth of concavity holds. A first table says how tight the scene's hull is
+(its signed distance from the truth at points spread over it), which bounds what a run can
+gain by carving; given no run folder, the bench prints that table alone. Results go to
+``bench/results/<name>.{json,md}``.
+
+    python bench/bench_concavity.py --scene gold-knot        # how tight is the knot's hull?
 
     python bench/bench_concavity.py --scene chrome-dimpled RUN_FOLDER [RUN_FOLDER ...]
     python bench/bench_concavity.py --scene chrome-dimpled \\
@@ -92,6 +97,19 @@ def mesh_error_by_band(ref: Reference, points: np.ndarray, bands=BANDS) -> list[
     return rows
 
 
+def hull_tightness(ref: Reference, points: int = 100_000,
+                   percentiles=(50, 75, 90, 95, 99)) -> dict:
+    """How far the visual hull stands off the truth: at ``points`` spread uniformly over the
+    hull, their signed distance from the truth (radii, + outside), its ``percentiles``, the
+    share of the hull's area more than 0.01 radii outside (room a run could carve) and the
+    mean unsigned distance (the hull's own one-sided error)."""
+    import trimesh
+
+    d = ref.signed_offsets(trimesh.sample.sample_surface(ref.hull, points, seed=0)[0], "truth")[0]
+    return {"percentiles": {str(q): float(np.percentile(d, q)) for q in percentiles},
+            "loose_fraction": float((d > 0.01).mean()), "mean_unsigned": float(np.abs(d).mean())}
+
+
 def _label(folder: Path) -> str:
     """A run folder as the table names it: the part after ``runs/<sizes>/`` when it has one."""
     parts = folder.resolve().parts
@@ -103,7 +121,8 @@ def _label(folder: Path) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="+", help="run folders (each with a surfels.ply)")
+    ap.add_argument("runs", nargs="*", help="run folders (each with a surfels.ply); none: the hull's "
+                    "tightness alone")
     ap.add_argument("--scene", default="chrome-dimpled", choices=[s[0] for s in SCENES])
     ap.add_argument("--res", type=int, default=64)
     ap.add_argument("--views", type=int, default=32)
@@ -125,6 +144,7 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     ref = Reference(build_named_scene(ap, args.scene, res=args.res, views=args.views, spp=args.spp),
                     samples=args.samples)
+    hull = hull_tightness(ref, max(args.samples // 4, 1000))
     runs, meshes = {}, {}
     for f in folders:
         s = SurfelSet.load_ply(f / "surfels.ply")
@@ -136,7 +156,19 @@ def main(argv: list[str] | None = None) -> None:
     wall = time.perf_counter() - t0
     names = ["hull within 0.01 of the truth" if np.isinf(lo) else f"gap {lo:.2f}–{hi:.2f}"
              if np.isfinite(hi) else f"gap ≥ {lo:.2f}" for lo, hi in BANDS]
+    qs = hull["percentiles"]
     lines = [f"# Descent into the hull's concavities, {args.scene}", "",
+             "The visual hull against the truth: its signed distance from the truth (radii, + "
+             "outside) at points spread over it, by percentile; the share of its area more than "
+             "0.01 outside (room to carve); its mean distance.", "",
+             "| " + " | ".join(f"p{q}" for q in qs) + " | > 0.01 outside | mean |",
+             "|" + "---|" * (len(qs) + 2),
+             "| " + " | ".join(f"{v:+.4f}" for v in qs.values())
+             + f" | {hull['loose_fraction']:.1%} | {hull['mean_unsigned']:.4f} |", ""]
+    if not runs:
+        write_results(args.name, "\n".join(lines) + "\n", {"args": vars(args), "hull": hull}, wall)
+        return
+    lines += [
              "Per band of the gap (how far the hull stands above the truth at the surfel, radii): "
              "surfels, opaque share, the opaque surfels' median signed distance from the hull / "
              "from the truth, and the descent (0: as deep as where the hull is right; 1: the "
@@ -157,7 +189,7 @@ def main(argv: list[str] | None = None) -> None:
                      f"({fmt(r['mean_signed'], '+.4f')}), **{fmt(r['error_share'], '.0%')}**" for r in rows]
             lines.append(f"| {_label(Path(run))} | " + " | ".join(cells) + " |")
     write_results(args.name, "\n".join(lines) + "\n",
-                  {"args": vars(args), "runs": runs, "meshes": meshes}, wall)
+                  {"args": vars(args), "hull": hull, "runs": runs, "meshes": meshes}, wall)
 
 
 if __name__ == "__main__":

@@ -157,6 +157,30 @@ def test_the_concavity_bench_says_where_a_mesh_is_wrong():
     assert all(r["mean_error"] is None or r["mean_error"] < 0.003 for r in rows)
 
 
+def test_the_concavity_bench_says_how_tight_a_hull_is():
+    """bench_concavity's hull table on the dented sphere: the loose share is the dent's area
+    where it is deeper than 0.01 (about 11% of the sphere), the median lies on the truth, the
+    top percentile near the dent's depth; a hull that is the truth, or lies inside it, has no room."""
+    import numpy as np
+    import trimesh
+    from bench_clay_guidance import Reference
+    from bench_concavity import hull_tightness
+
+    hull = trimesh.creation.icosphere(subdivisions=5)
+    v = hull.vertices.copy()
+    depth = 0.12 * np.clip((v[:, 2] - 0.7) / 0.3, 0, 1) ** 2
+    truth = trimesh.Trimesh(v * (1 - depth)[:, None], hull.faces.copy())
+    t = hull_tightness(Reference.from_meshes(truth, hull, 1.0, samples=100_000), 20_000)
+    assert 0.08 < t["loose_fraction"] < 0.13, t
+    assert abs(t["percentiles"]["50"]) < 0.003 and 0.06 < t["percentiles"]["99"] < 0.125, t
+    assert 0.004 < t["mean_unsigned"] < 0.02, t
+    t = hull_tightness(Reference.from_meshes(hull, hull, 1.0, samples=100_000), 20_000)
+    assert t["loose_fraction"] == 0 and t["mean_unsigned"] < 0.003, t
+    # A "hull" inside the truth is wrong but leaves nothing to carve: only outside counts.
+    t = hull_tightness(Reference.from_meshes(hull, truth, 1.0, samples=100_000), 20_000)
+    assert t["loose_fraction"] == 0 and t["mean_unsigned"] > 0.004, t
+
+
 @pytest.mark.parametrize("bench, args, flag", [("bench_concavity", [], "run folder"),
                                                ("bench_clay_albedo", ["--run"], "--run"),
                                                ("bench_depth_normals", ["--run"], "--run")])
