@@ -56,7 +56,7 @@ import math
 import os
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -405,7 +405,9 @@ class SurfelSet:
 
     @classmethod
     def on_mesh(cls, mesh: Any, count: int, *, seed: int = 0, scale_factor: float = 2.0,
-                smooth_normals: bool = True, inset: float = 0.0, **kwargs: Any) -> "SurfelSet":
+                smooth_normals: bool = True, inset: float = 0.0,
+                offset: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                **kwargs: Any) -> "SurfelSet":
         """``count`` surfels on the surface of a mesh, tangent to it.
 
         Args:
@@ -422,6 +424,9 @@ class SurfelSet:
                 random distance in [0, inset)); the other half stay on it. Where the mesh
                 bounds the object from outside, as a visual hull does, surfels then also
                 start at the depth of the concavities it spans. 0 (default): all on it.
+            offset: called with the sampled points [N, 3] and their normals [N, 3], returns
+                how far to move each in along its normal (e.g. the clay's depths of
+                :func:`mi_claygs.train.carve.clay_carve_depths`), before the ``inset``.
             kwargs: forwarded to :meth:`create` (e.g. ``opacities``, ``clay``).
         """
         import trimesh
@@ -445,6 +450,12 @@ class SurfelSet:
             normals = np.einsum("nk,nkc->nc", bary, mesh.vertex_normals[mesh.faces[face]])
         else:
             normals = mesh.face_normals[face]
+        if offset is not None:
+            depth = np.asarray(offset(pts, normals), np.float64).reshape(-1)
+            if depth.shape != (len(pts),) or not np.isfinite(depth).all():
+                raise ValueError(f"SurfelSet.on_mesh(): offset must give {len(pts)} finite depths, "
+                                 f"got shape {depth.shape}")
+            pts = pts - _unit_rows(normals) * depth[:, None]
         if inset > 0:
             rng = np.random.default_rng(seed)
             depth = rng.uniform(0.0, inset, len(pts)) * (rng.random(len(pts)) < 0.5)

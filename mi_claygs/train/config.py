@@ -55,6 +55,12 @@ class ModelConfig:
     #: to 0.0166, not carving; 1-2% at 600 under either); the surfels it starts where the hull is
     #: right stay opaque and hidden. Off until the scenes with tight hulls are measured with it.
     init_shell: float = 0.0
+    #: Carve the visual hull with the clay images before starting the surfels on it: each hull
+    #: surfel moves in along its normal, at most this fraction of the bounding radius, to the
+    #: depth at which the clay views that see it agree best on its colour (clay is Lambertian, so
+    #: views of the true surface agree; :mod:`mi_claygs.train.carve`), or stays where no depth
+    #: agrees clearly better. Needs ``init = "hull"`` and clay images. 0: off.
+    init_carve: float = 0.0
     #: Initial opacity.
     init_opacity: float = 0.5
     #: Degree of the indirect-light SH (0..3).
@@ -379,6 +385,7 @@ class Config:
         if self.model.ind_degree not in (0, 1, 2, 3):
             raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
         check_init_shell(self.model.init_shell, self.model.init)
+        check_init_carve(self.model.init_carve, self.model.init, self.data.clay)
         if not 0 < self.model.init_opacity < 1:
             raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
         if self.loss.clay_shadows and self.loss.clay_branch != "shaded":
@@ -431,6 +438,24 @@ def check_init_shell(shell: float, init: str) -> None:
     if shell > 0 and init != "hull":
         raise ValueError(f"init_shell={shell} spreads the surfels under the visual hull, so it "
                          f"needs --init hull (got {init!r}); or drop --init-shell")
+
+
+def check_init_carve(carve: float, init: str, clay: str | None = None) -> None:
+    """The one check of ``init_carve`` (the config's and :func:`~mi_claygs.train.init.initial_surfels`'s).
+
+    Raises:
+        ValueError: ``carve`` outside [0, 1), carving with another start than ``hull``, or
+            without clay images (``clay`` = ``"none"``; ``None``: not known here).
+    """
+    if not 0 <= carve < 1:
+        raise ValueError(f"init_carve={carve} must lie in [0, 1) (a fraction of the bounding "
+                         f"radius; --init-carve)")
+    if carve > 0 and init != "hull":
+        raise ValueError(f"init_carve={carve} carves the visual hull, so it needs --init hull "
+                         f"(got {init!r}); or drop --init-carve")
+    if carve > 0 and clay == "none":
+        raise ValueError(f"init_carve={carve} carves the hull with the clay images, but --clay is "
+                         f"none; give a clay source (--clay rendered | folder:PATH) or drop --init-carve")
 
 
 def _preset_fast() -> Config:

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..data.dataset import Dataset
 from ..surfels import SurfelSet
-from .config import check_init_shell
+from .config import check_init_carve, check_init_shell
 
 
 def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -92,8 +92,17 @@ def hull_mesh(dataset: Dataset, *, resolution: int = 96, level: float = 0.5):
     return max(parts, key=lambda m: m.area) if len(parts) else mesh
 
 
+#: Radius of the median that smooths the clay's carved depths, in bounding radii: about 0.3 of
+#: a dimple of the bench's chrome sphere, and 16 neighbours at 6000 surfels. Measured on 20k
+#: hull points of the bench's scenes (mean distance from the truth, radii, hull -> carved):
+#: chrome sphere 0.0103 -> 0.0060 (0.0076 unsmoothed), knot 0.0010 -> 0.0019 (0.0033), torus
+#: 0.0018 -> 0.0022 (0.0033).
+CARVE_SMOOTH = 0.08
+
+
 def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float,
-                    ind_degree: int, seed: int, shell: float = 0.0) -> SurfelSet:
+                    ind_degree: int, seed: int, shell: float = 0.0,
+                    carve: float = 0.0) -> SurfelSet:
     """The initial surfel set for ``method`` (``hull``, ``sphere``, ``points``, ``mesh``).
 
     ``shell`` (``hull`` only) spreads half of the surfels through a shell under the visual
@@ -101,19 +110,34 @@ def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float
     bounds the object from outside, so where it spans a concavity the true surface lies under it,
     and surfels started there can be kept by their opacities instead of having to travel there.
 
+    ``carve`` (``hull`` only) first moves each surfel down to the depth, at most this fraction
+    of the bounding radius under the hull, where the clay images agree best
+    (:func:`~mi_claygs.train.carve.clay_carve_depths`); the shell, if any, lies under that.
+
     Raises:
-        ValueError: the method needs what the dataset lacks (masks, points, a mesh), or
-            ``shell`` is out of range or given with another method than ``hull``.
+        ValueError: the method needs what the dataset lacks (masks, points, a mesh, clay
+            images for ``carve``), or ``shell`` or ``carve`` is out of range or given with
+            another method than ``hull``.
     """
     check_init_shell(shell, method)
+    check_init_carve(carve, method)
     common = dict(opacities=opacity, ind_degree=ind_degree, albedo=0.5, metallic=0.5,
                   roughness=0.4, clay=0.8)
     if method == "hull":
         if all(v.mask().min() >= 1.0 for v in dataset.train[:4]):
             raise ValueError("init 'hull' needs masks, but the dataset's images have none; "
                              "use --init sphere or --init points")
-        inset = shell * dataset.bounding_sphere()[1]
-        return SurfelSet.on_mesh(hull_mesh(dataset), count, seed=seed, inset=inset, **common)
+        radius = dataset.bounding_sphere()[1]
+        hull = hull_mesh(dataset)
+        offset = None
+        if carve > 0:
+            from .carve import clay_carve_depths
+
+            def offset(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+                return clay_carve_depths(dataset, hull, points, normals, max_depth=carve * radius,
+                                         smooth=CARVE_SMOOTH * radius)
+        return SurfelSet.on_mesh(hull, count, seed=seed, inset=shell * radius, offset=offset,
+                                 **common)
     if method == "sphere":
         center, radius = dataset.bounding_sphere()
         return SurfelSet.in_sphere(count, radius=radius, center=center, seed=seed, **common)

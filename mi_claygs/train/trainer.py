@@ -237,7 +237,8 @@ class Trainer:
         c = self.config
         surfels = initial_surfels(self.dataset, method=c.model.init, count=c.model.surfels,
                                   opacity=c.model.init_opacity, ind_degree=c.model.ind_degree,
-                                  seed=c.run.seed, shell=c.model.init_shell)
+                                  seed=c.run.seed, shell=c.model.init_shell,
+                                  carve=c.model.init_carve)
         h = c.model.env_height
         env = np.full((h, 2 * h, 3), c.model.env_init, np.float32)
         # The geometry AOVs every branch renders (and the distortion with its term), so that
