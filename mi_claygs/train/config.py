@@ -60,6 +60,10 @@ class ModelConfig:
     #: depth at which the clay views that see it agree best on its colour (clay is Lambertian, so
     #: views of the true surface agree; :mod:`mi_claygs.train.carve`), or stays where no depth
     #: agrees clearly better. Needs ``init = "hull"`` and clay images. 0: off.
+    #: Measured (64², 2400 iterations, λn 0.5, skip, surfel albedo; bench/optimiser.md): 0.12
+    #: takes the chrome sphere from 0.0153 to 0.0120 Chamfer, the torus from 0.0061 to 0.0055,
+    #: the knot from 0.0081 to 0.0079 (seed 0). Off until a second seed and the default scene
+    #: are measured with it.
     init_carve: float = 0.0
     #: Initial opacity.
     init_opacity: float = 0.5
