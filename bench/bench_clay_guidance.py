@@ -102,7 +102,7 @@ def make_trainer(dataset_path: Path, out: Path | None, *, iters: int, clay_iters
     c.run.checkpoint_every = 0
     apply_overrides(c, overrides, source="bench")
     ds = load_dataset(dataset_path)
-    if c.clay_enabled:
+    if c.needs_clay:
         ds = attach_clay(ds, "rendered")
     return Trainer(c, ds, progress=False)
 

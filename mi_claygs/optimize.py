@@ -71,7 +71,7 @@ def load_data(config: Config, *, progress: bool):
 
         path = build_default_dataset(DEFAULT_DATA, progress=progress)
     dataset = load_dataset(path)
-    if config.clay_enabled:
+    if config.needs_clay:
         dataset = attach_clay(dataset, config.data.clay)
     return dataset
 

@@ -103,6 +103,12 @@ def test_carving_needs_clay_and_the_hull_and_names_the_fix(dimpled):
     c.model.init_carve, c.data.clay = 0.1, "none"
     with pytest.raises(ValueError, match="--clay is none"):
         c.validate()
+    # An RGS baseline from the carved start reads the clay for the start alone.
+    c = Config()
+    c.loss.lambda_clay, c.model.init_carve = 0.0, 0.1
+    assert not c.clay_enabled and c.needs_clay
+    c.model.init_carve = 0.0
+    assert not c.needs_clay
 
 
 def test_mesh_offsets_must_be_one_finite_depth_per_surfel():

@@ -429,6 +429,12 @@ class Config:
         """Whether the clay branch is trained at all."""
         return self.data.clay != "none" and self.loss.lambda_clay > 0 and self.schedule.clay_iters > 0
 
+    @property
+    def needs_clay(self) -> bool:
+        """Whether the run reads clay images: to train the clay branch, or to carve its start
+        (``init_carve``, also without the clay branch, e.g. an RGS baseline from the same start)."""
+        return self.clay_enabled or (self.data.clay != "none" and self.model.init_carve > 0)
+
 
 def check_init_shell(shell: float, init: str) -> None:
     """The one check of ``init_shell`` (the config's and :func:`~mi_claygs.train.init.initial_surfels`'s).
