@@ -436,18 +436,25 @@ class Config:
         return self.clay_enabled or (self.data.clay != "none" and self.model.init_carve > 0)
 
 
+def _check_hull_fraction(field: str, value: float, init: str, does: str) -> None:
+    """A start option that moves surfels under the visual hull by a fraction of the bounding
+    radius: in [0, 1), and only with ``--init hull``."""
+    flag = "--" + field.replace("_", "-")
+    if not 0 <= value < 1:
+        raise ValueError(f"{field}={value} must lie in [0, 1) (a fraction of the bounding "
+                         f"radius; {flag})")
+    if value > 0 and init != "hull":
+        raise ValueError(f"{field}={value} {does}, so it needs --init hull (got {init!r}); "
+                         f"or drop {flag}")
+
+
 def check_init_shell(shell: float, init: str) -> None:
     """The one check of ``init_shell`` (the config's and :func:`~mi_claygs.train.init.initial_surfels`'s).
 
     Raises:
         ValueError: ``shell`` outside [0, 1), or a shell with another start than ``hull``.
     """
-    if not 0 <= shell < 1:
-        raise ValueError(f"init_shell={shell} must lie in [0, 1) (a fraction of the bounding "
-                         f"radius; --init-shell)")
-    if shell > 0 and init != "hull":
-        raise ValueError(f"init_shell={shell} spreads the surfels under the visual hull, so it "
-                         f"needs --init hull (got {init!r}); or drop --init-shell")
+    _check_hull_fraction("init_shell", shell, init, "spreads the surfels under the visual hull")
 
 
 def check_init_carve(carve: float, init: str, clay: str | None = None) -> None:
@@ -457,12 +464,7 @@ def check_init_carve(carve: float, init: str, clay: str | None = None) -> None:
         ValueError: ``carve`` outside [0, 1), carving with another start than ``hull``, or
             without clay images (``clay`` = ``"none"``; ``None``: not known here).
     """
-    if not 0 <= carve < 1:
-        raise ValueError(f"init_carve={carve} must lie in [0, 1) (a fraction of the bounding "
-                         f"radius; --init-carve)")
-    if carve > 0 and init != "hull":
-        raise ValueError(f"init_carve={carve} carves the visual hull, so it needs --init hull "
-                         f"(got {init!r}); or drop --init-carve")
+    _check_hull_fraction("init_carve", carve, init, "carves the visual hull")
     if carve > 0 and clay == "none":
         raise ValueError(f"init_carve={carve} carves the hull with the clay images, but --clay is "
                          f"none; give a clay source (--clay rendered | folder:PATH) or drop --init-carve")
