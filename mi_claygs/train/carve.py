@@ -105,17 +105,20 @@ def clay_carve_depths(dataset: Dataset, hull: Any, points: np.ndarray, normals: 
         seen = facing & (np.abs(t - dist) < 1e-3 * (1.0 + dist))
         if not seen.any():
             continue
-        clay = np.asarray(view.clay(linear=True), np.float32)[..., :3]
-        mask = np.asarray(view.mask(), np.float32)
-        h, w = mask.shape
+        # Clay and mask side by side: one bilinear lookup per candidate gives both.
+        clay_mask = np.concatenate([np.asarray(view.clay(linear=True), np.float32)[..., :3],
+                                    np.asarray(view.mask(), np.float32)[..., None]], axis=2)
+        h, w = clay_mask.shape[:2]
         idx = np.nonzero(seen)[0]
         for k, d in enumerate(depths):
             uv, z = cam.project(points[idx] - d * normals[idx])
             ok = (z > 0) & (uv[:, 0] >= 0.5) & (uv[:, 1] >= 0.5) & (uv[:, 0] <= w - 0.5) \
                 & (uv[:, 1] <= h - 0.5)
-            ok[ok] = _bilinear(mask, uv[ok]) > 0.99
+            sample = _bilinear(clay_mask, uv[ok])
+            inside = sample[:, 3] > 0.99
+            ok[ok] = inside
             j = idx[ok]
-            c = np.stack([_bilinear(clay[..., ch], uv[ok]) for ch in range(3)], 1).astype(np.float64)
+            c = sample[inside, :3].astype(np.float64)
             count[k, j] += 1
             total[k, j] += c
             square[k, j] += (c * c).sum(1)

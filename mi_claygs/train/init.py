@@ -10,12 +10,14 @@ from .config import check_init_carve, check_init_shell
 
 
 def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``image`` [H, W] sampled at continuous pixel coordinates ``uv`` [N, 2] (pixel centres at
-    +0.5), bilinearly, clamped at the borders."""
-    h, w = image.shape
+    """``image`` [H, W] or [H, W, C] sampled at continuous pixel coordinates ``uv`` [N, 2]
+    (pixel centres at +0.5), bilinearly, clamped at the borders: [N] or [N, C]."""
+    h, w = image.shape[:2]
     x, y = uv[:, 0] - 0.5, uv[:, 1] - 0.5
     x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
     fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
+    if image.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
 
     def at(j: np.ndarray, i: np.ndarray) -> np.ndarray:
         return image[np.clip(j, 0, h - 1), np.clip(i, 0, w - 1)]
