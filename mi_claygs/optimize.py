@@ -27,8 +27,7 @@ RESULT_FILES = ("surfels.ply", "metrics.json", "checkpoint.npz", "config.toml")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m mi_claygs.optimize", description=__doc__.split("\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m mi_claygs.optimize", description=__doc__.split("\n")[0])
     p.add_argument("dataset_path", nargs="?", default=None, metavar="DATASET",
                    help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP); default: the bundled scene")
     p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="base configuration (default: default)")

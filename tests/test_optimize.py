@@ -508,11 +508,14 @@ def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path)
     assert ", no clay, " in line and f"at most about {60 * 1.6e-4:.3g} scene radii" in line
 
 
-def test_cli_help_lists_every_option(capsys):
+def test_cli_help_lists_every_option(capsys, monkeypatch):
     """``--help`` prints (argparse %-formats help texts, so a field's doc that says "3% of"
-    once made it crash) and names every configuration field's flag."""
+    once made it crash), names every configuration field's flag and gives the defaults a
+    plain run uses."""
     from mi_claygs.optimize import main
     from mi_claygs.train.config import field_index
+
+    monkeypatch.setenv("COLUMNS", "1000")   # no line breaks inside a flag's name
 
     with pytest.raises(SystemExit) as e:
         main(["--help"])
@@ -520,6 +523,11 @@ def test_cli_help_lists_every_option(capsys):
     out = capsys.readouterr().out
     for name in field_index(Config()):
         assert "--" + name.replace("_", "-") in out, name
+    # What a plain run uses, not what argparse holds (None: not given).
+    flat = " ".join(out.split())
+    assert "(default: None)" not in flat
+    assert "[model; default 20000, the default preset 10000]" in flat
+    assert "--no-learn-clay turns it off" in flat
 
 
 def test_cli_rejects_bad_input_before_work(tmp_path, capsys):

@@ -637,21 +637,29 @@ def _toml_value(v: Any) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Adds ``--<field-name>`` for every field (defaults None: only given ones override)."""
+    """Adds ``--<field-name>`` for every field (defaults None: only given ones override). Each
+    help text ends with the field's default and, where the ``default`` preset (the one a plain
+    ``python -m mi_claygs.optimize`` runs) sets it otherwise, that preset's value."""
     index = field_index(Config())
+    base = preset("default")
     for name, (sname, f) in index.items():
         default = f.default if f.default is not MISSING else None
-        flag = "--" + name.replace("_", "-")
+        used = getattr(getattr(base, sname), name)
         # argparse %-formats help texts: a doc's "3% of" must not read as a format.
+        value = (f"default {default!r}" + ("" if used == default else f", the default preset {used!r}")
+                 ).replace("%", "%%")
+        flag = "--" + name.replace("_", "-")
         doc = _field_doc(sname, name).replace("%", "%%")
         if isinstance(default, bool):
-            parser.add_argument(flag, dest=name, action="store_true", default=None, help=doc)
-            parser.add_argument("--no-" + name.replace("_", "-"), dest=name, action="store_false",
+            off = "--no-" + name.replace("_", "-")
+            parser.add_argument(flag, dest=name, action="store_true", default=None,
+                                help=f"{doc} [{sname}; {value}; {off} turns it off]")
+            parser.add_argument(off, dest=name, action="store_false",
                                 default=None, help=argparse.SUPPRESS)
         else:
             parser.add_argument(flag, dest=name, type=type(default) if default is not None else str,
                                 default=None, metavar=type(default).__name__.upper(),
-                                help=f"{doc} [{sname}; default {repr(default).replace('%', '%%')}]")
+                                help=f"{doc} [{sname}; {value}]")
 
 
 def _field_doc(section: str, name: str) -> str:
