@@ -1,14 +1,17 @@
 """Does clay guidance help? Clay-guided vs the RGS baseline, and the paper's detaching ablation.
 
 For each generated reflective scene (none of them used by the tests), the same
-optimisation runs twice at equal iterations: ``--clay rendered`` (the method)
-and ``--lambda-clay 0`` (Reflective Gaussian Splatting without the clay
-branch). Chamfer (NeRO protocol), normal MAE and PSNR on the test views go to
+optimisation runs twice at equal iterations: ``--clay rendered`` (the method, the
+product's defaults) and ``--lambda-clay 0 --init-carve 0`` (Reflective Gaussian
+Splatting without the clay branch, from the uncarved visual hull: no clay read).
+Chamfer (NeRO protocol), normal MAE and PSNR on the test views go to
 ``bench/results/clay_guidance.{json,md}``. ``--ablation SCENE`` adds the
 detaching ablation (none / p / pts without N_smooth / pts / ptsn).
 
-    python bench/bench_clay_guidance.py                 # 4 scenes x 2 runs (~35 min on 2 cores)
+    python bench/bench_clay_guidance.py                 # 4 scenes x 2 runs, 600 iterations
     python bench/bench_clay_guidance.py --quick         # smaller, for a smoke test
+    python bench/bench_clay_guidance.py --iters 2400 --clay-iters 2400 \
+        --scenes gold-knot,chrome-dimpled,ceramic-torus  # the README's evidence
     python bench/bench_clay_guidance.py --scenes "" --ablation chrome-dimpled --name ablation
 """
 
@@ -34,21 +37,23 @@ SCENES = (("gold-knot", "knot", "gold", "studio"), ("chrome-dimpled", "dimpled",
 #: Test views of every generated scene (beside ``--views`` training views).
 TEST_VIEWS = 6
 
-#: The compared methods: (run folder, overrides of the common settings).
-METHODS = {"clay-guided": ("clay-guided", {}), "RGS baseline": ("RGS", {"lambda_clay": 0.0}),
-           "clay-guided (shaded clay)": ("shaded", {"clay_branch": "shaded"}),
+#: The compared methods: (run folder, overrides of the common settings). ``clay-guided`` is
+#: the product's defaults (forward-shaded clay with a reflectance per surfel, the start carved
+#: with the clay); the RGS baseline reads no clay at all (no clay phase, the hull uncarved);
+#: the others change one thing of the clay guidance.
+METHODS = {"clay-guided": ("clay-guided", {}),
+           "RGS baseline": ("RGS", {"lambda_clay": 0.0, "init_carve": 0.0}),
+           "RGS baseline, carved start": ("RGS-carved", {"lambda_clay": 0.0}),
+           "clay-guided, hull start": ("hull-start", {"init_carve": 0.0}),
+           "clay-guided (clay colour)": ("colour", {"clay_branch": "colour"}),
+           "clay-guided (shaded clay)": ("shaded", {"clay_shading": "deferred"}),
            "clay-guided (shaded clay, environment light)": (
-               "shaded-env", {"clay_branch": "shaded", "clay_light": "environment"}),
+               "shaded-env", {"clay_shading": "deferred", "clay_light": "environment"}),
            "clay-guided (shaded clay, shadows)": (
-               "shaded-shadows", {"clay_branch": "shaded", "clay_shadows": True}),
-           "clay-guided (forward-shaded clay)": (
-               "shaded-forward", {"clay_branch": "shaded", "clay_shading": "forward"}),
+               "shaded-shadows", {"clay_shading": "deferred", "clay_shadows": True}),
+           "clay-guided (forward-shaded clay)": ("shaded-forward", {"clay_albedo": "constant"}),
            "clay-guided (forward-shaded clay, transfer)": (
-               "shaded-transfer", {"clay_branch": "shaded", "clay_shading": "forward",
-                                   "clay_transfer": True}),
-           "clay-guided (forward-shaded clay, surfel albedo)": (
-               "shaded-albedo", {"clay_branch": "shaded", "clay_shading": "forward",
-                                 "clay_albedo": "surfels"})}
+               "shaded-transfer", {"clay_albedo": "constant", "clay_transfer": True})}
 
 #: The paper's ablation rows: (label, detach, N_smooth).
 ABLATION = (("none", "none", True), ("p", "p", True), ("p,t,s w/o N_smooth", "pts", False),

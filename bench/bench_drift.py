@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_clay_guidance import (RESULTS, SCENES, Reference, add_run_options, build_scene,
+from bench_clay_guidance import (METHODS, RESULTS, SCENES, Reference, add_run_options, build_scene,
                                  make_trainer, parse_set)
 
 #: The loss terms the trainer reports and the configuration weight of each.
@@ -155,7 +155,7 @@ def main() -> None:
     spec = next(s for s in SCENES if s[0] == args.scene)
     data = build_scene(*spec, res=args.res, views=args.views, spp=args.spp)
     ref = Reference(data)
-    extra = {"lambda_clay": 0.0} if args.method == "RGS baseline" else {}
+    extra = METHODS[args.method][1]
     trainer = make_trainer(data, None, iters=args.iters, clay_iters=args.clay_iters,
                            surfels=args.surfels, init=args.init,
                            **{**extra, **settings})

@@ -36,18 +36,16 @@ from results_io import write_results  # noqa: E402
 #: The label of the reference every ratio is taken against (always timed).
 BASELINE = "RGS baseline"
 #: The timed methods: (label, overrides of make_trainer's settings).
-METHODS = ((BASELINE, {"lambda_clay": 0.0}), ("clay colour", {}),
-           ("shaded clay (SH light)", {"clay_branch": "shaded", "clay_light": "sh"}),
-           ("shaded clay (environment light)", {"clay_branch": "shaded", "clay_light": "environment"}),
-           ("shaded clay (SH light, shadows)", {"clay_branch": "shaded", "clay_light": "sh",
+METHODS = ((BASELINE, {"lambda_clay": 0.0, "init_carve": 0.0}),
+           ("clay colour", {"clay_branch": "colour"}),
+           ("shaded clay (SH light)", {"clay_light": "sh", "clay_shading": "deferred"}),
+           ("shaded clay (environment light)", {"clay_light": "environment", "clay_shading": "deferred"}),
+           ("shaded clay (SH light, shadows)", {"clay_light": "sh", "clay_shading": "deferred",
                                                 "clay_shadows": True}),
-           ("shaded clay (SH light, forward)", {"clay_branch": "shaded", "clay_light": "sh",
-                                                "clay_shading": "forward"}),
-           ("shaded clay (SH light, forward, transfer)", {"clay_branch": "shaded", "clay_light": "sh",
-                                                          "clay_shading": "forward", "clay_transfer": True}),
-           ("shaded clay (SH light, forward, surfel albedo)", {"clay_branch": "shaded", "clay_light": "sh",
-                                                               "clay_shading": "forward",
-                                                               "clay_albedo": "surfels"}))
+           ("shaded clay (SH light, forward)", {"clay_light": "sh", "clay_albedo": "constant"}),
+           ("shaded clay (SH light, forward, transfer)", {"clay_light": "sh", "clay_albedo": "constant",
+                                                          "clay_transfer": True}),
+           ("shaded clay (SH light, forward, surfel albedo)", {}))   # the defaults
 
 
 def timed(fn, reps: int) -> float:

@@ -77,13 +77,21 @@ def load_data(config: Config, *, progress: bool):
 
 def start_line(config: Config, trainer: Trainer) -> str:
     """What a run is about to do, printed before its first iteration: iterations and clay phase,
-    training views, surfels, and how far a centre can move (``OptimConfig.center_reach``)."""
+    training views, surfels and their start (carved or not), and how far a centre can move
+    (``OptimConfig.center_reach``)."""
     s = config.schedule
     clay = f", clay for the first {s.clay_iters}" if config.clay_enabled else ", no clay"
     reach = config.optim.center_reach(s.iters)
+    m = config.model
+    start = {"hull": "on the visual hull", "sphere": "in the bounding sphere",
+             "points": "at the dataset's points", "mesh": "on the true mesh"}.get(m.init, m.init)
+    if config.carve:
+        start += f" carved by the clay (up to {config.carve:g} radii, --init-carve)"
+    elif m.init == "hull" and m.init_carve > 0:
+        start += ", not carved (no clay images)"
     return (f"training: {s.iters} iterations{clay}, {len(trainer.views)} views, "
-            f"{trainer.surfel_count} surfels; a centre can travel at most about {reach:.3g} scene radii "
-            f"(--lr-centers, --lr-centers-final)")
+            f"{trainer.surfel_count} surfels {start}; a centre can travel at most about {reach:.3g} "
+            f"scene radii (--lr-centers, --lr-centers-final)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -92,20 +92,23 @@ def test_carving_needs_clay_and_the_hull_and_names_the_fix(dimpled):
         initial_surfels(bare, method="hull", count=100, opacity=0.5, ind_degree=0, seed=0, carve=0.1)
     with pytest.raises(ValueError, match="needs --init hull"):
         initial_surfels(dimpled, method="sphere", count=100, opacity=0.5, ind_degree=0, seed=0, carve=0.1)
-    for field, value, match in (("init_carve", 1.5, r"must lie in \[0, 1\)"),
-                                ("init", "sphere", "needs --init hull")):
+    c = Config()
+    c.model.init_carve = 1.5
+    with pytest.raises(ValueError, match=r"must lie in \[0, 1\)"):
+        c.validate()
+    # The default carving falls away where it cannot act; asked for there, it is an error.
+    for field, value, match in (("init", "sphere", "the start is --init sphere"),
+                                ("clay", "none", "--clay is none")):
         c = Config()
-        c.model.init_carve = 0.1
-        setattr(c.model, field, value)
-        with pytest.raises(ValueError, match=match):
+        setattr(c.model if field == "init" else c.data, field, value)
+        assert c.model.init_carve > 0 and c.carve == 0 and c.validate()
+        c.model.init_carve = 0.2
+        with pytest.raises(ValueError, match=match + ".*drop --init-carve"):
             c.validate()
     c = Config()
-    c.model.init_carve, c.data.clay = 0.1, "none"
-    with pytest.raises(ValueError, match="--clay is none"):
-        c.validate()
+    assert c.carve == c.model.init_carve == 0.12 and c.needs_clay
     # An RGS baseline from the carved start reads the clay for the start alone.
-    c = Config()
-    c.loss.lambda_clay, c.model.init_carve = 0.0, 0.1
+    c.loss.lambda_clay = 0.0
     assert not c.clay_enabled and c.needs_clay
     c.model.init_carve = 0.0
     assert not c.needs_clay

@@ -219,10 +219,12 @@ def test_normal_detach_rendered_moves_only_the_depth_side(tiny_dataset, tmp_path
         return losses.normal_consistency(img[:, :, ch["normal.X"]:ch["normal.X"] + 3],
                                          dr.detach(n_depth), img[:, :, ch["alpha"]])
 
-    both = Trainer(tiny_config(tmp_path / "both", lambda_clay=0.0, lambda_normal=0.5), tiny_dataset,
-                   progress=False)
+    # 2DGS's term keeps every depth edge (the reference below weights none).
+    both = Trainer(tiny_config(tmp_path / "both", lambda_clay=0.0, lambda_normal=0.5, normal_edges="keep"),
+                   tiny_dataset, progress=False)
     depth_only = Trainer(tiny_config(tmp_path / "depth", lambda_clay=0.0, lambda_normal=0.5,
-                                     normal_detach="rendered"), tiny_dataset, progress=False)
+                                     normal_edges="keep", normal_detach="rendered"), tiny_dataset,
+                         progress=False)
     v_both, g_both = grads(both, trainer_term)
     v_depth, g_depth = grads(depth_only, trainer_term)
     v_side, g_side = grads(both, rendered_side)
@@ -454,20 +456,22 @@ def test_config_round_trip_and_errors(tmp_path):
     with pytest.raises(ValueError, match="clay_light='sun' is not one of sh, environment"):
         apply_overrides(Config(), {"clay_light": "sun"}, source="t").validate()
     with pytest.raises(ValueError, match="clay_shadows shadows the shaded clay; add --clay-branch shaded"):
-        apply_overrides(Config(), {"clay_shadows": True}, source="t").validate()
-    with pytest.raises(ValueError, match="clay_shading='forward' shades the shaded clay; add --clay-branch"):
-        apply_overrides(Config(), {"clay_shading": "forward"}, source="t").validate()
+        apply_overrides(Config(), {"clay_branch": "colour", "clay_shadows": True}, source="t").validate()
+    # The default clay is forward-shaded with surfel albedo; the paper's clay colour and the
+    # deferred shading ignore what they do not use.
+    c = Config().validate()
+    assert (c.loss.clay_branch, c.loss.clay_shading, c.loss.clay_albedo) == ("shaded", "forward", "surfels")
+    assert c.surfel_clay_albedo
+    for other in ({"clay_branch": "colour"}, {"clay_shading": "deferred"}):
+        assert not apply_overrides(Config(), other, source="t").validate().surfel_clay_albedo
     with pytest.raises(ValueError, match="clay_transfer shadows the forward-shaded clay; add --clay-branch shaded"):
-        apply_overrides(Config(), {"clay_branch": "shaded", "clay_transfer": True}, source="t").validate()
+        apply_overrides(Config(), {"clay_shading": "deferred", "clay_transfer": True}, source="t").validate()
     with pytest.raises(ValueError, match="clay_transfer and clay_shadows both shadow the clay"):
-        apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "forward", "clay_transfer": True,
+        apply_overrides(Config(), {"clay_albedo": "constant", "clay_transfer": True,
                                    "clay_shadows": True}, source="t").validate()
-    with pytest.raises(ValueError, match="clay_albedo='surfels' gives each surfel .* add --clay-branch shaded "
-                                         "--clay-shading forward"):
-        apply_overrides(Config(), {"clay_branch": "shaded", "clay_albedo": "surfels"}, source="t").validate()
-    with pytest.raises(ValueError, match="clay_albedo='surfels' and clay_shadows do not combine"):
-        apply_overrides(Config(), {"clay_branch": "shaded", "clay_shading": "forward", "clay_albedo": "surfels",
-                                   "clay_shadows": True}, source="t").validate()
+    with pytest.raises(ValueError, match=r"clay_albedo='surfels' \(the default\) and clay_shadows do not "
+                                         r"combine; add --clay-albedo constant"):
+        apply_overrides(Config(), {"clay_shadows": True}, source="t").validate()
     with pytest.raises(ValueError, match="clay_albedo='grey' is not one of constant, surfels"):
         apply_overrides(Config(), {"clay_albedo": "grey"}, source="t").validate()
     with pytest.raises(ValueError, match=r"lambda_clay_albedo=-1.0 must be >= 0"):
@@ -482,7 +486,7 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"normal_edges": "drop"}, source="t").validate()
     with pytest.raises(ValueError, match=r"normal_depth='mean' is not one of expected, median"):
         apply_overrides(Config(), {"normal_depth": "mean"}, source="t").validate()
-    for name, value in (("normal_edges", "skip"), ("normal_depth", "median"),
+    for name, value in (("normal_edges", "keep"), ("normal_depth", "median"),
                         ("normal_detach", "rendered")):   # no-op without the term
         with pytest.raises(ValueError, match=rf"{name}='{value}' .* lambda_normal=0 turns it off; give "
                                              rf"--lambda-normal > 0 or drop --{name.replace('_', '-')}"):
@@ -501,11 +505,16 @@ def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path)
     line = start_line(c, Trainer(c, tiny_dataset, progress=False))
     reach = c.optim.center_reach(60)
     assert 0.001 < reach < 0.01
-    assert line.startswith("training: 60 iterations, clay for the first 30, 16 views, 1500 surfels;")
+    assert line.startswith("training: 60 iterations, clay for the first 30, 16 views, 1500 surfels on "
+                           "the visual hull carved by the clay (up to 0.12 radii, --init-carve);")
     assert f"at most about {reach:.3g} scene radii" in line
-    c = tiny_config(tmp_path, lambda_clay=0.0, lr_centers_final=1.0)
+    c = tiny_config(tmp_path, lambda_clay=0.0, lr_centers_final=1.0, init_carve=0.0)
     line = start_line(c, Trainer(c, tiny_dataset, progress=False))
     assert ", no clay, " in line and f"at most about {60 * 1.6e-4:.3g} scene radii" in line
+    assert "1500 surfels on the visual hull;" in line
+    c = tiny_config(tmp_path, clay="none")
+    line = start_line(c, Trainer(c, tiny_dataset, progress=False))
+    assert ", no clay, " in line and "surfels on the visual hull, not carved (no clay images);" in line
 
 
 def test_cli_help_lists_every_option(capsys, monkeypatch):

@@ -59,12 +59,12 @@ class ModelConfig:
     #: surfel moves in along its normal, at most this fraction of the bounding radius, to the
     #: depth at which the clay views that see it agree best on its colour (clay is Lambertian, so
     #: views of the true surface agree; :mod:`mi_claygs.train.carve`), or stays where no depth
-    #: agrees clearly better. Needs ``init = "hull"`` and clay images. 0: off.
-    #: Measured (64², 2400 iterations, λn 0.5, skip, surfel albedo; bench/optimiser.md): 0.12
-    #: takes the chrome sphere from 0.0153 to 0.0120 Chamfer, the torus from 0.0061 to 0.0055,
-    #: the knot from 0.0081 to 0.0079 (seed 0). Off until a second seed and the default scene
-    #: are measured with it.
-    init_carve: float = 0.0
+    #: agrees clearly better. Used where the start is the hull and clay images are given
+    #: (``--clay none`` or another ``--init`` start uncarved; :attr:`Config.carve`). 0: off.
+    #: Measured (64², 2400 iterations, the default losses; bench/optimiser.md): 0.12 takes the
+    #: chrome sphere from 0.0153 to 0.0120 Chamfer, the torus from 0.0061 to 0.0055, the knot
+    #: from 0.0081 to 0.0079 (seed 0).
+    init_carve: float = 0.12
     #: Initial opacity.
     init_opacity: float = 0.5
     #: Degree of the indirect-light SH (0..3).
@@ -117,8 +117,9 @@ class LossConfig:
     #: What predicts the clay image: ``colour`` (the paper: each surfel's learned clay
     #: colour, composited) or ``shaded`` (Lambertian white under the learned environment's
     #: irradiance at the surfel normals, so clay shading constrains the normals; the surfels'
-    #: clay colours are then not learned).
-    clay_branch: str = "colour"
+    #: clay colours are then not learned, unless ``clay_albedo="surfels"``). The evidence's
+    #: setting (bench/optimiser.md): ``shaded``, forward, surfel albedo; ``colour`` is the paper's.
+    clay_branch: str = "shaded"
     #: The light of the shaded clay: ``sh`` (its own learned degree-2 SH irradiance: a
     #: translation model's clay is not lit by the scene's environment) or ``environment``
     #: (the learned environment, shared with the reflective branch: exact for clay
@@ -131,13 +132,15 @@ class LossConfig:
     #: Where the shaded clay is shaded: ``deferred`` (once per pixel, at the blended normal) or
     #: ``forward`` (at each surfel's normal, then blended, as a clay image's pixel that straddles
     #: two surfaces holds the blend of their shadings; the claygs integrator's ``clay_shading``).
-    clay_shading: str = "deferred"
+    #: Used by the shaded clay only.
+    clay_shading: str = "forward"
     #: The reflectance of the forward-shaded clay: ``constant`` (the clay's, 0.8, at every surfel)
     #: or ``surfels`` (each surfel's own, the mean of its clay colour, learned from 0.8 in the clay
     #: phase; the claygs integrator's ``clay_albedo``). A clay image's self-shadowing and
     #: inter-reflection are view-independent, like a surfel's reflectance: the surfels can darken
     #: there instead of bending their normals. ``lambda_clay_albedo`` keeps the reflectance near 0.8.
-    clay_albedo: str = "constant"
+    #: Used by the forward-shaded clay only (:attr:`Config.surfel_clay_albedo`).
+    clay_albedo: str = "surfels"
     #: Weight of the prior |rho - 0.8| on the clay render's blended reflectance (mean over the
     #: pixels, alpha-weighted) with ``clay_albedo="surfels"``. The clay L1 term's gradient on a
     #: reflectance is 0.2 x the irradiance (about 0.1), SSIM's on top of it. Measured (knot, torus;
@@ -159,13 +162,15 @@ class LossConfig:
     #: (0: the integrator's default, 3% of the surfels' bounding radius).
     clay_transfer_offset: float = 0.0
     #: Weight of the 2DGS normal-consistency loss.
-    lambda_normal: float = 0.05
+    #: 2DGS uses 0.05; 0.5 with ``normal_edges="skip"`` is the evidence's setting
+    #: (bench/optimiser.md: at 0.5 keeping every depth edge collapses the gold knot).
+    lambda_normal: float = 0.5
     #: Iteration from which the normal-consistency loss is on.
     normal_from: int = 0
     #: Depth normals taken across a depth edge (a strand in front of another, a fold's rim):
     #: ``keep`` them in the normal consistency (2DGS), or ``skip`` them
     #: (:func:`~mi_claygs.train.losses.depth_edge_weight`).
-    normal_edges: str = "keep"
+    normal_edges: str = "skip"
     #: The depth whose normals the normal consistency pulls towards: ``expected`` (the
     #: alpha-blended depth; 2DGS's default), or ``median`` (where the transmittance falls
     #: through 0.5: 2DGS's ``depth_ratio 1``, its choice for bounded objects such as DTU's).
@@ -389,7 +394,7 @@ class Config:
         if self.model.ind_degree not in (0, 1, 2, 3):
             raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
         check_init_shell(self.model.init_shell, self.model.init)
-        check_init_carve(self.model.init_carve, self.model.init, self.data.clay)
+        self._check_carve()
         if not 0 < self.model.init_opacity < 1:
             raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
         if self.loss.clay_shadows and self.loss.clay_branch != "shaded":
@@ -398,14 +403,10 @@ class Config:
         if self.loss.clay_transfer and (self.loss.clay_branch, self.loss.clay_shading) != ("shaded", "forward"):
             raise ValueError("config: clay_transfer shadows the forward-shaded clay; add --clay-branch shaded "
                              "--clay-shading forward or drop --clay-transfer")
-        if self.loss.clay_albedo != "constant" and (self.loss.clay_branch, self.loss.clay_shading) != (
-                "shaded", "forward"):
-            raise ValueError(f"config: clay_albedo={self.loss.clay_albedo!r} gives each surfel of the "
-                             f"forward-shaded clay its own reflectance; add --clay-branch shaded "
-                             f"--clay-shading forward or drop --clay-albedo")
-        if self.loss.clay_albedo != "constant" and self.loss.clay_shadows:
-            raise ValueError("config: clay_albedo='surfels' and clay_shadows do not combine; drop "
-                             "--clay-shadows (--clay-transfer shadows the forward-shaded clay)")
+        if self.surfel_clay_albedo and self.loss.clay_shadows:
+            raise ValueError("config: clay_albedo='surfels' (the default) and clay_shadows do not combine; "
+                             "add --clay-albedo constant or drop --clay-shadows (--clay-transfer shadows "
+                             "the forward-shaded clay)")
         if self.loss.clay_transfer and self.loss.clay_shadows:
             raise ValueError("config: clay_transfer and clay_shadows both shadow the clay; drop one of "
                              "--clay-transfer and --clay-shadows")
@@ -419,10 +420,31 @@ class Config:
                     raise ValueError(f"config: {name}={getattr(self.loss, name)!r} chooses how the normal "
                                      f"consistency is taken, and lambda_normal=0 turns it off; give "
                                      f"--lambda-normal > 0 or drop --{name.replace('_', '-')}")
-        if self.loss.clay_shading != "deferred" and self.loss.clay_branch != "shaded":
-            raise ValueError(f"config: clay_shading={self.loss.clay_shading!r} shades the shaded clay; add "
-                             f"--clay-branch shaded or drop --clay-shading")
         return self
+
+    def _check_carve(self) -> None:
+        """``init_carve`` in range; set away from its default where it cannot act, an error."""
+        m = self.model
+        check_init_carve(m.init_carve, "hull")
+        if m.init_carve != ModelConfig.init_carve and m.init_carve > 0 and not self.carve:
+            why = (f"the start is --init {m.init}, not the hull" if m.init != "hull"
+                   else "--clay is none: there are no clay images to carve with")
+            raise ValueError(f"config: init_carve={m.init_carve} carves the visual hull with the clay "
+                             f"images, but {why}; drop --init-carve or use --init hull with a clay source")
+
+    @property
+    def carve(self) -> float:
+        """The carving depth the start uses (``init_carve`` where the start is the hull and clay
+        images are given, else 0)."""
+        m = self.model
+        return m.init_carve if m.init == "hull" and self.data.clay != "none" else 0.0
+
+    @property
+    def surfel_clay_albedo(self) -> bool:
+        """Whether each surfel has its own clay reflectance (``clay_albedo="surfels"`` with the
+        forward-shaded clay; the other clay branches ignore ``clay_albedo``)."""
+        return (self.loss.clay_branch, self.loss.clay_shading, self.loss.clay_albedo) == (
+            "shaded", "forward", "surfels")
 
     @property
     def clay_enabled(self) -> bool:
@@ -433,7 +455,7 @@ class Config:
     def needs_clay(self) -> bool:
         """Whether the run reads clay images: to train the clay branch, or to carve its start
         (``init_carve``, also without the clay branch, e.g. an RGS baseline from the same start)."""
-        return self.clay_enabled or (self.data.clay != "none" and self.model.init_carve > 0)
+        return self.clay_enabled or self.carve > 0
 
 
 def _check_hull_fraction(field: str, value: float, init: str, does: str) -> None:
@@ -457,17 +479,15 @@ def check_init_shell(shell: float, init: str) -> None:
     _check_hull_fraction("init_shell", shell, init, "spreads the surfels under the visual hull")
 
 
-def check_init_carve(carve: float, init: str, clay: str | None = None) -> None:
-    """The one check of ``init_carve`` (the config's and :func:`~mi_claygs.train.init.initial_surfels`'s).
+def check_init_carve(carve: float, init: str) -> None:
+    """The one check of ``init_carve``'s range and start (the config's and
+    :func:`~mi_claygs.train.init.initial_surfels`'s; the config also lets a default carving
+    fall away where it cannot act, :attr:`Config.carve`).
 
     Raises:
-        ValueError: ``carve`` outside [0, 1), carving with another start than ``hull``, or
-            without clay images (``clay`` = ``"none"``; ``None``: not known here).
+        ValueError: ``carve`` outside [0, 1), or carving with another start than ``hull``.
     """
     _check_hull_fraction("init_carve", carve, init, "carves the visual hull")
-    if carve > 0 and clay == "none":
-        raise ValueError(f"init_carve={carve} carves the hull with the clay images, but --clay is "
-                         f"none; give a clay source (--clay rendered | folder:PATH) or drop --init-carve")
 
 
 def _preset_fast() -> Config:

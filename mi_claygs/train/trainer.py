@@ -238,7 +238,7 @@ class Trainer:
         surfels = initial_surfels(self.dataset, method=c.model.init, count=c.model.surfels,
                                   opacity=c.model.init_opacity, ind_degree=c.model.ind_degree,
                                   seed=c.run.seed, shell=c.model.init_shell,
-                                  carve=c.model.init_carve)
+                                  carve=c.carve)
         h = c.model.env_height
         env = np.full((h, 2 * h, 3), c.model.env_init, np.float32)
         # The geometry AOVs every branch renders (and the distortion with its term), so that
@@ -247,7 +247,7 @@ class Trainer:
         geometry += ",median_depth" if c.loss.normal_depth == "median" else ""
         # The shaded clay's blended per-surfel reflectance, for its prior (the reflective
         # render lays out the same AOVs: there it is the material's albedo, unused).
-        surfel_albedo = c.loss.clay_branch == "shaded" and c.loss.clay_albedo == "surfels"
+        surfel_albedo = c.surfel_clay_albedo
         geometry += ",albedo" if surfel_albedo else ""
         self.refl = mi.load_dict({"type": "claygs", "aovs": geometry,
                                   "indirect": c.render.indirect,
@@ -263,7 +263,7 @@ class Trainer:
                                       "clay_light_init": c.model.env_init,
                                       "clay_shadows": c.loss.clay_shadows,
                                       "clay_shading": c.loss.clay_shading,
-                                      "clay_albedo": c.loss.clay_albedo,
+                                      "clay_albedo": "surfels" if surfel_albedo else "constant",
                                       "clay_transfer": c.loss.clay_transfer,
                                       "clay_transfer_rays": c.loss.clay_transfer_rays,
                                       **({"clay_transfer_offset": c.loss.clay_transfer_offset}
