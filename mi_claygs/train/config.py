@@ -63,7 +63,8 @@ class ModelConfig:
     #: (``--clay none`` or another ``--init`` start uncarved; :attr:`Config.carve`). 0: off.
     #: Measured (64², 2400 iterations, the default losses; bench/optimiser.md): 0.12 takes the
     #: chrome sphere from 0.0153 to 0.0120 Chamfer, the torus from 0.0061 to 0.0055, the knot
-    #: from 0.0081 to 0.0079 (seed 0).
+    #: from 0.0081 to 0.0079 (seed 0); the default command (with the paper's clay colour and
+    #: λn 0.05) from 0.0148 to 0.0109, normal MAE 5.80° to 4.92°.
     init_carve: float = 0.12
     #: Initial opacity.
     init_opacity: float = 0.5
