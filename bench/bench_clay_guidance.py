@@ -87,14 +87,9 @@ def build_named_scene(parser: argparse.ArgumentParser, name: str, *, res: int, v
         parser.error(f"--scene {name}: {e}")
 
 
-def make_trainer(dataset_path: Path, out: Path | None, *, iters: int, clay_iters: int,
-                 surfels: int, **overrides):
-    """The trainer of one run: the fast preset at full resolution with these settings (``out``:
-    the run's folder, ``None`` for a trainer that is only looked at)."""
-    from mi_claygs.clay.registry import attach_clay
-    from mi_claygs.data.loaders import load_dataset
+def run_config(out: Path | None, *, iters: int, clay_iters: int, surfels: int, **overrides):
+    """The configuration of one run: the fast preset at full resolution with these settings."""
     from mi_claygs.train.config import apply_overrides, preset
-    from mi_claygs.train.trainer import Trainer
 
     c = preset("fast")
     c.data.res = 1
@@ -105,7 +100,17 @@ def make_trainer(dataset_path: Path, out: Path | None, *, iters: int, clay_iters
     if out is not None:
         c.run.out = str(out)
     c.run.checkpoint_every = 0
-    apply_overrides(c, overrides, source="bench")
+    return apply_overrides(c, overrides, source="bench")
+
+
+def make_trainer(dataset_path: Path, out: Path | None, **settings):
+    """The trainer of one run (:func:`run_config`; ``out``: the run's folder, ``None`` for a
+    trainer that is only looked at)."""
+    from mi_claygs.clay.registry import attach_clay
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.train.trainer import Trainer
+
+    c = run_config(out, **settings)
     ds = load_dataset(dataset_path)
     if c.needs_clay:
         ds = attach_clay(ds, "rendered")
@@ -272,6 +277,20 @@ def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
 
 #: Where ``--init`` puts the surfels, as the rows of their untrained state say it.
 START = {"hull": "on the visual hull", "mesh": "on the true surface", "sphere": "in the bounding sphere"}
+
+
+def starts(common: dict, methods: Iterable[str]) -> dict[str, dict]:
+    """The distinct starts of ``methods`` under the ``common`` settings: label -> the overrides
+    that give it (the hull carved by the clay or not; another ``--init`` start)."""
+    out: dict[str, dict] = {}
+    for method in methods:
+        extra = METHODS[method][1]
+        c = run_config(None, **{**common, **extra})
+        label = START.get(c.model.init, c.model.init)
+        if c.carve:
+            label = label.replace("the visual hull", f"the visual hull carved by the clay ({c.carve:g})")
+        out.setdefault(label, {k: v for k, v in extra.items() if k == "init_carve"})
+    return out
 
 
 def where_cell(r: dict) -> str:
@@ -448,19 +467,21 @@ def main() -> None:
         rows.append({"scene": name, "method": "true surface, fused (the floor)",
                      "chamfer": floor_chamfer(untrained, ref), "normal_mae_deg": None,
                      "psnr": None, "ssim": None, "surfels": None, "wall_seconds": None})
-        # The untrained surfels, fused as a run's mesh: what training starts from.
+        del untrained
+        # The untrained surfels of each start the methods use (the hull, carved or not), fused
+        # as a run's mesh: what training starts from.
         from mi_claygs.geometry import FusionError
         from mi_claygs.train.outputs import fuse_mesh
 
-        try:
-            start_chamfer = ref.chamfer(fuse_mesh(untrained))
-        except FusionError as e:   # random surfels may fuse to nothing
-            print(f"[{name}] the untrained surfels give no mesh: {e}", flush=True)
-            start_chamfer = None
-        rows.append({"scene": name, "method": f"untrained surfels {START[args.init]}",
-                     "chamfer": start_chamfer, "normal_mae_deg": None,
-                     "psnr": None, "ssim": None, "surfels": args.surfels, "wall_seconds": None})
-        del untrained
+        for label, extra in starts(common, methods).items():
+            try:
+                start_chamfer = ref.chamfer(fuse_mesh(make_trainer(data, None, **{**common, **extra})))
+            except FusionError as e:   # random surfels may fuse to nothing
+                print(f"[{name}] the untrained surfels give no mesh: {e}", flush=True)
+                start_chamfer = None
+            rows.append({"scene": name, "method": f"untrained surfels {label}",
+                         "chamfer": start_chamfer, "normal_mae_deg": None,
+                         "psnr": None, "ssim": None, "surfels": args.surfels, "wall_seconds": None})
         folders = {}
         for method, (folder, extra) in METHODS.items():
             if method not in methods:
@@ -521,11 +542,12 @@ def main() -> None:
     if floor:
         lines.append(f"\naverage Chamfer of the true surface's depth fused as a run's mesh (the "
                      f"floor of the mesh extraction): {np.mean(floor):.4f}")
-    untrained = [r["chamfer"] for r in by.get(f"untrained surfels {START[args.init]}", [])
-                 if r["chamfer"] is not None]
-    if untrained:
-        lines.append(f"\naverage Chamfer of the untrained surfels {START[args.init]} (where every "
-                     f"run starts): {np.mean(untrained):.4f}")
+    for label in dict.fromkeys(r["method"][len("untrained surfels "):] for r in rows
+                               if r["method"].startswith("untrained surfels ")):
+        untrained = [r["chamfer"] for r in by[f"untrained surfels {label}"] if r["chamfer"] is not None]
+        if untrained:
+            lines.append(f"\naverage Chamfer of the untrained surfels {label} (where runs start): "
+                         f"{np.mean(untrained):.4f}")
     if ablation:
         lines += ["", "| detached for RGB | Chamfer ↓ | normal MAE ° ↓ | PSNR ↑ | "
                   "opaque surfels from the hull / from the truth / signed |", "|---|---|---|---|---|"]

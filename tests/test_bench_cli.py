@@ -10,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
-from bench_clay_guidance import METHODS, settings_line, split_methods  # noqa: E402
+from bench_clay_guidance import METHODS, settings_line, split_methods, starts  # noqa: E402
 
 
 def test_every_method_name_round_trips_alone_and_together():
@@ -20,6 +20,17 @@ def test_every_method_name_round_trips_alone_and_together():
         assert split_methods(n) == ([n], [])
     assert split_methods(",".join(names)) == (names, [])
     assert split_methods(" , ".join(reversed(names))) == (list(reversed(names)), [])
+
+
+def test_the_guidance_table_scores_each_start_its_methods_use():
+    """The clay-guided run starts from the carved hull, the RGS baseline from the hull itself:
+    the table's untrained rows are one per start, each with the overrides that give it."""
+    both = starts({"iters": 10, "clay_iters": 5, "surfels": 100}, ["clay-guided", "RGS baseline",
+                                                                     "RGS baseline, carved start"])
+    assert both == {"on the visual hull carved by the clay (0.12)": {},
+                    "on the visual hull": {"init_carve": 0.0}}
+    assert list(starts({"iters": 10, "clay_iters": 5, "surfels": 100, "init": "mesh"},
+                       ["clay-guided", "RGS baseline"])) == ["on the true surface"]
 
 
 def test_the_guidance_table_says_what_its_runs_ran_with():
