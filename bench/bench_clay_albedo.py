@@ -15,7 +15,8 @@ says open sky (0.9 < S < 1.1); a picture of the first test views (true clay | S 
 shown from 0 (black) to 1.2 (white), enlarged 3x).
 
     python bench/bench_clay_albedo.py --scene gold-knot \\
-        --run bench/results/runs/64px-32v-32spp-6000s-2400it-2400clay/gold-knot/shaded-albedo
+        --run bench/results/runs/64px-32v-32spp-6000s-2400it-2400clay/gold-knot/clay-guided
+        (runs before 22 December: .../lambda_normal-0.5/normal_edges-skip/gold-knot/shaded-albedo)
 """
 
 from __future__ import annotations

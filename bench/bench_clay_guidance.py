@@ -331,7 +331,10 @@ def add_run_options(parser: argparse.ArgumentParser, *, init_help: str = "") -> 
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a configuration field for every run (any option of python -m "
                              "mi_claygs.optimize, with underscores), e.g. --set lr_centers=1.6e-3; "
-                             "repeatable")
+                             "repeatable. A method's own overrides win over it, and the methods "
+                             "name only what they change from the defaults: a --set of the clay "
+                             "model (clay_branch, clay_shading, clay_albedo) changes what their "
+                             "labels say")
     parser.add_argument("--variant", default="llvm_ad_rgb")
 
 

@@ -6,7 +6,7 @@ a mesh as the run's outputs would (``train.outputs.fuse_mesh``) and scores it ag
 true mesh (NeRO protocol, test views). Results go to ``bench/results/<name>.{json,md}``.
 
     python bench/bench_course.py                                  # default command (~10 min)
-    python bench/bench_course.py --set lambda_clay=0 --name course_baseline
+    python bench/bench_course.py --set lambda_clay=0 --set init_carve=0 --name course_baseline
     python bench/bench_course.py --set surfels=40000 --set densify_until=0 --name course_40k
 """
 
@@ -27,7 +27,8 @@ def main() -> None:
     ap.add_argument("--checks", default="0,100,200,350,500,750,1000",
                     help="iterations to fuse and score at (those past the run's end are dropped)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a configuration field, e.g. --set lambda_clay=0 (the RGS baseline)")
+                    help="a configuration field, e.g. --set lambda_clay=0 --set init_carve=0 (the RGS "
+                         "baseline)")
     ap.add_argument("--name", default="course")
     args = ap.parse_args()
 

@@ -56,7 +56,7 @@ def resolve_config(args: argparse.Namespace) -> Config:
 def load_data(config: Config, *, progress: bool):
     """The dataset (the default scene if none is given), with clay attached."""
     from . import set_variant
-    from .clay.registry import attach_clay
+    from .clay.registry import ClayError, attach_clay
     from .data.loaders import load_dataset
 
     set_variant(config.run.variant)
@@ -71,8 +71,43 @@ def load_data(config: Config, *, progress: bool):
         path = build_default_dataset(DEFAULT_DATA, progress=progress)
     dataset = load_dataset(path)
     if config.needs_clay:
-        dataset = attach_clay(dataset, config.data.clay)
+        try:
+            dataset = attach_clay(dataset, config.data.clay)
+        except ClayError as e:
+            if config.clay_enabled:
+                raise
+            raise ClayError(f"{e}. Without the clay branch the clay is read only to carve the hull "
+                            f"start (--init-carve, on by default): --init-carve 0 or --clay none "
+                            f"starts from the plain hull") from e
     return dataset
+
+
+#: Fields of the run section a resumed run may change (where it writes, how often it reports).
+RESUMABLE = ("out", "checkpoint_every", "log_every")
+
+
+def resume_changes(config: Config, path: Path) -> list[str]:
+    """The settings in which ``config`` differs from the resolved ``config.toml`` a run began
+    with ("section.field old -> new"; fields only one of them has are not compared): a resumed
+    run must go on with the settings it started with, whatever the defaults are now."""
+    import tomllib
+
+    if not path.is_file():
+        return []
+    try:
+        old = tomllib.loads(path.read_text())
+    except (OSError, ValueError):
+        return [f"{path.name} is unreadable"]
+    new = tomllib.loads(to_toml(config))
+    out = []
+    for section, fields_ in new.items():
+        if not isinstance(fields_, dict) or not isinstance(old.get(section), dict):
+            continue
+        for key, value in fields_.items():
+            if key in old[section] and old[section][key] != value and not (
+                    section == "run" and key in RESUMABLE):
+                out.append(f"{section}.{key} {old[section][key]!r} -> {value!r}")
+    return out
 
 
 def start_line(config: Config, trainer: Trainer) -> str:
@@ -117,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint_meta(out / "checkpoint.npz")
         except TrainingError as e:
             parser.error(f"--resume: {e}")
+        changed = resume_changes(config, out / "config.toml")
+        if changed:
+            parser.error(f"--resume: {str(out / 'config.toml')!r} began this run with other settings "
+                         f"({'; '.join(changed)}); add --config {str(out / 'config.toml')!r} to go on "
+                         f"as it began, or start anew with --force")
 
     t0 = time.perf_counter()
     try:

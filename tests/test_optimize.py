@@ -464,7 +464,7 @@ def test_config_round_trip_and_errors(tmp_path):
     assert c.surfel_clay_albedo
     for other in ({"clay_branch": "colour"}, {"clay_shading": "deferred"}):
         assert not apply_overrides(Config(), other, source="t").validate().surfel_clay_albedo
-    with pytest.raises(ValueError, match="clay_transfer shadows the forward-shaded clay; add --clay-branch shaded"):
+    with pytest.raises(ValueError, match="clay_transfer shadows the forward-shaded clay; drop --clay-branch colour and --clay-shading deferred"):
         apply_overrides(Config(), {"clay_shading": "deferred", "clay_transfer": True}, source="t").validate()
     with pytest.raises(ValueError, match="clay_transfer and clay_shadows both shadow the clay"):
         apply_overrides(Config(), {"clay_albedo": "constant", "clay_transfer": True,
@@ -571,6 +571,63 @@ def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--resume: checkpoint" in err and "has format 1" in err
     assert (tmp_path / "done" / "config.toml").read_text() == "# the user's"
+
+
+def test_a_baseline_without_clay_is_told_the_carving_reads_it(tmp_path, variant):
+    """--lambda-clay 0 on a dataset with neither clay images nor a mesh to render them from: the
+    error says the clay is read for the default carving and how to start from the plain hull."""
+    import shutil
+
+    from mi_claygs.optimize import load_data
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+
+    root = render_dataset(replace(default_scene_config(), views=3, test_views=1, width=16, height=16,
+                                  spp=2, clay_spp=2, max_depth=1), tmp_path / "s", progress=False)
+    (Path(root) / "mesh_gt.ply").unlink()
+    for clay in Path(root).rglob("*clay*"):
+        shutil.rmtree(clay) if clay.is_dir() else clay.unlink()
+    c = preset("fast")
+    c.data.dataset, c.loss.lambda_clay, c.run.variant = str(root), 0.0, variant
+    with pytest.raises(ValueError, match="no clay images.*carve the hull start.*--init-carve 0 or --clay none"):
+        load_data(c, progress=False)
+    c.model.init_carve = 0.0
+    assert not load_data(c, progress=False).has_clay
+
+
+def test_resume_refuses_settings_other_than_the_runs(tmp_path, capsys):
+    """A run resumed under other settings (e.g. defaults changed since it began) is refused,
+    naming what changed and how to go on as it began; where it writes and how often it
+    reports may change."""
+    import json
+
+    from mi_claygs.optimize import main, resume_changes
+    from mi_claygs.train.config import to_toml
+    from mi_claygs.train.trainer import CHECKPOINT_FORMAT
+
+    out = tmp_path / "run"
+    out.mkdir()
+    began = preset("default")
+    began.loss.lambda_normal, began.loss.normal_edges, began.run.out = 0.05, "keep", "elsewhere"
+    began.run.log_every, began.data.dataset = 7, str(tmp_path / "missing")
+    (out / "config.toml").write_text(to_toml(began))
+    now = preset("default")
+    now.data.dataset = began.data.dataset
+    assert resume_changes(now, out / "config.toml") == ["loss.lambda_normal 0.05 -> 0.5",
+                                                         "loss.normal_edges 'keep' -> 'skip'"]
+    assert resume_changes(began, out / "config.toml") == []
+    assert resume_changes(now, out / "absent.toml") == []
+    meta = np.frombuffer(json.dumps({"format": CHECKPOINT_FORMAT, "iteration": 3}).encode(), dtype=np.uint8)
+    np.savez(out / "checkpoint.npz", meta=meta)
+    before = (out / "config.toml").read_text()
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing"), "--out", str(out), "--resume"])
+    err = capsys.readouterr().err
+    assert "began this run with other settings (loss.lambda_normal 0.05 -> 0.5;" in err
+    assert f"add --config {str(out / 'config.toml')!r}" in err
+    assert (out / "config.toml").read_text() == before
+    # Given the run's own config, the settings agree, and the resume goes on to read the data.
+    rc = main([str(tmp_path / "missing"), "--out", str(out), "--resume", "--config", str(out / "config.toml")])
+    assert rc == 2 and "does not exist" in capsys.readouterr().err
 
 
 def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_dataset):

@@ -107,9 +107,11 @@ class RenderConfig:
 
 @dataclass
 class LossConfig:
-    """Loss weights (the paper's values by default)."""
+    """Loss weights (the paper's values, except the clay model and the normal consistency: the
+    evidence's setting, bench/optimiser.md)."""
 
-    #: Weight of the clay loss during the clay phase (0 gives the RGS baseline).
+    #: Weight of the clay loss during the clay phase (0 with ``init_carve = 0`` gives the RGS
+    #: baseline; 0 alone starts it from the hull carved with the clay).
     lambda_clay: float = 1.0
     #: SSIM weight in the RGB loss (1 - l) L1 + l (1 - SSIM).
     dssim_rgb: float = 0.2
@@ -402,8 +404,9 @@ class Config:
             raise ValueError("config: clay_shadows shadows the shaded clay; add --clay-branch shaded "
                              "(the clay colour learns its shadows) or drop --clay-shadows")
         if self.loss.clay_transfer and (self.loss.clay_branch, self.loss.clay_shading) != ("shaded", "forward"):
-            raise ValueError("config: clay_transfer shadows the forward-shaded clay; add --clay-branch shaded "
-                             "--clay-shading forward or drop --clay-transfer")
+            raise ValueError("config: clay_transfer shadows the forward-shaded clay; drop --clay-branch colour "
+                             "and --clay-shading deferred (the defaults are shaded, forward) or drop "
+                             "--clay-transfer")
         if self.surfel_clay_albedo and self.loss.clay_shadows:
             raise ValueError("config: clay_albedo='surfels' (the default) and clay_shadows do not combine; "
                              "add --clay-albedo constant or drop --clay-shadows (--clay-transfer shadows "

@@ -247,7 +247,7 @@ class Trainer:
         geometry += ",median_depth" if c.loss.normal_depth == "median" else ""
         # The shaded clay's blended per-surfel reflectance, for its prior (the reflective
         # render lays out the same AOVs: there it is the material's albedo, unused).
-        surfel_albedo = c.surfel_clay_albedo
+        surfel_albedo = c.surfel_clay_albedo and c.clay_enabled   # the RGS baseline renders none
         geometry += ",albedo" if surfel_albedo else ""
         self.refl = mi.load_dict({"type": "claygs", "aovs": geometry,
                                   "indirect": c.render.indirect,
