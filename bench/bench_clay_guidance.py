@@ -276,19 +276,14 @@ def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,
 
 
 #: Where ``--init`` puts the surfels, as the rows of their untrained state say it.
-START = {"hull": "on the visual hull", "mesh": "on the true surface", "sphere": "in the bounding sphere"}
-
-
 def starts(common: dict, methods: Iterable[str]) -> dict[str, dict]:
-    """The distinct starts of ``methods`` under the ``common`` settings: label -> the overrides
-    that give it (the hull carved by the clay or not; another ``--init`` start)."""
+    """The distinct starts of ``methods`` under the ``common`` settings (``Config.start``, with
+    the carving depth): label -> the overrides that give it. With no methods, the common start."""
     out: dict[str, dict] = {}
-    for method in methods:
+    for method in list(methods) or ["clay-guided"]:
         extra = METHODS[method][1]
         c = run_config(None, **{**common, **extra})
-        label = START.get(c.model.init, c.model.init)
-        if c.carve:
-            label = label.replace("the visual hull", f"the visual hull carved by the clay ({c.carve:g})")
+        label = c.start + (f" ({c.carve:g})" if c.carve else "")
         out.setdefault(label, {k: v for k, v in extra.items() if k == "init_carve"})
     return out
 
@@ -451,6 +446,7 @@ def main() -> None:
         runs = runs / f"seed-{args.seed}"
     for key, value in settings.items():
         runs = runs / f"{key}-{value}"
+    start_of = starts(common, methods)   # label -> overrides, the same for every scene
     rows = []
     for name, mesh, material, env in SCENES:
         if name not in args.scenes.split(","):
@@ -462,26 +458,28 @@ def main() -> None:
             print(f"[{name}] skipped: {e}", flush=True)
             continue
         ref = Reference(data)
-        untrained = make_trainer(data, None, **common)   # the start of every run of this scene
         rows.append({"scene": name, "method": "visual hull", "chamfer": ref.chamfer(ref.hull),
                      "normal_mae_deg": None, "psnr": None, "ssim": None, "surfels": None,
                      "wall_seconds": None, "from_hull": 0.0, "from_truth": ref.hull_from_truth(),
                      "signed_truth": ref.hull_signed_from_truth()})
-        rows.append({"scene": name, "method": "true surface, fused (the floor)",
-                     "chamfer": floor_chamfer(untrained, ref), "normal_mae_deg": None,
-                     "psnr": None, "ssim": None, "surfels": None, "wall_seconds": None})
-        del untrained
         # The untrained surfels of each start the methods use (the hull, carved or not), fused
-        # as a run's mesh: what training starts from.
+        # as a run's mesh: what training starts from. The first also gives the floor (any
+        # trainer of the scene renders the same training views).
         from mi_claygs.geometry import FusionError
         from mi_claygs.train.outputs import fuse_mesh
 
-        for label, extra in starts(common, methods).items():
+        for k, (label, extra) in enumerate(start_of.items()):
+            untrained = make_trainer(data, None, **{**common, **extra})
+            if k == 0:
+                rows.append({"scene": name, "method": "true surface, fused (the floor)",
+                             "chamfer": floor_chamfer(untrained, ref), "normal_mae_deg": None,
+                             "psnr": None, "ssim": None, "surfels": None, "wall_seconds": None})
             try:
-                start_chamfer = ref.chamfer(fuse_mesh(make_trainer(data, None, **{**common, **extra})))
+                start_chamfer = ref.chamfer(fuse_mesh(untrained))
             except FusionError as e:   # random surfels may fuse to nothing
                 print(f"[{name}] the untrained surfels give no mesh: {e}", flush=True)
                 start_chamfer = None
+            del untrained
             rows.append({"scene": name, "method": f"untrained surfels {label}",
                          "chamfer": start_chamfer, "normal_mae_deg": None,
                          "psnr": None, "ssim": None, "surfels": args.surfels, "wall_seconds": None})
@@ -545,9 +543,9 @@ def main() -> None:
     if floor:
         lines.append(f"\naverage Chamfer of the true surface's depth fused as a run's mesh (the "
                      f"floor of the mesh extraction): {np.mean(floor):.4f}")
-    for label in dict.fromkeys(r["method"][len("untrained surfels "):] for r in rows
-                               if r["method"].startswith("untrained surfels ")):
-        untrained = [r["chamfer"] for r in by[f"untrained surfels {label}"] if r["chamfer"] is not None]
+    for label in start_of:
+        untrained = [r["chamfer"] for r in by.get(f"untrained surfels {label}", [])
+                     if r["chamfer"] is not None]
         if untrained:
             lines.append(f"\naverage Chamfer of the untrained surfels {label} (where runs start): "
                          f"{np.mean(untrained):.4f}")

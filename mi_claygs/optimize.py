@@ -118,10 +118,9 @@ def start_line(config: Config, trainer: Trainer) -> str:
     clay = f", clay for the first {s.clay_iters}" if config.clay_enabled else ", no clay"
     reach = config.optim.center_reach(s.iters)
     m = config.model
-    start = {"hull": "on the visual hull", "sphere": "in the bounding sphere",
-             "points": "at the dataset's points", "mesh": "on the true mesh"}.get(m.init, m.init)
+    start = config.start
     if config.carve:
-        start += f" carved by the clay (up to {config.carve:g} radii, --init-carve)"
+        start += f" (up to {config.carve:g} radii, --init-carve)"
     elif m.init == "hull" and m.init_carve > 0:
         start += ", not carved (no clay images)"
     return (f"training: {s.iters} iterations{clay}, {len(trainer.views)} views, "

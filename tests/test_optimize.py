@@ -573,6 +573,17 @@ def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
     assert (tmp_path / "done" / "config.toml").read_text() == "# the user's"
 
 
+def test_only_a_trained_surfel_albedo_is_rendered(tiny_dataset, tmp_path):
+    """The default clay renders each surfel's reflectance for its prior; the RGS baseline, which
+    trains no clay, renders none (an AOV it would never read)."""
+    from mi_claygs.train.trainer import Trainer
+
+    clay = Trainer(tiny_config(tmp_path / "c"), tiny_dataset, progress=False)
+    assert "albedo.R" in clay.channels and clay.clay.clay_albedo == "surfels"
+    base = Trainer(tiny_config(tmp_path / "b", lambda_clay=0.0), tiny_dataset, progress=False)
+    assert "albedo.R" not in base.channels and base.clay.clay_albedo == "constant"
+
+
 def test_a_baseline_without_clay_is_told_the_carving_reads_it(tmp_path, variant):
     """--lambda-clay 0 on a dataset with neither clay images nor a mesh to render them from: the
     error says the clay is read for the default carving and how to start from the plain hull."""

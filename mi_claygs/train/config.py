@@ -444,6 +444,13 @@ class Config:
         return m.init_carve if m.init == "hull" and self.data.clay != "none" else 0.0
 
     @property
+    def start(self) -> str:
+        """Where the surfels start, in words: ``"on the visual hull carved by the clay"``, ``"on
+        the visual hull"``, ``"in the bounding sphere"``, ... (the start line's, the bench's)."""
+        label = START_LABELS.get(self.model.init, self.model.init)
+        return label + " carved by the clay" if self.carve else label
+
+    @property
     def surfel_clay_albedo(self) -> bool:
         """Whether each surfel has its own clay reflectance (``clay_albedo="surfels"`` with the
         forward-shaded clay; the other clay branches ignore ``clay_albedo``)."""
@@ -460,6 +467,11 @@ class Config:
         """Whether the run reads clay images: to train the clay branch, or to carve its start
         (``init_carve``, also without the clay branch, e.g. an RGS baseline from the same start)."""
         return self.clay_enabled or self.carve > 0
+
+
+#: Each ``init`` start in words (:attr:`Config.start`).
+START_LABELS = {"hull": "on the visual hull", "sphere": "in the bounding sphere",
+                "points": "at the dataset's points", "mesh": "on the true surface"}
 
 
 def _check_hull_fraction(field: str, value: float, init: str, does: str) -> None:
