@@ -7,7 +7,8 @@ Conventions:
 * 8/16-bit files (PNG, JPEG, TIFF) are returned as values in ``[0, 1]`` *in the
   encoding they are stored in* (sRGB for LDR photographs and renders); EXR files
   hold linear values and are returned unchanged.
-* :func:`srgb_to_linear` / :func:`linear_to_srgb` are the only sRGB transfer
+* :func:`srgb_to_linear` / :func:`linear_to_srgb` (NumPy) and :func:`srgb` /
+  :func:`srgb_for_loss` (Dr.Jit, differentiable) are the only sRGB transfer
   functions in the package.
 * Writers are atomic: they write ``<name>.tmp<ext>`` and rename it over the target,
   so an interrupted run never leaves a half-written file under the final name.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -68,6 +70,47 @@ def quantize(x: np.ndarray, bits: int = 8) -> np.ndarray:
     top = (1 << bits) - 1
     dtype = np.uint8 if bits == 8 else np.uint16
     return np.round(np.clip(x, 0.0, 1.0) * top).astype(dtype)
+
+
+#: Target values at or above this (8-bit 255) are saturated: the true value may be brighter.
+SATURATED = 254.5 / 255.0
+
+
+def _encode_srgb(x: Any) -> Any:
+    """The sRGB transfer curve of non-negative linear values (not clipped above 1)."""
+    import drjit as dr
+
+    return dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
+
+
+def srgb(x: Any) -> Any:
+    """Linear -> sRGB encoding clipped to [0, 1], differentiable (Dr.Jit arrays or tensors)."""
+    import drjit as dr
+
+    return _encode_srgb(dr.clip(x, 0.0, 1.0))
+
+
+def srgb_for_loss(x: Any, target: Any) -> Any:
+    """Linear -> sRGB for a loss against an 8-bit ``target``, clipped only where the target is.
+
+    Clipping the render at 1 everywhere gives over-exposed pixels a zero gradient, so
+    whatever made them too bright (environment texels, albedo) is never pulled back
+    (measured with the clipped loss: after 1000 iterations 19% of the default scene's
+    object pixels were over-exposed and carried 44% of its L1 error). Where the target
+    itself is saturated it only bounds the true value from below, so there a brighter
+    render costs nothing.
+    """
+    import drjit as dr
+
+    enc = _encode_srgb(dr.maximum(x, 0.0))
+    return dr.select(target >= SATURATED, dr.minimum(enc, 1.0), enc)
+
+
+def over_background(image: Any, background: Any | None, alpha: int = 3) -> Any:
+    """The linear RGB of a render [H, W, 3 + k] (alpha in channel ``alpha``) over ``background``."""
+    if background is None:
+        return image[:, :, 0:3]
+    return image[:, :, 0:3] + (1.0 - image[:, :, alpha:alpha + 1]) * background
 
 
 # --------------------------------------------------------------------------
@@ -262,3 +305,24 @@ def resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
     out = cv2.resize(image, (width, height),
                      interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
     return out[:, :, None] if out.ndim == 2 else out
+
+
+# --------------------------------------------------------------------------
+#  Sampling
+# --------------------------------------------------------------------------
+
+def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``image`` [H, W] or [H, W, C] sampled at continuous pixel coordinates ``uv`` [N, 2]
+    (pixel centres at +0.5), bilinearly, clamped at the borders: [N] or [N, C]."""
+    h, w = image.shape[:2]
+    x, y = uv[:, 0] - 0.5, uv[:, 1] - 0.5
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
+    if image.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
+
+    def at(j: np.ndarray, i: np.ndarray) -> np.ndarray:
+        return image[np.clip(j, 0, h - 1), np.clip(i, 0, w - 1)]
+
+    return ((at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx) * (1 - fy)
+            + (at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx) * fy)

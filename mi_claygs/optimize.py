@@ -14,20 +14,19 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .train.config import PRESETS, Config, add_arguments, apply_overrides, load_toml, preset, to_toml
+from .train.config import PRESETS, Config, preset
+from .train.config_io import add_arguments, apply_overrides, load_toml, to_toml
 
 if TYPE_CHECKING:
     from .train.trainer import Trainer
-
-#: Where the default scene is built (once) when no dataset is given.
-DEFAULT_DATA = Path("data") / "default"
 
 #: Files in OUT that mean "a previous run is here".
 RESULT_FILES = ("surfels.ply", "metrics.json", "checkpoint.npz", "config.toml")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m mi_claygs.optimize", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m mi_claygs.optimize", description=__doc__.split("\n")[0],
+                                usage="%(prog)s [DATASET] [--out DIR] [--preset NAME] [--config FILE] [options]")
     p.add_argument("dataset_path", nargs="?", default=None, metavar="DATASET",
                    help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP); default: the bundled scene")
     p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="base configuration (default: default)")
@@ -51,35 +50,6 @@ def resolve_config(args: argparse.Namespace) -> Config:
              if v is not None and k not in ("dataset_path", "preset", "config", "resume", "force", "no_progress")}
     apply_overrides(config, given, source="command line")
     return config.validate()
-
-
-def load_data(config: Config, *, progress: bool):
-    """The dataset (the default scene if none is given), with clay attached."""
-    from . import set_variant
-    from .clay.registry import ClayError, attach_clay
-    from .data.loaders import load_dataset
-
-    set_variant(config.run.variant)
-
-    if config.data.dataset:
-        path = Path(config.data.dataset)
-        if not path.exists():
-            raise FileNotFoundError(f"dataset {str(path)!r} does not exist")
-    else:
-        from .synth import build_default_dataset
-
-        path = build_default_dataset(DEFAULT_DATA, progress=progress)
-    dataset = load_dataset(path)
-    if config.needs_clay:
-        try:
-            dataset = attach_clay(dataset, config.data.clay)
-        except ClayError as e:
-            if config.clay_enabled:
-                raise
-            raise ClayError(f"{e}. Without the clay branch the clay is read only to carve the hull "
-                            f"start (--init-carve, on by default): --init-carve 0 or --clay none "
-                            f"starts from the plain hull") from e
-    return dataset
 
 
 #: Fields of the run section a resumed run may change (where it writes, how often it reports).
@@ -143,8 +113,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume and not (out / "checkpoint.npz").is_file():
         parser.error(f"--resume: {str(out / 'checkpoint.npz')!r} does not exist")
 
+    from .train.checkpoint import checkpoint_meta
+    from .train.errors import TrainingError
+    from .train.inputs import load_data
     from .train.outputs import write_outputs
-    from .train.trainer import Trainer, TrainingError, checkpoint_meta
+    from .train.trainer import Trainer
 
     if args.resume:   # an unreadable or old checkpoint fails before any work or any write
         try:

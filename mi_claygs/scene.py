@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+import numpy as np
+
 from .surfels import SurfelSet
 
 
@@ -55,3 +57,15 @@ def surfel_scene(surfels: SurfelSet | Any, *, integrator: dict | None = None,
         d[f"sensor_{i}"] = s
     d.update(extra or {})
     return mi.load_dict(d)
+
+
+def environment_scene(surfels: SurfelSet, env: np.ndarray, *, integrator: Any,
+                      kappa: float = 3.0) -> Any:
+    """A scene of ``surfels`` (the shape ``surfels``) lit by the environment map ``env``
+    [H, 2H, 3] (linear, an ``envmap`` emitter named ``env``), rendered by ``integrator``
+    (a dict or an integrator); no sensors (pass one to ``mi.render``)."""
+    import mitsuba as mi
+
+    return mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=kappa),
+                         "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
+                         "integrator": integrator})

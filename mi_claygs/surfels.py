@@ -1,53 +1,18 @@
-"""The surfel parameter set: initialisation and PLY I/O.
+"""The surfel parameter set: initialisation, validation and PLY I/O.
 
 :class:`SurfelSet` is the variant-independent (NumPy) form of a model of 2D
 Gaussian surfels. The Mitsuba shape plugin ``surfels``
 (:mod:`mi_claygs.shape`) holds the same quantities as Dr.Jit arrays; this
 module is where they are created, validated, read and written.
 
-Stored quantities and their parameterisation (the same in memory, in the
-shape's ``mi.traverse`` parameters and in the PLY file):
+Its fields are the rows of :data:`mi_claygs.parameters.SURFEL_PARAMS` (names, shapes,
+ranges, defaults and activations: the same in memory, in the shape's ``mi.traverse``
+parameters, in checkpoints and in the PLY file). Quaternions are (w, x, y, z), normalised on
+use; t_u, t_v are the first two columns of their matrix, the normal the third. The clay colour
+is also the forward-shaded clay's per-surfel reflectance (the mean of its three channels) with
+``clay_albedo="surfels"``.
 
-=================  ============  =====================================================
-name               shape         meaning
-=================  ============  =====================================================
-``centers``        [N, 3]        surfel centre p (world space)
-``quaternions``    [N, 4]        rotation (w, x, y, z), normalised on use; t_u, t_v
-                                 are the first two columns of its matrix, the normal
-                                 the third
-``log_scales``     [N, 2]        log s_u, log s_v (the 2DGS convention)
-``opacity_logits`` [N]           logit of the opacity (the 2DGS convention)
-``sh``             [N, K, 3]     radiance SH (2DGS ``f_dc``/``f_rest``), K=(d+1)^2
-``albedo``         [N, 3]        base colour in [0, 1] (linear)
-``metallic``       [N]           in [0, 1]
-``roughness``      [N]           in [0, 1]
-``clay``           [N, 3]        view-independent clay colour in [0, 1] (linear); the
-                                 forward-shaded clay's per-surfel reflectance (the mean
-                                 of the three) with ``clay_albedo="surfels"``
-``ind_sh``         [N, K', 3]    indirect-light SH colour l_ind, K'=(d'+1)^2
-=================  ============  =====================================================
-
-PLY layout
-----------
-A binary little-endian ``vertex`` element of float32 properties. The 2DGS
-layout comes first, so files written by the official 2DGS code open here and
-ours open in 3DGS/2DGS viewers::
-
-    x y z nx ny nz f_dc_0 f_dc_1 f_dc_2 f_rest_0 ... f_rest_{3(K-1)-1}
-    opacity scale_0 scale_1 rot_0 rot_1 rot_2 rot_3
-
-``f_rest`` is channel-major as in 3DGS: all R coefficients 1..K-1, then G,
-then B. ``nx ny nz`` hold the surfel normal (2DGS writes zeros; readers ignore
-it). Our extras follow::
-
-    albedo_0..2 metallic roughness clay_0..2 ind_0 ... ind_{3K'-1}
-
-``ind_*`` is channel-major like ``f_rest`` (R coefficients 0..K'-1, then G,
-then B). A file without the extras (a plain 2DGS model) loads with the
-defaults of :data:`DEFAULTS` and black indirect light. 3DGS viewers (SuperSplat, the SIBR viewer)
-expect a third scale: they read ``scale_2`` as missing and most treat the
-splat as flat; for viewers that insist, write with ``flat_scale=True`` to add
-``scale_2 = log(1e-6)`` (ignored on read).
+The PLY layout (2DGS-compatible, with our extras) is described in :mod:`mi_claygs.ply`.
 """
 
 from __future__ import annotations
@@ -60,54 +25,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-#: SH basis constant of degree 0 (Y_0^0).
-SH_C0 = 0.28209479177387814
-
-#: Values given to the reflective/clay attributes a plain 2DGS file lacks.
-DEFAULTS: dict[str, float] = {
-    "albedo": 0.5,
-    "metallic": 0.0,
-    "roughness": 0.5,
-    "clay": 0.8,
-}
-
-_REQUIRED_2DGS = ("x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-                  "scale_0", "scale_1", "rot_0", "rot_1", "rot_2", "rot_3")
-
-#: Attributes that must lie in [0, 1].
-_UNIT_RANGE = ("albedo", "metallic", "roughness", "clay")
-
-
-class SurfelFileError(ValueError):
-    """A surfel PLY file is missing, unreadable or malformed."""
-
-
-def sh_coeff_count(degree: int) -> int:
-    """Number of SH coefficients per colour channel for ``degree`` (0..3)."""
-    if degree not in (0, 1, 2, 3):
-        raise ValueError(f"SH degree {degree!r} is not supported: use 0, 1, 2 or 3")
-    return (degree + 1) ** 2
-
-
-def sh_degree_of(count: int, what: str = "SH") -> int:
-    """Inverse of :func:`sh_coeff_count`."""
-    degree = int(round(math.sqrt(count))) - 1
-    if degree < 0 or (degree + 1) ** 2 != count or degree > 3:
-        raise ValueError(f"{what}: {count} coefficients per channel is not (d+1)^2 for d in 0..3")
-    return degree
-
-
-def _black_sh(n: int, k: int) -> np.ndarray:
-    """[n, k, 3] SH coefficients of colour 0 (max(0.5 + SH, 0) = 0): untrained indirect light is black."""
-    sh = np.zeros((n, k, 3), np.float32)
-    sh[:, 0, :] = rgb_to_sh_dc(np.zeros(3))
-    return sh
-
-
-def rgb_to_sh_dc(rgb: np.ndarray) -> np.ndarray:
-    """SH DC coefficient giving colour ``rgb`` (the 3DGS convention c = 0.5 + C0*f_dc)."""
-    return (np.asarray(rgb, dtype=np.float32) - 0.5) / SH_C0
-
+from .parameters import (DEFAULTS, PARAMS, SH, SH_C0, UNIT, black_sh, rgb_to_sh_dc, sh_coeff_count,
+                         sh_degree_of)
+from .ply import SurfelFileError, ply_columns, read_surfel_ply, write_surfel_ply
+from .rotations import quat_from_normals, quat_multiply, quat_to_matrix, random_quaternions, unit_rows
 
 def opacity_of(logits: np.ndarray) -> np.ndarray:
     """Opacities in (0, 1) of opacity logits (the logistic sigmoid; float64 inside)."""
@@ -118,64 +39,6 @@ def logit_of(opacity: np.ndarray | float) -> np.ndarray:
     """Opacity logits of opacities in (0, 1): the inverse of :func:`opacity_of`."""
     o = np.asarray(opacity, dtype=np.float64)
     return np.log(o / (1.0 - o))
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices [N, 3, 3] from quaternions (w, x, y, z) [N, 4] (normalised here)."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    m = np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], axis=-1)
-    return m.reshape(q.shape[:-1] + (3, 3))
-
-
-def _unit_rows(v: np.ndarray) -> np.ndarray:
-    """Each row of ``v`` [N, 3] scaled to unit length (zero rows stay zero)."""
-    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
-
-
-def quat_from_normals(normals: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
-    """Quaternions [N, 4] whose third axis is ``normals`` [N, 3].
-
-    The in-plane angle is random when ``rng`` is given, else fixed.
-    """
-    n = _unit_rows(np.asarray(normals, dtype=np.float64))
-    z = np.array([0.0, 0.0, 1.0])
-    # Rotation taking z to n: axis z x n, half-angle form (stable except n = -z).
-    w = 1.0 + n @ z
-    xyz = np.cross(np.broadcast_to(z, n.shape), n)
-    q = np.concatenate([w[:, None], xyz], axis=1)
-    flip = w < 1e-8
-    q[flip] = np.array([0.0, 1.0, 0.0, 0.0])  # 180 degrees about x
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    if rng is not None:
-        # Post-multiply by a rotation about the local z axis.
-        half = rng.uniform(0, math.pi, size=len(n))
-        qz = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)], 1)
-        q = quat_multiply(q, qz)
-    return q.astype(np.float32)
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions (w, x, y, z), broadcast over rows."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, np.float64), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, np.float64), -1, 0)
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
-
-
-def random_quaternions(count: int, rng: np.random.Generator) -> np.ndarray:
-    """Uniformly distributed random rotations [count, 4]."""
-    q = rng.normal(size=(count, 4))
-    return (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
 
 
 @dataclass
@@ -235,22 +98,16 @@ class SurfelSet:
             ValueError: naming the attribute, the problem and the first bad surfel.
         """
         n = self.centers.shape[0] if self.centers.ndim == 2 else -1
-        expect = {
-            "centers": (n, 3), "quaternions": (n, 4), "log_scales": (n, 2),
-            "opacity_logits": (n,), "albedo": (n, 3), "metallic": (n,),
-            "roughness": (n,), "clay": (n, 3),
-        }
         if n < 0 or self.centers.shape[1] != 3:
             raise ValueError(f"{source}: centers must have shape [N, 3], got {self.centers.shape}")
-        for name, shape in expect.items():
-            arr = getattr(self, name)
-            if arr.shape != shape:
-                raise ValueError(f"{source}: {name} must have shape {list(shape)}, got {list(arr.shape)}")
-        for name in ("sh", "ind_sh"):
-            arr = getattr(self, name)
-            if arr.ndim != 3 or arr.shape[0] != n or arr.shape[2] != 3:
-                raise ValueError(f"{source}: {name} must have shape [N, K, 3], got {list(arr.shape)}")
-            sh_degree_of(arr.shape[1], f"{source}: {name}")
+        for p in PARAMS.values():
+            arr = getattr(self, p.name)
+            if p.width == SH:
+                if arr.ndim != 3 or arr.shape[0] != n or arr.shape[2] != 3:
+                    raise ValueError(f"{source}: {p.name} must have shape [N, K, 3], got {list(arr.shape)}")
+                sh_degree_of(arr.shape[1], f"{source}: {p.name}")
+            elif arr.shape != p.shape(n):
+                raise ValueError(f"{source}: {p.name} must have shape {list(p.shape(n))}, got {list(arr.shape)}")
         for f in fields(self):
             arr = getattr(self, f.name)
             bad = ~np.isfinite(arr)
@@ -262,7 +119,7 @@ class SurfelSet:
         if n and (qn < 1e-8).any():
             idx = int(np.argmin(qn))
             raise ValueError(f"{source}: quaternion of surfel {idx} is zero; rotations must be non-zero")
-        for name in _UNIT_RANGE:
+        for name in UNIT:
             arr = getattr(self, name)
             bad = (arr < 0) | (arr > 1)
             if bad.any():
@@ -354,7 +211,7 @@ class SurfelSet:
             opacity_logits=logit_of(o), sh=sh,
             albedo=attr(albedo, "albedo", 3), metallic=attr(metallic, "metallic", 1),
             roughness=attr(roughness, "roughness", 1), clay=attr(clay, "clay", 3),
-            ind_sh=_black_sh(n, ki),
+            ind_sh=black_sh(n, ki),
         )
 
     @classmethod
@@ -455,11 +312,11 @@ class SurfelSet:
             if depth.shape != (len(pts),) or not np.isfinite(depth).all():
                 raise ValueError(f"SurfelSet.on_mesh(): offset must give {len(pts)} finite depths, "
                                  f"got shape {depth.shape}")
-            pts = pts - _unit_rows(normals) * depth[:, None]
+            pts = pts - unit_rows(normals) * depth[:, None]
         if inset > 0:
             rng = np.random.default_rng(seed)
             depth = rng.uniform(0.0, inset, len(pts)) * (rng.random(len(pts)) < 0.5)
-            pts = pts - _unit_rows(normals) * depth[:, None]
+            pts = pts - unit_rows(normals) * depth[:, None]
         scale = math.sqrt(mesh.area / (math.pi * count)) * scale_factor
         kwargs.setdefault("opacities", 0.9)
         return cls.create(pts, scales=scale, normals=normals, seed=seed, **kwargs)
@@ -467,23 +324,9 @@ class SurfelSet:
     # ------------------------------------------------------------------- PLY
 
     def save_ply(self, path: str | os.PathLike, *, flat_scale: bool = False) -> Path:
-        """Writes the surfels as a 2DGS-compatible binary PLY (see the module doc).
-
-        The file is written to a temporary name and renamed, so a crash never
-        leaves a truncated model behind.
-        """
-        from plyfile import PlyData, PlyElement
-
-        path = Path(path)
-        cols = ply_columns(self, flat_scale=flat_scale)
-        dtype = [(name, "f4") for name in cols]
-        data = np.empty(len(self), dtype=dtype)
-        for name, values in cols.items():
-            data[name] = values
-        tmp = path.with_name(path.name + ".tmp")
-        PlyData([PlyElement.describe(data, "vertex")], text=False, byte_order="<").write(str(tmp))
-        os.replace(tmp, path)
-        return path
+        """Writes the surfels as a 2DGS-compatible binary PLY (:mod:`mi_claygs.ply`), atomically:
+        a crash never leaves a truncated model behind."""
+        return write_surfel_ply(self, path, flat_scale=flat_scale)
 
     @classmethod
     def load_ply(cls, path: str | os.PathLike) -> "SurfelSet":
@@ -493,112 +336,13 @@ class SurfelSet:
             SurfelFileError: missing file, not a PLY, no ``vertex`` element,
                 missing 2DGS attributes (named), NaN values or bad ranges.
         """
-        from plyfile import PlyData
-
-        path = Path(path)
-        if not path.is_file():
-            raise SurfelFileError(f"surfel file {str(path)!r} does not exist")
+        arrays = read_surfel_ply(path)
         try:
-            ply = PlyData.read(str(path))
-        except Exception as e:  # plyfile raises several types
-            raise SurfelFileError(f"surfel file {str(path)!r} is not a readable PLY file: {e}") from None
-        if "vertex" not in ply:
-            raise SurfelFileError(f"surfel file {str(path)!r} has no 'vertex' element")
-        v = ply["vertex"].data
-        names = set(v.dtype.names or ())
-        missing = [a for a in _REQUIRED_2DGS if a not in names]
-        if missing:
-            raise SurfelFileError(
-                f"surfel file {str(path)!r} lacks the 2DGS attributes {missing}; a surfel PLY needs "
-                f"{' '.join(_REQUIRED_2DGS)} (write it with SurfelSet.save_ply or the 2DGS trainer)")
-        n = len(v)
-
-        def col(name: str) -> np.ndarray:
-            return np.asarray(v[name], dtype=np.float32)
-
-        def stack(prefix: str, count: int) -> np.ndarray:
-            return np.stack([col(f"{prefix}{i}") for i in range(count)], axis=1) if count else np.zeros((n, 0), np.float32)
-
-        def count_of(prefix: str) -> int:
-            k = 0
-            while f"{prefix}{k}" in names:
-                k += 1
-            return k
-
-        n_rest = count_of("f_rest_")
-        if n_rest % 3:
-            raise SurfelFileError(f"surfel file {str(path)!r}: {n_rest} f_rest_* attributes is not a multiple of 3")
-        k = 1 + n_rest // 3
-        try:
-            sh_degree_of(k, "f_rest")
+            return cls(**arrays)
         except ValueError as e:
-            raise SurfelFileError(f"surfel file {str(path)!r}: {e}") from None
-        sh = np.zeros((n, k, 3), np.float32)
-        sh[:, 0, :] = stack("f_dc_", 3)
-        if n_rest:
-            sh[:, 1:, :] = stack("f_rest_", n_rest).reshape(n, 3, k - 1).transpose(0, 2, 1)
-
-        def extra(name: str, width: int) -> np.ndarray:
-            keys = [f"{name}_{i}" for i in range(width)] if width > 1 else [name]
-            present = [key in names for key in keys]
-            if all(present):
-                arr = np.stack([col(key) for key in keys], axis=1)
-                return arr if width > 1 else arr[:, 0]
-            if any(present):
-                raise SurfelFileError(f"surfel file {str(path)!r} has only some of {keys}")
-            return np.full((n, width) if width > 1 else (n,), DEFAULTS[name], np.float32)
-
-        n_ind = count_of("ind_")
-        if n_ind % 3:
-            raise SurfelFileError(f"surfel file {str(path)!r}: {n_ind} ind_* attributes is not a multiple of 3")
-        if n_ind:
-            ki = n_ind // 3
-            try:
-                sh_degree_of(ki, "ind")
-            except ValueError as e:
-                raise SurfelFileError(f"surfel file {str(path)!r}: {e}") from None
-            ind = stack("ind_", n_ind).reshape(n, 3, ki).transpose(0, 2, 1)
-        else:
-            ind = _black_sh(n, 1)
-        try:
-            return cls(
-                centers=np.stack([col("x"), col("y"), col("z")], axis=1),
-                quaternions=stack("rot_", 4), log_scales=stack("scale_", 2),
-                opacity_logits=col("opacity"), sh=sh,
-                albedo=extra("albedo", 3), metallic=extra("metallic", 1),
-                roughness=extra("roughness", 1), clay=extra("clay", 3), ind_sh=ind,
-            )
-        except ValueError as e:
-            raise SurfelFileError(f"surfel file {str(path)!r}: {e}") from None
+            raise SurfelFileError(f"surfel file {str(Path(path))!r}: {e}") from None
 
 
-def ply_columns(s: SurfelSet, *, flat_scale: bool = False) -> dict[str, np.ndarray]:
-    """The PLY columns of a surfel set, in file order (see the module doc)."""
-    n, k = len(s), s.sh.shape[1]
-    cols: dict[str, np.ndarray] = {}
-    for i, a in enumerate("xyz"):
-        cols[a] = s.centers[:, i]
-    nrm = s.normals if n else np.zeros((0, 3), np.float32)
-    for i, a in enumerate(("nx", "ny", "nz")):
-        cols[a] = nrm[:, i]
-    for i in range(3):
-        cols[f"f_dc_{i}"] = s.sh[:, 0, i]
-    rest = s.sh[:, 1:, :].transpose(0, 2, 1).reshape(n, 3 * (k - 1))
-    for i in range(rest.shape[1]):
-        cols[f"f_rest_{i}"] = rest[:, i]
-    cols["opacity"] = s.opacity_logits
-    cols["scale_0"], cols["scale_1"] = s.log_scales[:, 0], s.log_scales[:, 1]
-    if flat_scale:
-        cols["scale_2"] = np.full(n, math.log(1e-6), np.float32)
-    for i in range(4):
-        cols[f"rot_{i}"] = s.quaternions[:, i]
-    for i in range(3):
-        cols[f"albedo_{i}"] = s.albedo[:, i]
-    cols["metallic"], cols["roughness"] = s.metallic, s.roughness
-    for i in range(3):
-        cols[f"clay_{i}"] = s.clay[:, i]
-    ki = s.ind_sh.shape[1]
-    ind = s.ind_sh.transpose(0, 2, 1).reshape(n, 3 * ki)
-    for i in range(ind.shape[1]):
-        cols[f"ind_{i}"] = ind[:, i]
-    return cols
+__all__ = ["SurfelSet", "SurfelFileError", "SH_C0", "DEFAULTS", "logit_of", "opacity_of",
+           "quat_from_normals", "quat_to_matrix", "quat_multiply", "random_quaternions",
+           "rgb_to_sh_dc", "sh_coeff_count", "sh_degree_of", "ply_columns"]

@@ -13,7 +13,7 @@ from scipy.ndimage import correlate1d, gaussian_filter
 from skimage.metrics import structural_similarity
 
 from mi_claygs.data.cameras import Camera
-from mi_claygs.train import losses
+from mi_claygs.train import losses, regularizers
 
 
 def _images(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +200,7 @@ def test_depth_to_normal_of_a_plane_faces_the_camera(variant, step):
             from mi_claygs.data.cameras import ray_distance_to_planar_depth
             depth = ray_distance_to_planar_depth(depth, cam)
         depth = depth - near * cam.pixel_ray_norms()
-        out = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam,
+        out = np.array(regularizers.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam,
                                               kind=kind, near_clip=near, step=k))
         assert out.shape == (10, 10, 3)
         inner = out[k:-k, k:-k].reshape(-1, 3)
@@ -213,7 +213,7 @@ def test_depth_to_normal_masks_background(variant):
     cam = _camera(8)
     depth = _plane_depth(cam, np.array([0.0, -1.0, 0.0]), 0.0).astype(np.float32)
     depth[4, 4] = 0.0
-    out = np.array(losses.depth_to_normal(mi.TensorXf(depth), cam))
+    out = np.array(regularizers.depth_to_normal(mi.TensorXf(depth), cam))
     for i, j in [(3, 4), (5, 4), (4, 3), (4, 5)]:
         assert np.all(out[i, j] == 0)
     assert np.linalg.norm(out[2, 2]) == pytest.approx(1.0, abs=1e-5)
@@ -233,14 +233,14 @@ def test_normal_consistency_value_and_gradient(variant, step):
     alpha = rng.uniform(0.2, 1.0, (12, 12)).astype(np.float32)
 
     def loss(d: mi.TensorXf) -> mi.Float:
-        return losses.normal_consistency(mi.TensorXf(rn), losses.depth_to_normal(d, cam, step=step),
+        return regularizers.normal_consistency(mi.TensorXf(rn), regularizers.depth_to_normal(d, cam, step=step),
                                          mi.TensorXf(alpha), step=step)
 
     value, grad = _grad(loss, depth.astype(np.float32))
-    dn = np.array(losses.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam, step=step))
+    dn = np.array(regularizers.depth_to_normal(mi.TensorXf(depth.astype(np.float32)), cam, step=step))
     v = np.linalg.norm(dn, axis=2) > 0.5
     # The depth normals against a NumPy twin: cross products of the back-projected points k apart.
-    pts = np.array(losses.depth_to_points(mi.TensorXf(depth.astype(np.float32)), cam)).T.reshape(12, 12, 3)
+    pts = np.array(regularizers.depth_to_points(mi.TensorXf(depth.astype(np.float32)), cam)).T.reshape(12, 12, 3)
     k = step
     twin = np.cross(pts[2 * k:, k:-k] - pts[:-2 * k, k:-k], pts[k:-k, 2 * k:] - pts[k:-k, :-2 * k])
     twin /= np.linalg.norm(twin, axis=2, keepdims=True)
@@ -257,7 +257,7 @@ def test_normal_consistency_value_and_gradient(variant, step):
         fd = (lp - lm) / (2 * eps)
         assert grad[i, j] == pytest.approx(fd, rel=2e-2, abs=1e-3), (i, j)
     # Rendered normals = depth normals * alpha-free: zero loss.
-    same = losses.normal_consistency(mi.TensorXf(dn), mi.TensorXf(dn), mi.TensorXf(alpha), step=step)
+    same = regularizers.normal_consistency(mi.TensorXf(dn), mi.TensorXf(dn), mi.TensorXf(alpha), step=step)
     assert float(same[0]) == pytest.approx(0.0, abs=1e-6)
 
 
@@ -287,7 +287,7 @@ def test_normal_consistency_is_continuous_where_a_depth_switches_on(variant):
     off[6, 6] = 0.0     # the AOV's "no surface" below the threshold
 
     def loss(d):
-        return float(losses.normal_consistency(mi.TensorXf(rn), losses.depth_to_normal(mi.TensorXf(d), cam),
+        return float(regularizers.normal_consistency(mi.TensorXf(rn), regularizers.depth_to_normal(mi.TensorXf(d), cam),
                                                mi.TensorXf(alpha))[0])
     assert abs(loss(on) - loss(off)) < 1e-4
 
@@ -320,30 +320,30 @@ def test_depth_edge_weight_keeps_smooth_surfaces_and_drops_steps(variant):
     the twin's values everywhere, including the linear ramp between (a small step)."""
     cam = _camera(16)
     plane = _plane_depth(cam, np.array([0.2, -1.0, 0.3]) / np.linalg.norm([0.2, -1.0, 0.3]), -0.2)
-    w_plane = np.array(losses.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam))
+    w_plane = np.array(regularizers.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam))
     assert w_plane.shape == (16, 16)
     np.testing.assert_allclose(w_plane[1:-1, 1:-1], 1.0)
     assert np.all(w_plane[0] == 0) and np.all(w_plane[:, -1] == 0)
 
     step = plane.copy()
     step[:, 8:] += 0.5                      # columns 8.. lie on a surface behind
-    w_step = np.array(losses.depth_edge_weight(mi.TensorXf(step.astype(np.float32)), cam))
+    w_step = np.array(regularizers.depth_edge_weight(mi.TensorXf(step.astype(np.float32)), cam))
     assert np.all(w_step[2:-2, 7:9] == 0)   # the two columns whose x-difference spans the step
     np.testing.assert_allclose(w_step[2:-2, 2:6], 1.0)
     np.testing.assert_allclose(w_step[2:-2, 10:14], 1.0)
     # Reach 2: the plane keeps 1 inside a 2-pixel border, and the four columns whose
     # differences span the step drop out.
-    w2 = np.array(losses.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam, step=2))
+    w2 = np.array(regularizers.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam, step=2))
     np.testing.assert_allclose(w2[2:-2, 2:-2], 1.0)
     assert np.all(w2[:2] == 0) and np.all(w2[:, -2:] == 0)
     step2 = plane.copy()
     step2[:, 8:] += 1.5                     # a step as many 2-pixel footprints as the first is 1-pixel ones
-    w2 = np.array(losses.depth_edge_weight(mi.TensorXf(step2.astype(np.float32)), cam, step=2))
+    w2 = np.array(regularizers.depth_edge_weight(mi.TensorXf(step2.astype(np.float32)), cam, step=2))
     assert np.all(w2[3:-3, 6:10] == 0)
     np.testing.assert_allclose(w2[3:-3, 2:5], 1.0)
     np.testing.assert_allclose(w2[3:-3, 11:14], 1.0)
     with pytest.raises(ValueError, match="step=0"):
-        losses.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam, step=0)
+        regularizers.depth_edge_weight(mi.TensorXf(plane.astype(np.float32)), cam, step=0)
 
     # A sphere with a hole, a step of about a footprint and a half (0.1 at this distance: the
     # ramp) and a larger one: every value against the twin.
@@ -351,7 +351,7 @@ def test_depth_edge_weight_keeps_smooth_surfaces_and_drops_steps(variant):
     bumpy = (3.0 - 0.3 * np.sqrt(np.clip(1 - 0.5 * (u ** 2 + v ** 2), 0, 1))
              + np.where(u > 0.3, 0.15, 0.0) + np.where(v > 0.1, 0.5, 0.0)).astype(np.float32)
     bumpy[4, 11] = 0.0                       # no surface: its neighbours get 0
-    got = np.array(losses.depth_edge_weight(mi.TensorXf(bumpy), cam))
+    got = np.array(regularizers.depth_edge_weight(mi.TensorXf(bumpy), cam))
     want = _edge_weight_twin(bumpy.astype(np.float64), cam)
     np.testing.assert_allclose(got, want, atol=2e-4)
     assert np.any((want > 0.05) & (want < 0.95))     # the ramp is exercised
@@ -361,11 +361,11 @@ def test_depth_edge_weight_keeps_smooth_surfaces_and_drops_steps(variant):
     K[1, 1] *= 1.7
     wide = replace(cam, K=K)
     for near in (0.0, 0.3):
-        got = np.array(losses.depth_edge_weight(mi.TensorXf(bumpy), wide, near_clip=near))
+        got = np.array(regularizers.depth_edge_weight(mi.TensorXf(bumpy), wide, near_clip=near))
         np.testing.assert_allclose(got, _edge_weight_twin(bumpy.astype(np.float64), wide, near), atol=2e-4)
     assert np.abs(got - _edge_weight_twin(bumpy.astype(np.float64), wide, 0.0)).max() > 0.05
     with pytest.raises(ValueError, match="ratio=1.0; it must be > 1"):
-        losses.depth_edge_weight(mi.TensorXf(bumpy), cam, ratio=1.0)
+        regularizers.depth_edge_weight(mi.TensorXf(bumpy), cam, ratio=1.0)
 
 
 def test_normal_consistency_weight_multiplies_the_pixel_weights(variant):
@@ -379,13 +379,13 @@ def test_normal_consistency_weight_multiplies_the_pixel_weights(variant):
     alpha = rng.uniform(0.2, 1.0, (12, 12)).astype(np.float32)
     extra = rng.uniform(0.0, 1.0, (12, 12)).astype(np.float32)
     extra[:, :5] = 0.0
-    dn = np.array(losses.depth_to_normal(mi.TensorXf(depth), cam))
+    dn = np.array(regularizers.depth_to_normal(mi.TensorXf(depth), cam))
     v = np.linalg.norm(dn, axis=2) > 0.5
     a = _stencil_min(alpha) * v * extra
     want = (a * (1 - (rn * dn).sum(2))).sum() / a.sum()
     x, r = mi.TensorXf(extra), mi.TensorXf(rn)
     dr.enable_grad(x, r)
-    got = losses.normal_consistency(r, mi.TensorXf(dn), mi.TensorXf(alpha), x)
+    got = regularizers.normal_consistency(r, mi.TensorXf(dn), mi.TensorXf(alpha), x)
     assert float(got[0]) == pytest.approx(want, rel=1e-5)
     dr.backward(got)
     assert np.all(np.array(dr.grad(x)) == 0) and np.abs(np.array(dr.grad(r))).max() > 0
@@ -393,7 +393,7 @@ def test_normal_consistency_weight_multiplies_the_pixel_weights(variant):
 
 def test_srgb_for_loss_pulls_over_exposed_pixels_back(variant):
     """An over-exposed render gets a gradient unless the 8-bit target is saturated too."""
-    from mi_claygs.train.trainer import srgb, srgb_for_loss
+    from mi_claygs.imageio import srgb, srgb_for_loss
 
     x = mi.TensorXf(np.array([[[2.0], [2.0], [0.1]]], np.float32))
     target = mi.TensorXf(np.array([[[0.5], [1.0], [0.5]]], np.float32))

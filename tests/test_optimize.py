@@ -11,7 +11,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_claygs.train.config import Config, apply_overrides, load_toml, preset, to_toml
+from mi_claygs.train.config import Config, preset
+from mi_claygs.train.config_io import apply_overrides, load_toml, to_toml
 
 
 @pytest.fixture(scope="module")
@@ -140,8 +141,9 @@ def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path
     weighted by depth_edge_weight of that render's depth (--normal-depth: the expected or the
     median depth), and on the untrained surfels (whose depth has steps) it differs from 2DGS's
     unweighted term."""
-    from mi_claygs.train import losses
-    from mi_claygs.train.trainer import NEAR_CLIP, Trainer
+    from mi_claygs.train import regularizers
+    from mi_claygs.data.cameras import NEAR_CLIP
+    from mi_claygs.train.trainer import Trainer
 
     tr = Trainer(tiny_config(tmp_path, lambda_clay=0.0, normal_edges="skip", normal_depth=depth_kind),
                  tiny_dataset, progress=False)
@@ -154,10 +156,10 @@ def test_normal_edges_skip_weights_the_normal_consistency(tiny_dataset, tmp_path
         if depth_kind == "median":   # a depth of its own, not the expected one
             assert np.abs(np.array(depth) - np.array(img[:, :, ch["depth"]])).max() > 1e-3
         nrm = img[:, :, ch["normal.X"]:ch["normal.X"] + 3]
-        n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
-        edges = losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
-        skip = float(losses.normal_consistency(nrm, n_depth, alpha, edges)[0])
-        keep = float(losses.normal_consistency(nrm, n_depth, alpha)[0])
+        n_depth = regularizers.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP)
+        edges = regularizers.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP)
+        skip = float(regularizers.normal_consistency(nrm, n_depth, alpha, edges)[0])
+        keep = float(regularizers.normal_consistency(nrm, n_depth, alpha)[0])
     assert float(np.array(terms["normal"]).ravel()[0]) == pytest.approx(skip, rel=1e-5)
     w = np.array(edges)
     share = float(np.mean(w[np.array(depth).reshape(w.shape) > 0] < 1))   # of the covered pixels
@@ -168,8 +170,9 @@ def test_normal_scales_average_the_consistency_over_stencils(tiny_dataset, tmp_p
     """--normal-scales 1,3: the trainer's normal term is the mean of the normal consistency with
     depth normals (and edge weights) taken 1 and 3 pixels apart, which differs from 2DGS's
     one-pixel term; a malformed list is refused before any work."""
-    from mi_claygs.train import losses
-    from mi_claygs.train.trainer import NEAR_CLIP, Trainer
+    from mi_claygs.train import regularizers
+    from mi_claygs.data.cameras import NEAR_CLIP
+    from mi_claygs.train.trainer import Trainer
 
     tr = Trainer(tiny_config(tmp_path, lambda_clay=0.0, normal_edges="skip", normal_scales="3,1"),
                  tiny_dataset, progress=False)
@@ -178,9 +181,9 @@ def test_normal_scales_average_the_consistency_over_stencils(tiny_dataset, tmp_p
         terms, img, ch = _terms_and_render(tr, view, seed)
         depth, alpha = img[:, :, ch["depth"]], img[:, :, ch["alpha"]]
         nrm = img[:, :, ch["normal.X"]:ch["normal.X"] + 3]
-        per_k = [float(losses.normal_consistency(
-            nrm, losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP, step=k), alpha,
-            losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP, step=k), step=k)[0])
+        per_k = [float(regularizers.normal_consistency(
+            nrm, regularizers.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP, step=k), alpha,
+            regularizers.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP, step=k), step=k)[0])
             for k in (1, 3)]
     got = float(np.array(terms["normal"]).ravel()[0])
     assert got == pytest.approx(sum(per_k) / 2, rel=1e-5), (got, per_k)
@@ -195,8 +198,9 @@ def test_normal_detach_rendered_moves_only_the_depth_side(tiny_dataset, tmp_path
     geometry gradient is exactly the depth side of it, i.e. 2DGS's gradient minus the gradient
     of the same consistency with the *depth* normals detached (computed here from the render)."""
     from mi_claygs.render.differentiable import render
-    from mi_claygs.train import losses
-    from mi_claygs.train.trainer import NEAR_CLIP, Trainer
+    from mi_claygs.train import regularizers
+    from mi_claygs.data.cameras import NEAR_CLIP
+    from mi_claygs.train.trainer import Trainer
 
     keys = ("surfels.centers", "surfels.quaternions", "surfels.log_scales")
     seed = 5
@@ -215,8 +219,8 @@ def test_normal_detach_rendered_moves_only_the_depth_side(tiny_dataset, tmp_path
         v = tr.views[4]
         img = render(tr.scene, tr.params, v.sensor, tr.refl, seed, tr.config.render.spp)
         ch = tr.channels
-        n_depth = losses.depth_to_normal(img[:, :, ch["depth"]], v.camera, near_clip=NEAR_CLIP)
-        return losses.normal_consistency(img[:, :, ch["normal.X"]:ch["normal.X"] + 3],
+        n_depth = regularizers.depth_to_normal(img[:, :, ch["depth"]], v.camera, near_clip=NEAR_CLIP)
+        return regularizers.normal_consistency(img[:, :, ch["normal.X"]:ch["normal.X"] + 3],
                                          dr.detach(n_depth), img[:, :, ch["alpha"]])
 
     # 2DGS's term keeps every depth edge (the reference below weights none).
@@ -345,7 +349,8 @@ def test_a_batch_of_views_averages_their_gradients(tiny_dataset, tmp_path):
 
 
 def test_a_batch_larger_than_the_training_views_is_refused(tiny_dataset, tmp_path):
-    from mi_claygs.train.trainer import Trainer, TrainingError
+    from mi_claygs.train.errors import TrainingError
+    from mi_claygs.train.trainer import Trainer
 
     with pytest.raises(TrainingError, match="batch_views=17 exceeds the 16 training views"):
         Trainer(tiny_config(tmp_path, batch_views=17), tiny_dataset, progress=False)
@@ -397,7 +402,9 @@ def test_checkpoint_of_another_format_is_refused(tiny_dataset, tmp_path):
     gradients) is refused with the fix, not resumed with statistics in the wrong units."""
     import json
 
-    from mi_claygs.train.trainer import CHECKPOINT_FORMAT, Trainer, TrainingError
+    from mi_claygs.train.checkpoint import CHECKPOINT_FORMAT
+    from mi_claygs.train.errors import TrainingError
+    from mi_claygs.train.trainer import Trainer
 
     tr = Trainer(tiny_config(tmp_path), tiny_dataset, progress=False)
     path = tr.save_checkpoint(tmp_path / "checkpoint.npz")
@@ -522,7 +529,7 @@ def test_cli_help_lists_every_option(capsys, monkeypatch):
     once made it crash), names every configuration field's flag and gives the defaults a
     plain run uses."""
     from mi_claygs.optimize import main
-    from mi_claygs.train.config import field_index
+    from mi_claygs.train.config_io import field_index
 
     monkeypatch.setenv("COLUMNS", "1000")   # no line breaks inside a flag's name
 
@@ -544,7 +551,7 @@ def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
 
     with pytest.raises(SystemExit):
         main(["--detach", "everything", "--out", str(tmp_path / "o")])
-    assert "detach='everything'" in capsys.readouterr().err
+    assert "--detach: invalid choice: 'everything'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--iters", "abc"])
     assert "invalid int value" in capsys.readouterr().err
@@ -589,7 +596,7 @@ def test_a_baseline_without_clay_is_told_the_carving_reads_it(tmp_path, variant)
     error says the clay is read for the default carving and how to start from the plain hull."""
     import shutil
 
-    from mi_claygs.optimize import load_data
+    from mi_claygs.train.inputs import load_data
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
     root = render_dataset(replace(default_scene_config(), views=3, test_views=1, width=16, height=16,
@@ -612,8 +619,7 @@ def test_resume_refuses_settings_other_than_the_runs(tmp_path, capsys):
     import json
 
     from mi_claygs.optimize import main, resume_changes
-    from mi_claygs.train.config import to_toml
-    from mi_claygs.train.trainer import CHECKPOINT_FORMAT
+    from mi_claygs.train.checkpoint import CHECKPOINT_FORMAT
 
     out = tmp_path / "run"
     out.mkdir()
@@ -648,7 +654,8 @@ def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_datase
     import cv2
 
     from mi_claygs.imageio import linear_to_srgb
-    from mi_claygs.train.trainer import _over, prepare_views
+    from mi_claygs.imageio import over_background as _over
+    from mi_claygs.train.views import prepare_views
 
     views = prepare_views(tiny_dataset, "train", 2, with_clay=True, max_views=2)
     src = tiny_dataset.train[0]
@@ -790,7 +797,7 @@ def test_fused_mesh_renders_finer_median_depth(tiny_dataset, tmp_path, monkeypat
     finer median depth of surfels on the true surface gives a closer mesh."""
     import trimesh
 
-    import mi_claygs.geometry.tsdf as tsdf
+    import mi_claygs.geometry.fusion as fusion
     from mi_claygs.metrics import chamfer_nero
     from mi_claygs.train.outputs import fuse_mesh, mesh_supersample
     from mi_claygs.train.trainer import Trainer
@@ -798,13 +805,13 @@ def test_fused_mesh_renders_finer_median_depth(tiny_dataset, tmp_path, monkeypat
     tr = Trainer(tiny_config(tmp_path, init="mesh", surfels=3000, max_hits=64), tiny_dataset,
                  progress=False)
     seen = {}
-    real = tsdf.extract_mesh
+    real = fusion.extract_mesh
 
     def spy(depths, alphas, cams, **kw):
         seen.update(depths=depths, cams=cams)
         return real(depths, alphas, cams, **kw)
 
-    monkeypatch.setattr(tsdf, "extract_mesh", spy)
+    monkeypatch.setattr(fusion, "extract_mesh", spy)
     gt = trimesh.load(tiny_dataset.mesh_path, force="mesh")
     cams = [v.camera for v in tiny_dataset.test]
     cd = {}

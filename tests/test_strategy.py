@@ -8,8 +8,9 @@ import numpy as np
 
 from mi_claygs.surfels import SurfelSet, quat_to_matrix
 from mi_claygs.data.cameras import Camera
-from mi_claygs.train.strategy import (clone, fresh_moments, ndc_gradient, remove, resize_optimizer,
-                                      revised_opacity_logits, split)
+from mi_claygs.train import adam
+from mi_claygs.train.strategy import (clone, fresh_moments, ndc_gradient, remove, revised_opacity_logits,
+                                      split)
 
 
 def arrays_of(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -19,51 +20,6 @@ def arrays_of(n: int, seed: int = 0) -> dict[str, np.ndarray]:
     return {"centers": s.centers.astype(np.float32), "quaternions": s.quaternions.astype(np.float32),
             "log_scales": s.log_scales.astype(np.float32),
             "opacity_logits": s.opacity_logits.astype(np.float32)}
-
-
-def adam_with_history(value: np.ndarray, steps: int = 3):
-    """An Adam holding ``x`` after a few steps of a loss whose gradient differs per row."""
-    opt = mi.ad.Adam(lr=0.05)
-    opt["x"] = mi.TensorXf(value)
-    weights = mi.TensorXf(np.arange(value.size, dtype=np.float32).reshape(value.shape) + 1)
-    for _ in range(steps):
-        dr.backward(dr.sum(opt["x"] * opt["x"] * weights, axis=None))
-        opt.step()
-    return opt
-
-
-def moments(opt, key: str, shape) -> tuple[np.ndarray, np.ndarray, int]:
-    t, m, v, _ = opt.state[key][3]
-    return (np.array(m).reshape(shape), np.array(v).reshape(shape), int(np.array(t).ravel()[0]))
-
-
-def test_resize_carries_adam_moments_step_and_learning_rate(variant):
-    value = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
-    opt = adam_with_history(value)
-    opt.set_learning_rate({"x": 0.01})
-    m0, v0, t0 = moments(opt, "x", (5, 3))
-    assert t0 == 3 and np.abs(m0).min() > 0
-
-    # What the strategy works around: assigning a differently sized value resets the state.
-    plain = adam_with_history(value)
-    plain["x"] = mi.TensorXf(np.zeros((7, 3), np.float32))
-    assert np.all(np.array(plain.state["x"][3][1]) == 0)
-
-    index = np.array([4, 0, 2, 2, -1, 1])   # reorder, duplicate, drop row 3, one fresh row
-    new = np.asarray(opt["x"])[np.maximum(index, 0)]
-    resize_optimizer(opt, "x", new, index)
-    m1, v1, t1 = moments(opt, "x", (6, 3))
-    ok = index >= 0
-    np.testing.assert_array_equal(m1[ok], m0[index[ok]])
-    np.testing.assert_array_equal(v1[ok], v0[index[ok]])
-    assert np.all(m1[~ok] == 0) and np.all(v1[~ok] == 0)
-    assert t1 == t0
-    assert abs(float(np.array(opt.state["x"][2]).ravel()[0]) - 0.01) < 1e-9
-    np.testing.assert_array_equal(np.array(opt["x"]), new)
-    # ... and the optimiser keeps working on the new size.
-    dr.backward(dr.sum(opt["x"] * opt["x"], axis=None))
-    opt.step()
-    assert np.array(opt["x"]).shape == (6, 3)
 
 
 def test_clone_split_remove(variant):
@@ -99,6 +55,26 @@ def test_revised_opacity_pairs_composite_to_the_original(variant):
     assert np.all(a2[mask] < a[mask])
 
 
+def test_an_opacity_reset_keeps_the_opacity_learning_rate(variant):
+    """The reset lowers the opacities to 0.01 and zeroes their moments; their own learning rate
+    stays (Dr.Jit's ``opt.reset`` alone falls back to the optimiser's rate)."""
+    from mi_claygs.scene import surfel_scene
+    from mi_claygs.train.config import DensifyConfig
+    from mi_claygs.train.strategy import DensifyStrategy
+
+    s = SurfelSet.create(np.zeros((3, 3)) + np.arange(3)[:, None] * 0.3, scales=0.05, opacities=0.6, seed=0)
+    params = mi.traverse(surfel_scene(s, integrator={"type": "claygs_clay"}))
+    opt = mi.ad.Adam(lr=1e-3)
+    opt["surfels.opacity_logits"] = params["surfels.opacity_logits"]
+    opt.set_learning_rate({"surfels.opacity_logits": 0.05})
+    strat = DensifyStrategy(DensifyConfig(densify_from=100, densify_until=200, opacity_reset_every=10),
+                            scene_radius=1.0)
+    done = strat.step_post_update(10, strat.initialize_state(3), params, opt, np.random.default_rng(0))
+    assert done["reset"] == 1
+    state = adam.moments(opt, "surfels.opacity_logits")
+    assert state.lr == 0.05 and state.step.tolist() == [0]
+    np.testing.assert_allclose(1 / (1 + np.exp(-np.array(params["surfels.opacity_logits"]))), 0.01, rtol=1e-4)
+
 
 def test_densify_clones_small_and_splits_large_surfels(variant):
     """Hot surfels below split_size are cloned (revised opacity), larger ones split; the
@@ -119,7 +95,7 @@ def test_densify_clones_small_and_splits_large_surfels(variant):
                        axis=None))
     opt.step()
     params.update(opt)
-    m_before = moments(opt, "surfels.centers", (4, 3))[0]
+    m_before = adam.moments(opt, "surfels.centers").m.reshape(4, 3)
     cfg = DensifyConfig(densify_from=1, densify_until=10, densify_every=1, grad_threshold=1e-3,
                         split_size=0.02, opacity_reset_every=0)
     strat = DensifyStrategy(cfg, scene_radius=1.0)
@@ -134,7 +110,7 @@ def test_densify_clones_small_and_splits_large_surfels(variant):
     np.testing.assert_allclose(a[:4], 1 - np.sqrt(1 - 0.6), rtol=1e-4)   # revised
     np.testing.assert_allclose(a[4:], 0.6, rtol=1e-4)                    # splits keep a
     # Every densified surfel (both rows of a clone, each split child) restarts at zero moments.
-    assert np.all(moments(opt, "surfels.centers", (8, 3))[0] == 0) and np.abs(m_before).min() > 0
+    assert np.all(adam.moments(opt, "surfels.centers").m == 0) and np.abs(m_before).min() > 0
 
 
 def test_fresh_moments_only_for_rows_whose_parent_is_shared():

@@ -10,7 +10,7 @@ import pytest
 
 from mi_claygs.data import load_dataset
 from mi_claygs.data.cameras import Camera
-from mi_claygs.imageio import read_image, srgb_to_linear
+from mi_claygs.imageio import read_image
 
 W, H = 40, 32  # non-square on purpose
 

@@ -7,8 +7,12 @@
 
 from __future__ import annotations
 
+from . import folder, rendered
 from .registry import (ClayError, ClaySource, attach_clay, parse_clay_spec,
                        register_clay_source, registered_clay_sources)
+
+register_clay_source("rendered", rendered.factory)
+register_clay_source("folder", folder.factory)
 
 __all__ = ["ClayError", "ClaySource", "attach_clay", "parse_clay_spec", "register_clay_source",
            "registered_clay_sources"]

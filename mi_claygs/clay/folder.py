@@ -18,7 +18,7 @@ import numpy as np
 
 from ..data.dataset import Dataset, View
 from ..imageio import linear_to_srgb, read_image, resize, srgb_to_linear
-from .registry import ClayError, register_clay_source
+from .registry import ClayError
 
 EXTENSIONS = (".png", ".jpg", ".jpeg", ".exr", ".webp")
 #: Largest relative aspect-ratio difference accepted for resizing.
@@ -106,7 +106,7 @@ def _loader(path: Path, view: View, paste: bool):
     return load
 
 
-def _factory(arg: str | None, options: frozenset[str]) -> FolderClay:
+def factory(arg: str | None, options: frozenset[str]) -> FolderClay:
     if not arg:
         raise ClayError("--clay folder: needs a path, e.g. folder:data/scan65/clay")
     unknown = sorted(options - set(OPTIONS))
@@ -114,5 +114,3 @@ def _factory(arg: str | None, options: frozenset[str]) -> FolderClay:
         raise ClayError(f"--clay folder: unknown options {unknown}; known: {list(OPTIONS)}")
     return FolderClay(Path(os.path.expanduser(arg)), paste_foreground="paste" in options)
 
-
-register_clay_source("folder", _factory)

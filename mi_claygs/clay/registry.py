@@ -11,6 +11,8 @@ step). Sources are chosen by a spec string, the value of ``--clay``::
 
 A model adapter registers a factory with :func:`register_clay_source`; the
 factory receives the text after the colon (or ``None``) and the ``+`` options.
+The built-in sources (``rendered``, ``folder``) are registered by
+:mod:`mi_claygs.clay` when the package is imported.
 """
 
 from __future__ import annotations
@@ -63,7 +65,6 @@ def register_clay_source(name: str, factory: ClayFactory, *, replace: bool = Fal
 
 def registered_clay_sources() -> list[str]:
     """Names of the registered sources."""
-    _ensure_builtins()
     return sorted(_REGISTRY)
 
 
@@ -74,7 +75,6 @@ def parse_clay_spec(spec: str) -> ClaySource:
         ClayError: empty spec, unknown source (lists the registered ones), or a
             source that rejects its argument.
     """
-    _ensure_builtins()
     if not isinstance(spec, str) or not spec.strip():
         raise ClayError(f"--clay {spec!r}: empty; use one of {registered_clay_sources()}, e.g. "
                         f"'rendered' or 'folder:PATH'")
@@ -97,12 +97,3 @@ def attach_clay(dataset: Dataset, source: str | ClaySource) -> Dataset:
                         f"clay: {missing[:8]}{' ...' if len(missing) > 8 else ''}")
     return out
 
-
-_BUILTINS_LOADED = False
-
-
-def _ensure_builtins() -> None:
-    global _BUILTINS_LOADED
-    if not _BUILTINS_LOADED:
-        _BUILTINS_LOADED = True
-        from . import folder, rendered  # noqa: F401  (they register themselves)

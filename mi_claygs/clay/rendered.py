@@ -10,7 +10,6 @@ environment when ``scene.json`` records one, else under uniform white light.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from ..data.dataset import Dataset, View
 from ..imageio import linear_to_srgb
-from .registry import ClayError, register_clay_source
+from .registry import ClayError
 
 CLAY_DIR = "clay"
 OPTIONS = ("render",)
@@ -106,7 +105,7 @@ def clay_environment(dataset: Dataset):
     return Environment(**env_rec)
 
 
-def _factory(arg: str | None, options: frozenset[str]) -> RenderedClay:
+def factory(arg: str | None, options: frozenset[str]) -> RenderedClay:
     unknown = sorted(options - set(OPTIONS))
     if unknown:
         raise ClayError(f"--clay rendered: unknown options {unknown}; known: {list(OPTIONS)}")
@@ -119,5 +118,3 @@ def _factory(arg: str | None, options: frozenset[str]) -> RenderedClay:
         return RenderedClay(spp=spp, force_render="render" in options)
     return RenderedClay(force_render="render" in options)
 
-
-register_clay_source("rendered", _factory)

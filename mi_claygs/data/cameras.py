@@ -46,6 +46,9 @@ OPENGL_TO_MITSUBA = np.diag([-1.0, 1.0, -1.0, 1.0])
 #: calibrations differ by ~0.3 %, i.e. about one pixel at the border of a 1600 px image.
 DEFAULT_ANISOTROPY_TOL = 0.005
 
+#: Near clipping distance of the sensors the optimiser renders with: rendered depths start there.
+NEAR_CLIP = 1e-2
+
 
 class CameraError(ValueError):
     """Invalid camera parameters (non-rigid pose, bad intrinsics, unsupported model)."""

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..data.dataset import Dataset
-from .init import _bilinear
+from ..imageio import sample_bilinear
 
 
 class CarveError(ValueError):
@@ -69,7 +69,7 @@ def clay_carve_depths(dataset: Dataset, hull: Any, points: np.ndarray, normals: 
     import mitsuba as mi
 
     from ..metrics import mitsuba_mesh
-    from ..surfels import _unit_rows
+    from ..rotations import unit_rows
 
     if not dataset.has_clay:
         raise CarveError("carving the hull needs clay images; attach them (--clay rendered | "
@@ -78,7 +78,7 @@ def clay_carve_depths(dataset: Dataset, hull: Any, points: np.ndarray, normals: 
         raise ValueError(f"clay_carve_depths(): need max_depth > 0, steps >= 2, min_views >= 2, "
                          f"min_gain >= 1 (got {max_depth}, {steps}, {min_views}, {min_gain})")
     points = np.asarray(points, np.float64).reshape(-1, 3)
-    normals = _unit_rows(np.asarray(normals, np.float64).reshape(-1, 3))
+    normals = unit_rows(np.asarray(normals, np.float64).reshape(-1, 3))
     views = dataset.train[:: max(1, len(dataset.train) // max_views)]
     if all(float(v.mask().min()) >= 1.0 for v in views[:4]):
         raise CarveError("carving the hull needs masks (the clay is compared inside them); the "
@@ -114,7 +114,7 @@ def clay_carve_depths(dataset: Dataset, hull: Any, points: np.ndarray, normals: 
             uv, z = cam.project(points[idx] - d * normals[idx])
             ok = (z > 0) & (uv[:, 0] >= 0.5) & (uv[:, 1] >= 0.5) & (uv[:, 0] <= w - 0.5) \
                 & (uv[:, 1] <= h - 0.5)
-            sample = _bilinear(clay_mask, uv[ok])
+            sample = sample_bilinear(clay_mask, uv[ok])
             inside = sample[:, 3] > 0.99
             ok[ok] = inside
             j = idx[ok]

@@ -1,108 +1,84 @@
-"""Configuration of the clay-guided optimisation: dataclasses by concern, presets, TOML, CLI.
+"""The configuration of the clay-guided optimisation: a schema of dataclasses by concern.
 
-Every field is documented and settable from the command line as
-``--<field-name>`` (underscores become dashes; field names are unique across
-sections) and from a TOML file with one table per section. The resolved
-configuration is written next to the outputs as ``config.toml``.
+Every field has a one-line help (its ``metadata["help"]``: the ``--help`` line) and, for an
+enumerated option, a ``Literal`` type whose values drive both :meth:`Config.validate` and
+argparse's ``choices``. Field names are unique across sections: each is settable as
+``--<field-name>`` (:mod:`mi_claygs.train.config_io`), from a TOML file with one table per
+section, and from Python. Why each default is what it is, with the measurements behind it:
+``docs/configuration.md``. Named presets: :data:`PRESETS`.
 """
 
 from __future__ import annotations
 
-import argparse
-import tomllib
-import warnings
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
-from pathlib import Path
-from typing import Any
+import typing
+from dataclasses import dataclass, field, fields, make_dataclass, replace
+from typing import Any, Literal
 
+from ..parameters import LEARNED
+
+
+def opt(default: Any, help: str) -> Any:
+    """A configuration field: its default and its one-line help."""
+    return field(default=default, metadata={"help": help})
+
+
+def help_of(f: Any) -> str:
+    """The one-line help of a configuration field."""
+    return f.metadata.get("help", f.name.replace("_", " "))
+
+
+def choices_of(section: type, name: str) -> tuple[str, ...] | None:
+    """The values of an enumerated field (its ``Literal`` type), or ``None``."""
+    hint = typing.get_type_hints(section)[name]
+    return typing.get_args(hint) if typing.get_origin(hint) is Literal else None
+
+
+Detach = Literal["none", "p", "pts", "ptsn", "ptso"]
 #: ``--detach`` choices -> the surfel parameters the RGB loss may not move during the clay phase
 #: (the letters of :class:`mi_claygs.render.traversal.MarchOptions`'s ``detach``).
-DETACH_SETS = {"none": frozenset(), "p": frozenset("p"), "pts": frozenset("pts"),
-               "ptsn": frozenset("ptsn"), "ptso": frozenset("ptso")}
+DETACH_SETS: dict[str, frozenset] = {k: frozenset("" if k == "none" else k) for k in typing.get_args(Detach)}
 
 
 @dataclass
 class DataConfig:
     """What to reconstruct."""
 
-    #: Dataset folder (any format ``mi_claygs.data.load_dataset`` reads); empty: the bundled default scene.
-    dataset: str = ""
-    #: Integer downscale factor of the images (2 halves the resolution).
-    res: int = 1
-    #: Clay images: ``rendered``, ``folder:PATH``, ``folder+paste:PATH``, ``none`` or an adapter name.
-    clay: str = "rendered"
-    #: Views used for training (0: all).
-    max_views: int = 0
+    dataset: str = opt("", "dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP, ours); empty: the bundled default scene")
+    res: int = opt(1, "integer downscale factor of the images (2 halves the resolution)")
+    clay: str = opt("rendered", "clay images: rendered, folder:PATH, folder+paste:PATH, none, or an adapter name")
+    max_views: int = opt(0, "views used for training (0: all)")
 
 
 @dataclass
 class ModelConfig:
     """The surfels and the environment."""
 
-    #: Initial number of surfels.
-    surfels: int = 20000
-    #: Initialisation: ``hull`` (visual hull of the masks), ``sphere`` (inside the bounding sphere),
-    #: ``points`` (the dataset's sparse points), or ``mesh`` (the ground-truth mesh: for debugging only).
-    init: str = "hull"
-    #: Thickness of the shell under the visual hull through which ``hull`` spreads half of the
-    #: initial surfels (each moved in along its normal by a uniform random depth; the other
-    #: half stay on the hull), as a fraction of the bounding radius; 0: all on the hull. The hull
-    #: bounds the object from outside, so the true surface lies under it where it spans a
-    #: concavity (the chrome sphere's dimples, up to 0.09 radii): surfels started there can be
-    #: kept by their opacities instead of travelling.
-    #: Measured there (64², 3x early steps, surfel albedo): 0.12 takes the Chamfer from 0.0152 to
-    #: 0.0136 at 2400 iterations, the mesh half-way down the dimples (the RGS baseline's 0.0174
-    #: to 0.0166, not carving; 1-2% at 600 under either); the surfels it starts where the hull is
-    #: right stay opaque and hidden. Off until the scenes with tight hulls are measured with it.
-    init_shell: float = 0.0
-    #: Carve the visual hull with the clay images before starting the surfels on it: each hull
-    #: surfel moves in along its normal, at most this fraction of the bounding radius, to the
-    #: depth at which the clay views that see it agree best on its colour (clay is Lambertian, so
-    #: views of the true surface agree; :mod:`mi_claygs.train.carve`), or stays where no depth
-    #: agrees clearly better. Used where the start is the hull and clay images are given
-    #: (``--clay none`` or another ``--init`` start uncarved; :attr:`Config.carve`). 0: off.
-    #: Measured (64², 2400 iterations, the default losses; bench/optimiser.md): 0.12 takes the
-    #: chrome sphere from 0.0153 to 0.0120 Chamfer, the torus from 0.0061 to 0.0055, the knot
-    #: from 0.0081 to 0.0079 (seed 0); the default command (with the paper's clay colour and
-    #: λn 0.05) from 0.0148 to 0.0109, normal MAE 5.80° to 4.92°.
-    init_carve: float = 0.12
-    #: Initial opacity.
-    init_opacity: float = 0.5
-    #: Degree of the indirect-light SH (0..3).
-    ind_degree: int = 1
-    #: Cut-off of each Gaussian, in sigmas.
-    kappa: float = 3.0
-    #: Learned environment map resolution (height; width is twice that).
-    env_height: int = 16
-    #: Prefiltered levels of the environment.
-    env_levels: int = 6
-    #: Initial environment radiance (constant).
-    env_init: float = 0.5
-    #: Learn the per-surfel clay colour (the paper); off keeps it at 0.8 so that only the
-    #: geometry can explain the clay images' shading.
-    learn_clay: bool = True
+    surfels: int = opt(20000, "initial number of surfels")
+    init: Literal["hull", "sphere", "points", "mesh"] = opt(
+        "hull", "where the surfels start: the masks' visual hull, the bounding sphere, the sparse points, "
+                "or the true mesh (debugging)")
+    init_shell: float = opt(0.0, "spread half of the hull's surfels through a shell this thick under it "
+                                 "(bounding radii; 0: off)")
+    init_carve: float = opt(0.12, "carve the hull with the clay images, at most this deep (bounding radii; 0: off)")
+    init_opacity: float = opt(0.5, "initial opacity, in (0, 1)")
+    ind_degree: int = opt(1, "degree of the indirect-light SH (0..3)")
+    kappa: float = opt(3.0, "cut-off of each Gaussian, in sigmas")
+    env_height: int = opt(16, "height of the learned environment map (its width is twice that)")
+    env_levels: int = opt(6, "prefiltered levels of the environment")
+    env_init: float = opt(0.5, "initial environment radiance (constant)")
+    learn_clay: bool = opt(True, "learn the per-surfel clay colour (the paper); off keeps it at 0.8")
 
 
 @dataclass
 class RenderConfig:
     """How the two branches are rendered during training."""
 
-    #: Indirect light of the reflective branch: ``sh``, ``traced`` or ``off``.
-    indirect: str = "sh"
-    #: Visibility of the environment: ``surfels``, ``mesh`` or ``off``.
-    visibility: str = "surfels"
-    #: Hit budget per ray. A ray that runs out keeps its remaining transmittance: the surfels
-    #: look transparent there, and the gradients (which see only the hits within the budget) grow
-    #: them further. 32 on the chrome dimpled sphere (a run with lambda_mask = 1): alpha 0.68
-    #: inside the mask after 600 iterations, 1.00 when the same surfels are rendered with 128.
-    max_hits: int = 128
-    #: Samples per pixel per training render.
-    spp: int = 1
-    #: Background behind masked training views in the losses: ``random`` (a new uniform colour each
-    #: iteration, composited behind both the render and the target), ``black`` or ``white``. Over a
-    #: fixed black background, transparency is a free way to darken a pixel; a random one makes
-    #: every see-through pixel cost (on the chrome sphere the two measured equal within noise).
-    background: str = "random"
+    indirect: Literal["sh", "traced", "off"] = opt("sh", "indirect light of the reflective branch")
+    visibility: Literal["surfels", "mesh", "off"] = opt("surfels", "visibility of the environment along reflected rays")
+    max_hits: int = opt(128, "hit budget per ray (too few: surfels look transparent)")
+    spp: int = opt(1, "samples per pixel per training render")
+    background: Literal["random", "black", "white"] = opt(
+        "random", "background behind masked training views in the losses")
 
 
 @dataclass
@@ -110,96 +86,34 @@ class LossConfig:
     """Loss weights (the paper's values, except the clay model and the normal consistency: the
     evidence's setting, bench/optimiser.md)."""
 
-    #: Weight of the clay loss during the clay phase (0 with ``init_carve = 0`` gives the RGS
-    #: baseline; 0 alone starts it from the hull carved with the clay).
-    lambda_clay: float = 1.0
-    #: SSIM weight in the RGB loss (1 - l) L1 + l (1 - SSIM).
-    dssim_rgb: float = 0.2
-    #: SSIM weight in the clay loss.
-    dssim_clay: float = 0.8
-    #: What predicts the clay image: ``colour`` (the paper: each surfel's learned clay
-    #: colour, composited) or ``shaded`` (Lambertian white under the learned environment's
-    #: irradiance at the surfel normals, so clay shading constrains the normals; the surfels'
-    #: clay colours are then not learned, unless ``clay_albedo="surfels"``). The evidence's
-    #: setting (bench/optimiser.md): ``shaded``, forward, surfel albedo; ``colour`` is the paper's.
-    clay_branch: str = "shaded"
-    #: The light of the shaded clay: ``sh`` (its own learned degree-2 SH irradiance: a
-    #: translation model's clay is not lit by the scene's environment) or ``environment``
-    #: (the learned environment, shared with the reflective branch: exact for clay
-    #: rendered under the same light, and the clay loss then also trains the environment).
-    clay_light: str = "sh"
-    #: Shade the shaded clay with shadows and one bounce of clay light, traced through the
-    #: surfels (one ray per sample; the claygs integrator's ``clay_shadows``): path-traced clay
-    #: images of non-convex objects hold both, and unshadowed clay explains them with bent normals.
-    clay_shadows: bool = False
-    #: Where the shaded clay is shaded: ``deferred`` (once per pixel, at the blended normal) or
-    #: ``forward`` (at each surfel's normal, then blended, as a clay image's pixel that straddles
-    #: two surfaces holds the blend of their shadings; the claygs integrator's ``clay_shading``).
-    #: Used by the shaded clay only.
-    clay_shading: str = "forward"
-    #: The reflectance of the forward-shaded clay: ``constant`` (the clay's, 0.8, at every surfel)
-    #: or ``surfels`` (each surfel's own, the mean of its clay colour, learned from 0.8 in the clay
-    #: phase; the claygs integrator's ``clay_albedo``). A clay image's self-shadowing and
-    #: inter-reflection are view-independent, like a surfel's reflectance: the surfels can darken
-    #: there instead of bending their normals. ``lambda_clay_albedo`` keeps the reflectance near 0.8.
-    #: Used by the forward-shaded clay only (:attr:`Config.surfel_clay_albedo`).
-    clay_albedo: str = "surfels"
-    #: Weight of the prior |rho - 0.8| on the clay render's blended reflectance (mean over the
-    #: pixels, alpha-weighted) with ``clay_albedo="surfels"``. The clay L1 term's gradient on a
-    #: reflectance is 0.2 x the irradiance (about 0.1), SSIM's on top of it. Measured (knot, torus;
-    #: 64², 2400 iterations): 0.2 gave Chamfer 0.0086 / 0.0092 against 0.0090 / 0.0102 at 0.05, at
-    #: the same or lower normal MAE (10.63° / 4.85° against 10.62° / 4.99°). At λn 0.5 with
-    #: skipped depth edges, 0.8 was worse than 0.2 on the knot and the torus (0.0086 / 0.0062
-    #: against 0.0082 / 0.0060) and better only on the chrome sphere (0.0151 against 0.0153).
-    lambda_clay_albedo: float = 0.2
-    #: Shadow the forward-shaded clay and add one bounce of clay light from a per-surfel
-    #: radiance transfer (the claygs integrator's ``clay_transfer``): noise-free, unlike
-    #: ``clay_shadows``, and refreshed every ``clay_transfer_every`` iterations and whenever
-    #: densification changes the surfels.
-    clay_transfer: bool = False
-    #: Iterations between refreshes of the clay transfer.
-    clay_transfer_every: int = 100
-    #: Rays per surfel side of the clay transfer.
-    clay_transfer_rays: int = 32
-    #: Origin offset of the clay transfer's rays along each surfel's normal, in world units
-    #: (0: the integrator's default, 3% of the surfels' bounding radius).
-    clay_transfer_offset: float = 0.0
-    #: Weight of the 2DGS normal-consistency loss.
-    #: 2DGS uses 0.05; 0.5 with ``normal_edges="skip"`` is the evidence's setting
-    #: (bench/optimiser.md: at 0.5 keeping every depth edge collapses the gold knot).
-    lambda_normal: float = 0.5
-    #: Iteration from which the normal-consistency loss is on.
-    normal_from: int = 0
-    #: Depth normals taken across a depth edge (a strand in front of another, a fold's rim):
-    #: ``keep`` them in the normal consistency (2DGS), or ``skip`` them
-    #: (:func:`~mi_claygs.train.losses.depth_edge_weight`).
-    normal_edges: str = "skip"
-    #: The depth whose normals the normal consistency pulls towards: ``expected`` (the
-    #: alpha-blended depth; 2DGS's default), or ``median`` (where the transmittance falls
-    #: through 0.5: 2DGS's ``depth_ratio 1``, its choice for bounded objects such as DTU's).
-    normal_depth: str = "expected"
-    #: The depth normals' stencil reaches in pixels, comma-separated: the normal consistency is
-    #: the mean of its value with the depth normals taken k pixels apart for each k (2DGS: ``1``).
-    #: Wider stencils compare the rendered normals with the depth's slope at a coarser scale, so
-    #: their gradient moves depth several pixels away at once (e.g. ``1,2,4``). Measured (64²,
-    #: 2400 iterations, λn 0.5, skip; RGS baseline): ``1,2,4`` collapses the gold knot (Chamfer
-    #: 0.0311, normal MAE 26.4°, against 0.0122 / 10.6° with ``1``; its tube is a few pixels
-    #: wide) and costs the torus 10% (0.0076 against 0.0069), so the default stays ``1``.
-    normal_scales: str = "1"
-    #: What the normal consistency may not move: ``none`` (2DGS: the rendered normals turn
-    #: towards the depth normals and the depth bends towards the rendered normals), or
-    #: ``rendered`` (the rendered normals are detached in this term, so they follow the image
-    #: losses only and the depth follows them). On the chrome dimpled sphere (2400 iterations,
-    #: lambda_normal 0.5, skip) ``rendered`` lowers the share of pixels more than 15 degrees off
-    #: but raises the median error, and carves no dimple (bench/optimiser.md).
-    normal_detach: str = "none"
-    #: Weight of the 2DGS depth-distortion loss (on the render that moves the geometry: the clay
-    #: branch's in the clay phase, the reflective branch's after it and without clay).
-    lambda_dist: float = 0.0
-    #: Iteration from which the distortion loss is on.
-    dist_from: int = 0
-    #: Weight of the mask loss |alpha - mask| (when masks exist).
-    lambda_mask: float = 0.1
+    lambda_clay: float = opt(1.0, "weight of the clay loss in the clay phase (0 with --init-carve 0: the RGS baseline)")
+    dssim_rgb: float = opt(0.2, "SSIM weight l of the RGB loss (1 - l) L1 + l (1 - SSIM)")
+    dssim_clay: float = opt(0.8, "SSIM weight of the clay loss")
+    clay_branch: Literal["colour", "shaded"] = opt(
+        "shaded", "what predicts the clay image: the surfels' clay colour (the paper) or shaded white clay")
+    clay_light: Literal["sh", "environment"] = opt(
+        "sh", "light of the shaded clay: its own learned SH, or the learned environment")
+    clay_shadows: bool = opt(False, "shadow the shaded clay and add one bounce, ray traced per sample")
+    clay_shading: Literal["deferred", "forward"] = opt(
+        "forward", "shade the clay once per pixel (deferred) or at each surfel's normal (forward)")
+    clay_albedo: Literal["constant", "surfels"] = opt(
+        "surfels", "reflectance of the forward-shaded clay: 0.8 everywhere, or each surfel's own")
+    lambda_clay_albedo: float = opt(0.2, "weight of the prior |rho - 0.8| on the surfels' clay reflectance")
+    clay_transfer: bool = opt(False, "shadow the forward-shaded clay with a per-surfel radiance transfer")
+    clay_transfer_every: int = opt(100, "iterations between refreshes of the clay transfer")
+    clay_transfer_rays: int = opt(32, "rays per surfel side of the clay transfer")
+    clay_transfer_offset: float = opt(0.0, "origin offset of the transfer's rays (world units; 0: 3% of the radius)")
+    lambda_normal: float = opt(0.5, "weight of the 2DGS normal-consistency loss (2DGS: 0.05)")
+    normal_from: int = opt(0, "iteration from which the normal consistency is on")
+    normal_edges: Literal["keep", "skip"] = opt("skip", "depth normals across depth edges: keep (2DGS) or skip")
+    normal_depth: Literal["expected", "median"] = opt(
+        "expected", "the depth whose normals the normal consistency pulls towards")
+    normal_scales: str = opt("1", "the depth normals' stencil reaches in pixels, comma-separated (2DGS: 1)")
+    normal_detach: Literal["none", "rendered"] = opt(
+        "none", "detach the rendered normals in the normal consistency (rendered) or not (none, 2DGS)")
+    lambda_dist: float = opt(0.0, "weight of the 2DGS depth-distortion loss")
+    dist_from: int = opt(0, "iteration from which the distortion loss is on")
+    lambda_mask: float = opt(0.1, "weight of the mask loss |alpha - mask| (when masks exist)")
 
     def normal_scales_list(self) -> tuple[int, ...]:
         """``normal_scales`` as distinct stencil reaches, ascending."""
@@ -218,46 +132,18 @@ class LossConfig:
 class ScheduleConfig:
     """Iterations and the clay phase."""
 
-    #: Total iterations.
-    iters: int = 3000
-    #: Training views per iteration (drawn without repetition): their losses are averaged into
-    #: one gradient and one Adam step. Less gradient noise per step, at that many renders per
-    #: iteration.
-    batch_views: int = 1
-    #: T_clay: iterations of the clay phase (the paper: 10k of 50k).
-    clay_iters: int = 600
-    #: Geometry the RGB loss may not move during the clay phase: ``none``, ``p``, ``pts``, ``ptsn``
-    #: (the paper's four), or ``ptso``: p, t, s and the opacities, so that only the clay, mask and
-    #: normal terms shape the surface then (the RGB loss still trains the shading normals).
-    detach: str = "pts"
-    #: Blend the split-sum normal as N_smooth = (1 - t/T) sg(N) + (t/T) N during the clay phase.
-    smooth_normal: bool = True
+    iters: int = opt(3000, "total iterations")
+    batch_views: int = opt(1, "training views per iteration, their losses averaged into one step")
+    clay_iters: int = opt(600, "T_clay: iterations of the clay phase (the paper: 10k of 50k)")
+    detach: Detach = opt("pts", "geometry the RGB loss may not move in the clay phase (p, t, s, n, o)")
+    smooth_normal: bool = opt(True, "blend the split-sum normal N_smooth = (1 - t/T) sg(N) + (t/T) N in the clay phase")
 
 
-@dataclass
-class OptimConfig:
-    """Adam learning rates per parameter group (positions scale with the scene radius)."""
+class _PositionSchedule:
+    """The position learning rate's schedule (a base of :class:`OptimConfig`)."""
 
-    #: Initial position learning rate, in scene radii (`center_reach` sums the steps). Measured
-    #: (64², 2400 iterations, λn 0.5, skipped edges): 3x with ``lr_centers_final=0.1`` did not
-    #: carve the chrome sphere's dimples and drifted every surface about 3x further inward under
-    #: both methods (torus: opaque surfels 0.017 radii inside the truth, against 0.006). 3x with
-    #: the default's last step (``lr_centers_final=0.003333``), chrome sphere: baseline 0.0174,
-    #: surfel albedo 0.0152 (1x: 0.0170, 0.0153), the surfels twice as deep, the dimples not carved;
-    #: surfel albedo on the knot 0.0090 and the torus 0.0077 (1x: 0.0081, 0.0061), sunk 0.007 and
-    #: 0.013 radii inside the truth: the larger reach goes into inward drift, so 1x stays.
-    lr_centers: float = 1.6e-4
-    #: Final position learning rate, as a fraction of the initial one (exponential decay).
-    lr_centers_final: float = 0.01
-    lr_quaternions: float = 1e-3
-    lr_log_scales: float = 5e-3
-    lr_opacity: float = 0.05
-    lr_albedo: float = 5e-3
-    lr_metallic: float = 5e-3
-    lr_roughness: float = 5e-3
-    lr_clay: float = 5e-3
-    lr_ind: float = 2.5e-3
-    lr_env: float = 1e-2
+    lr_centers: float
+    lr_centers_final: float
 
     def center_lr(self, it: int, iters: int) -> float:
         """The position learning rate at iteration ``it`` of ``iters``, in scene radii:
@@ -278,64 +164,59 @@ class OptimConfig:
         return sum(self.center_lr(it, iters) for it in range(max(iters, 0)))
 
 
+def _optim_fields() -> list[tuple[str, type, Any]]:
+    """OptimConfig's fields: one learning rate per learned row of the parameter table
+    (:data:`mi_claygs.parameters.SURFEL_PARAMS`), the position decay, the environment's."""
+    out: list[tuple[str, type, Any]] = []
+    for p in LEARNED:
+        unit = ", in scene radii" if p.name == "centers" else ""
+        out.append((p.lr_field, float, opt(p.lr, f"Adam learning rate of the surfels' {p.name}{unit}")))
+        if p.name == "centers":
+            out.append(("lr_centers_final", float,
+                        opt(0.01, "final position learning rate, a fraction of the first (exponential decay)")))
+    out.append(("lr_env", float, opt(1e-2, "Adam learning rate of the environment (and the clay light)")))
+    return out
+
+
+#: Adam learning rates per parameter group (positions scale with the scene radius): derived from
+#: the parameter table, so a parameter added there gets its ``lr_<name>`` field here.
+OptimConfig = make_dataclass("OptimConfig", _optim_fields(), bases=(_PositionSchedule,),
+                             namespace={"__module__": __name__, "__doc__": "Adam learning rates per "
+                                        "parameter group (positions scale with the scene radius)."})
+
+
 @dataclass
 class DensifyConfig:
     """Densification and pruning (the 3DGS/2DGS strategy)."""
 
-    #: Densify between these iterations, every ``densify_every``.
-    densify_from: int = 200
-    densify_until: int = 2000
-    densify_every: int = 100
-    #: Densify a surfel whose screen-space centre gradient |dL/dx_ndc|, averaged over the views
-    #: that saw it since the last densification, reaches this. NDC units as in 3DGS/2DGS
-    #: (x, y in [-1, 1] across the image; their default is 2e-4), so the value does not
-    #: depend on the training resolution.
-    grad_threshold: float = 2e-4
-    #: Surfels larger than this fraction of the scene radius are split, smaller ones cloned.
-    split_size: float = 0.01
-    #: Split surfels too large for the curvature under them: those whose rim at 2 sigma stands
-    #: off the local surface (curvature from the neighbours' normals, ``train.flatness``) by
-    #: more than this fraction of the scene radius, 2 c s^2 > flat_tolerance (0: off). Fills the
-    #: room under ``max_surfels`` that the gradient rule leaves, largest stand-off first.
-    flat_tolerance: float = 0.0
-    #: Prune surfels with opacity below this.
-    min_opacity: float = 0.005
-    #: Prune surfels larger than this fraction of the scene radius.
-    max_size: float = 0.1
-    #: Reset opacities every this many iterations (0: never).
-    opacity_reset_every: int = 1000
-    #: Never grow beyond this many surfels.
-    max_surfels: int = 200000
-    #: Give a cloned surfel and its copy the opacity 1 - sqrt(1 - a), so that the pair composites
-    #: to the original a (Rota Bulo et al. 2024); off: both keep a (3DGS). Splits keep a.
-    revised_opacity: bool = True
+    densify_from: int = opt(200, "first iteration that densifies")
+    densify_until: int = opt(2000, "iteration after which nothing is densified")
+    densify_every: int = opt(100, "iterations between densifications")
+    grad_threshold: float = opt(2e-4, "densify surfels whose mean screen-space centre gradient reaches this (NDC units)")
+    split_size: float = opt(0.01, "split surfels larger than this fraction of the scene radius, clone smaller ones")
+    flat_tolerance: float = opt(0.0, "also split surfels whose rim stands off the curved surface by this "
+                                     "fraction of the radius (0: off)")
+    min_opacity: float = opt(0.005, "prune surfels with opacity below this")
+    max_size: float = opt(0.1, "prune surfels larger than this fraction of the scene radius")
+    opacity_reset_every: int = opt(1000, "reset opacities every this many iterations (0: never)")
+    max_surfels: int = opt(200000, "never grow beyond this many surfels")
+    revised_opacity: bool = opt(True, "give a clone and its copy the opacity 1 - sqrt(1 - a) (Rota Bulo et al. 2024)")
 
 
 @dataclass
 class RunConfig:
     """Where and how the run happens."""
 
-    #: Output folder.
-    out: str = "out/default"
-    #: Mitsuba variant (``llvm_ad_rgb`` or ``cuda_ad_rgb``).
-    variant: str = "llvm_ad_rgb"
-    #: Random seed (view order, initialisation).
-    seed: int = 0
-    #: Write a checkpoint every this many iterations (0: only at the end and on Ctrl-C).
-    checkpoint_every: int = 500
-    #: Log losses every this many iterations.
-    log_every: int = 10
-    #: Extract a mesh for ``visibility = "mesh"`` every this many iterations.
-    mesh_every: int = 500
-    #: Resolution of the TSDF grid for the output mesh (voxels along the longest side).
-    mesh_resolution: int = 192
-    #: Depth fused into the output mesh: ``median`` (2DGS's median depth, its choice for
-    #: bounded objects) or ``mean`` (the alpha-normalised expected depth).
-    mesh_depth: str = "median"
-    #: Render the depth for the output mesh at this multiple of the training resolution
-    #: (surfels are continuous, so finer depth is free detail); 0: automatic,
-    #: round(1.5 * mesh_resolution / image side), between 1 and 4.
-    mesh_supersample: int = 0
+    out: str = opt("out/default", "output folder")
+    variant: Literal["llvm_ad_rgb", "cuda_ad_rgb"] = opt("llvm_ad_rgb", "Mitsuba variant")
+    seed: int = opt(0, "random seed (view order, initialisation)")
+    checkpoint_every: int = opt(500, "write a checkpoint every this many iterations (0: at the end and on Ctrl-C)")
+    log_every: int = opt(10, "log losses every this many iterations")
+    mesh_every: int = opt(500, "extract a mesh for --visibility mesh every this many iterations")
+    mesh_resolution: int = opt(192, "voxels along the longest side of the output mesh's TSDF grid")
+    mesh_depth: Literal["median", "mean"] = opt("median", "depth fused into the output mesh")
+    mesh_supersample: int = opt(0, "render the mesh's depth at this multiple of the training resolution "
+                                   "(0: automatic)")
 
 
 @dataclass
@@ -351,31 +232,21 @@ class Config:
     densify: DensifyConfig = field(default_factory=DensifyConfig)
     run: RunConfig = field(default_factory=RunConfig)
 
+    def sections(self) -> list[tuple[str, Any]]:
+        """(name, section) pairs in order."""
+        return [(f.name, getattr(self, f.name)) for f in fields(self)]
+
     def validate(self) -> "Config":
         """Checks values and combinations; raises ``ValueError`` naming the field and the fix."""
-        choices = {
-            ("model", "init"): ("hull", "sphere", "points", "mesh"),
-            ("render", "indirect"): ("sh", "traced", "off"),
-            ("render", "visibility"): ("surfels", "mesh", "off"),
-            ("render", "background"): ("random", "black", "white"),
-            ("loss", "clay_branch"): ("colour", "shaded"),
-            ("loss", "clay_light"): ("sh", "environment"),
-            ("loss", "clay_shading"): ("deferred", "forward"),
-            ("loss", "clay_albedo"): ("constant", "surfels"),
-            ("loss", "normal_edges"): ("keep", "skip"),
-            ("loss", "normal_depth"): ("expected", "median"),
-            ("loss", "normal_detach"): ("none", "rendered"),
-            ("schedule", "detach"): tuple(DETACH_SETS),
-            ("run", "variant"): ("llvm_ad_rgb", "cuda_ad_rgb"),
-            ("run", "mesh_depth"): ("median", "mean"),
-        }
-        for (section, name), allowed in choices.items():
-            value = getattr(getattr(self, section), name)
-            if value not in allowed:
-                raise ValueError(f"config: {name}={value!r} is not one of {', '.join(allowed)} "
-                                 f"(--{name.replace('_', '-')})")
+        for sname, section in self.sections():
+            for f in fields(section):
+                allowed = choices_of(type(section), f.name)
+                value = getattr(section, f.name)
+                if allowed is not None and value not in allowed:
+                    raise ValueError(f"config: {f.name}={value!r} is not one of {', '.join(allowed)} "
+                                     f"(--{f.name.replace('_', '-')})")
         positive = [("data", "res"), ("model", "surfels"), ("schedule", "iters"),
-                ("schedule", "batch_views"), ("render", "spp"),
+                    ("schedule", "batch_views"), ("render", "spp"),
                     ("render", "max_hits"), ("model", "env_height"), ("run", "mesh_resolution")]
         for section, name in positive:
             if getattr(getattr(self, section), name) < 1:
@@ -563,154 +434,3 @@ def preset(name: str) -> Config:
     if name not in PRESETS:
         raise ValueError(f"config: unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     return PRESETS[name]()
-
-
-def _sections(config: Config):
-    for f in fields(config):
-        yield f.name, getattr(config, f.name)
-
-
-def field_index(config: Config) -> dict[str, tuple[str, Any]]:
-    """Field name -> (section name, dataclass field), over all sections."""
-    out: dict[str, tuple[str, Any]] = {}
-    for sname, section in _sections(config):
-        for f in fields(section):
-            if f.name in out:
-                raise RuntimeError(f"config: field name {f.name!r} is used by two sections")
-            out[f.name] = (sname, f)
-    return out
-
-
-def apply_overrides(config: Config, values: dict[str, Any], *, source: str) -> Config:
-    """Sets fields by name (flat) or by section (nested dicts, as from TOML)."""
-    index = field_index(config)
-    for key, value in values.items():
-        if isinstance(value, dict):
-            section = getattr(config, key, None)
-            if section is None or key not in dict(_sections(config)):
-                raise ValueError(f"{source}: unknown section [{key}]; sections: "
-                                 f"{', '.join(n for n, _ in _sections(config))}")
-            apply_overrides(config, {k: v for k, v in value.items()}, source=f"{source} [{key}]")
-            continue
-        if key not in index:
-            raise ValueError(f"{source}: unknown option {key!r}")
-        sname, f = index[key]
-        section = getattr(config, sname)
-        current = getattr(section, key)
-        setattr(section, key, _coerce(value, type(current), f"{source}: {key}"))
-    return config
-
-
-def _coerce(value: Any, kind: type, what: str) -> Any:
-    if kind is bool:
-        if isinstance(value, bool):
-            return value
-        if str(value).lower() in ("1", "true", "yes", "on"):
-            return True
-        if str(value).lower() in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"{what}: {value!r} is not a boolean")
-    try:
-        if kind is int and isinstance(value, float) and not value.is_integer():
-            raise ValueError
-        return kind(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what}: {value!r} is not a valid {kind.__name__}") from None
-
-
-#: Format of the configuration files :func:`to_toml` writes. 2: ``grad_threshold`` in NDC units.
-#: Files without the number may hold it either way: those resolved before densification moved to
-#: NDC units held it per pixel (W/2 times smaller), later ones in NDC units.
-CONFIG_FORMAT = 2
-
-
-def load_toml(path: str | Path, config: Config | None = None) -> Config:
-    """Applies a TOML file (one table per section, or flat keys) to ``config``.
-
-    A file of another ``format`` than :data:`CONFIG_FORMAT` is refused. One without the key
-    (hand-written, or resolved by an mi_claygs older than the number) that sets
-    ``grad_threshold`` gets a warning naming the units, since the oldest resolved files held it
-    per pixel."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"config file {str(path)!r} does not exist")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"config file {str(path)!r} is not valid TOML: {e}") from None
-    fmt = data.pop("format", None)
-    if fmt is not None and fmt != CONFIG_FORMAT:
-        raise ValueError(f"config file {str(path)!r} has format {fmt!r}; this mi_claygs reads "
-                         f"format {CONFIG_FORMAT}: remove the key, check the options against "
-                         f"`python -m mi_claygs.optimize --help`, and set format = {CONFIG_FORMAT}")
-    if fmt is None and any(k == "grad_threshold" or isinstance(v, dict) and "grad_threshold" in v
-                           for k, v in data.items()):
-        warnings.warn(f"config file {str(path)!r} sets grad_threshold without a format key: it is "
-                      f"read in NDC units (3DGS's, default 2e-4). A config.toml resolved by an "
-                      f"mi_claygs from before densification moved to NDC units held it per pixel: "
-                      f"multiply such a value by half the training image width. Add "
-                      f"`format = {CONFIG_FORMAT}` to the file's top to silence this.", stacklevel=2)
-    base = preset(data.pop("preset", "default")) if config is None else config
-    return apply_overrides(base, data, source=f"config file {str(path)!r}")
-
-
-def to_toml(config: Config) -> str:
-    """The configuration as TOML (one table per section)."""
-    lines = ["# mi_claygs resolved configuration", f"format = {CONFIG_FORMAT}"]
-    for sname, section in _sections(config):
-        lines.append(f"\n[{sname}]")
-        for key, value in asdict(section).items():
-            lines.append(f"{key} = {_toml_value(value)}")
-    return "\n".join(lines) + "\n"
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Adds ``--<field-name>`` for every field (defaults None: only given ones override). Each
-    help text ends with the field's default and, where the ``default`` preset (the one a plain
-    ``python -m mi_claygs.optimize`` runs) sets it otherwise, that preset's value."""
-    index = field_index(Config())
-    base = preset("default")
-    for name, (sname, f) in index.items():
-        default = f.default if f.default is not MISSING else None
-        used = getattr(getattr(base, sname), name)
-        # argparse %-formats help texts: a doc's "3% of" must not read as a format.
-        value = (f"default {default!r}" + ("" if used == default else f", the default preset {used!r}")
-                 ).replace("%", "%%")
-        flag = "--" + name.replace("_", "-")
-        doc = _field_doc(sname, name).replace("%", "%%")
-        if isinstance(default, bool):
-            off = "--no-" + name.replace("_", "-")
-            parser.add_argument(flag, dest=name, action="store_true", default=None,
-                                help=f"{doc} [{sname}; {value}; {off} turns it off]")
-            parser.add_argument(off, dest=name, action="store_false",
-                                default=None, help=argparse.SUPPRESS)
-        else:
-            parser.add_argument(flag, dest=name, type=type(default) if default is not None else str,
-                                default=None, metavar=type(default).__name__.upper(),
-                                help=f"{doc} [{sname}; {value}]")
-
-
-def _field_doc(section: str, name: str) -> str:
-    """The ``#:`` comment above a field in this module (for --help)."""
-    import inspect
-
-    cls = {n: type(s) for n, s in _sections(Config())}[section]
-    src = inspect.getsource(cls).splitlines()
-    doc: list[str] = []
-    for line in src:
-        s = line.strip()
-        if s.startswith("#:"):
-            doc.append(s[2:].strip())
-        elif s.startswith(f"{name}:"):
-            return " ".join(doc) or name.replace("_", " ")
-        elif s and not s.startswith("#"):
-            doc = []
-    return name.replace("_", " ")

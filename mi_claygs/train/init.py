@@ -5,25 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..data.dataset import Dataset
+from ..imageio import sample_bilinear
+from ..parameters import STARTS
 from ..surfels import SurfelSet
 from .config import check_init_carve, check_init_shell
-
-
-def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``image`` [H, W] or [H, W, C] sampled at continuous pixel coordinates ``uv`` [N, 2]
-    (pixel centres at +0.5), bilinearly, clamped at the borders: [N] or [N, C]."""
-    h, w = image.shape[:2]
-    x, y = uv[:, 0] - 0.5, uv[:, 1] - 0.5
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
-    if image.ndim == 3:
-        fx, fy = fx[:, None], fy[:, None]
-
-    def at(j: np.ndarray, i: np.ndarray) -> np.ndarray:
-        return image[np.clip(j, 0, h - 1), np.clip(i, 0, w - 1)]
-
-    return ((at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx) * (1 - fy)
-            + (at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx) * fy)
 
 
 def hull_field(dataset: Dataset, *, resolution: int = 96,
@@ -69,7 +54,7 @@ def hull_field(dataset: Dataset, *, resolution: int = 96,
         inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < mask.shape[1]) \
             & (uv[:, 1] < mask.shape[0])
         idx = alive[inside]
-        field[idx] = np.minimum(field[idx], _bilinear(mask, uv[inside]))
+        field[idx] = np.minimum(field[idx], sample_bilinear(mask, uv[inside]))
         alive = alive[field[alive] > 0]
     return field.reshape(resolution, resolution, resolution), origin, voxel
 
@@ -123,8 +108,7 @@ def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float
     """
     check_init_shell(shell, method)
     check_init_carve(carve, method)
-    common = dict(opacities=opacity, ind_degree=ind_degree, albedo=0.5, metallic=0.5,
-                  roughness=0.4, clay=0.8)
+    common = dict(opacities=opacity, ind_degree=ind_degree, **STARTS)
     if method == "hull":
         if all(v.mask().min() >= 1.0 for v in dataset.train[:4]):
             raise ValueError("init 'hull' needs masks, but the dataset's images have none; "

@@ -1,4 +1,7 @@
-"""Differentiable image and geometry losses (Dr.Jit, variant-agnostic).
+"""Differentiable image losses and the training loss (Dr.Jit, variant-agnostic).
+
+The geometry regularisers (normals from depth, normal consistency) are in
+:mod:`mi_claygs.train.regularizers`.
 
 Images are ``mi.TensorXf`` of shape ``[H, W, C]``; every loss returns a
 ``mi.Float`` of size 1 (``dr.backward(loss)`` works directly).
@@ -27,14 +30,22 @@ plain AD).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Sequence
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..data.cameras import NEAR_CLIP
+from ..imageio import over_background, srgb_for_loss
+from ..parameters import CLAY_REFLECTANCE
+from . import regularizers as reg
+from .tensor_checks import per_pixel, pixel_weights, same_shape, shape3
+
 if TYPE_CHECKING:
-    from ..data.cameras import Camera
+    from .config import Config
+    from .views import TrainView
 
 #: SSIM stabilisers of Wang et al. 2004: C1 = (K1 L)^2, C2 = (K2 L)^2.
 SSIM_K1 = 0.01
@@ -46,43 +57,6 @@ SSIM_SIGMA = 1.5
 #: Paper: lambda_dssim for the RGB loss and for the clay loss.
 LAMBDA_DSSIM_RGB = 0.2
 LAMBDA_DSSIM_CLAY = 0.8
-
-
-# --------------------------------------------------------------------------
-#  Validation helpers
-# --------------------------------------------------------------------------
-
-def _shape3(img: mi.TensorXf, fn: str, name: str = "img") -> tuple[int, int, int]:
-    shape = tuple(img.shape)
-    if len(shape) == 2:
-        return shape[0], shape[1], 1
-    if len(shape) != 3:
-        raise ValueError(f"{fn}(): {name} has shape {shape}; expected an image [H, W, C] "
-                         f"(or [H, W]) mi.TensorXf")
-    return shape  # type: ignore[return-value]
-
-
-def _same_shape(img: mi.TensorXf, ref: mi.TensorXf, fn: str) -> tuple[int, int, int]:
-    if tuple(img.shape) != tuple(ref.shape):
-        raise ValueError(f"{fn}(): img has shape {tuple(img.shape)} but ref has "
-                         f"{tuple(ref.shape)}; render and reference must match (resize the "
-                         f"reference or the film)")
-    return _shape3(img, fn)
-
-
-def _pixel_weights(mask: mi.TensorXf, h: int, w: int, fn: str, what: str = "mask") -> mi.Float:
-    """Flat ``[H*W]`` weights from a mask of shape ``[H, W]`` or ``[H, W, 1]``."""
-    shape = tuple(mask.shape)
-    if shape not in ((h, w), (h, w, 1)):
-        raise ValueError(f"{fn}(): {what} has shape {shape}; expected ({h}, {w}) or "
-                         f"({h}, {w}, 1) to match the image")
-    return mask.array
-
-
-def _per_pixel(values: mi.Float, c: int) -> mi.Float:
-    """Index of the pixel of each element of a flat ``[H*W*C]`` array."""
-    idx = dr.arange(mi.UInt32, dr.width(values))
-    return idx // c if c > 1 else idx
 
 
 # --------------------------------------------------------------------------
@@ -101,12 +75,12 @@ def l1(img: mi.TensorXf, ref: mi.TensorXf, mask: mi.TensorXf | None = None) -> m
     Returns:
         ``mi.Float`` of size 1.
     """
-    h, w, c = _same_shape(img, ref, "l1")
+    h, w, c = same_shape(img, ref, "l1")
     diff = dr.abs(img.array - ref.array)
     if mask is None:
         return dr.mean(diff)
-    m = _pixel_weights(mask, h, w, "l1")
-    mw = dr.gather(mi.Float, m, _per_pixel(diff, c))
+    m = pixel_weights(mask, h, w, "l1")
+    mw = dr.gather(mi.Float, m, per_pixel(diff, c))
     return dr.sum(diff * mw) / dr.maximum(dr.sum(m) * c, 1e-12)
 
 
@@ -212,7 +186,7 @@ def blur(img: mi.TensorXf, *, window: int = SSIM_WINDOW, sigma: float = SSIM_SIG
     Returns:
         ``mi.TensorXf`` of ``img``'s shape.
     """
-    h, w, c = _shape3(img, "blur")
+    h, w, c = shape3(img, "blur")
     (out,) = _blur_arrays([img.array], gaussian_window(window, sigma), h, w, c, fast=fast)
     return mi.TensorXf(out, tuple(img.shape))
 
@@ -241,7 +215,7 @@ def ssim_map(img: mi.TensorXf, ref: mi.TensorXf, *, window: int = SSIM_WINDOW,
     Returns:
         SSIM map ``[H, W, C]``.
     """
-    h, w, c = _same_shape(img, ref, "ssim")
+    h, w, c = same_shape(img, ref, "ssim")
     if not data_range > 0:
         raise ValueError(f"ssim(): data_range={data_range} must be > 0 (1 for images in [0, 1])")
     taps = gaussian_window(window, sigma)
@@ -278,7 +252,7 @@ def ssim(img: mi.TensorXf, ref: mi.TensorXf, *, window: int = SSIM_WINDOW,
     m = ssim_map(img, ref, window=window, sigma=sigma, data_range=data_range, fast=fast)
     if crop == 0:
         return dr.mean(m.array)
-    h, w, _ = _shape3(img, "ssim")
+    h, w, _ = shape3(img, "ssim")
     if not 0 <= crop < min(h, w) / 2:
         raise ValueError(f"ssim(): crop={crop} leaves no pixels of a {w}x{h} image; use "
                          f"0 <= crop < {math.ceil(min(h, w) / 2)}")
@@ -308,238 +282,95 @@ def dssim_l1(img: mi.TensorXf, ref: mi.TensorXf, lambda_dssim: float) -> mi.Floa
 
 
 # --------------------------------------------------------------------------
-#  Normals from depth, normal consistency (2DGS)
+#  The training loss
 # --------------------------------------------------------------------------
 
-def _pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """Unit world directions ``[H*W, 3]`` through pixel centres and their ray norms ``[H*W]``."""
-    u = np.arange(camera.width) + 0.5
-    v = np.arange(camera.height) + 0.5
-    uu, vv = np.meshgrid(u, v)
-    uv = np.stack([uu.ravel(), vv.ravel()], 1)
-    return camera.ray_directions(uv), camera.pixel_ray_norms().ravel()
+@dataclass
+class Renders:
+    """One view's renders for :func:`training_loss`.
+
+    Attributes:
+        rgb: the reflective branch's render [H, W, 3 + k] (linear RGB premultiplied by alpha,
+            then the AOVs).
+        clay: the clay branch's render, laid out alike, or ``None`` outside the clay phase.
+        channels: AOV channel name -> index in either render (``alpha``, ``depth``,
+            ``normal.X``, ...; the same in both).
+    """
+
+    rgb: Any
+    clay: Any | None
+    channels: dict[str, int]
 
 
-def depth_to_points(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_distance",
-                    near_clip: float = 0.0) -> mi.Vector3f:
-    """Back-projects a depth map to world points (differentiable in ``depth``).
+def training_loss(config: Config, view: TrainView, renders: Renders, *, it: int,
+                  background: Any | None = None) -> tuple[Any, dict[str, Any], Any, Any]:
+    """The training loss of iteration ``it`` on ``view``: (loss, its terms, rgb, target).
+
+    L = L_rgb + lambda_clay L_clay (the clay phase) + the clay reflectance's prior + the mask,
+    normal-consistency and distortion regularisers. The regularisers act on the render whose
+    geometry is not detached: the clay branch's in the clay phase, the reflective one's after.
 
     Args:
-        depth: ``[H, W]`` or ``[H, W, 1]``.
-        camera: the view's :class:`mi_claygs.data.cameras.Camera`.
-        kind: ``'ray_distance'`` (distance along the pixel ray) or ``'planar'``
-            (camera z), see :mod:`mi_claygs.data.cameras`.
-        near_clip: distance of the plane ray distances start from. Mitsuba's
-            ``perspective`` sensor starts rays on its near plane, so depth AOVs
-            (``aov``, ``claygs_clay``) rendered through ``camera.sensor()`` need
-            the sensor's ``near_clip`` (default 0.01) here; 0 = from the camera
-            centre. Ignored for ``'planar'``.
+        config: the run's configuration (loss weights and choices).
+        view: the training view (targets, mask, camera).
+        renders: its renders (``renders.clay`` given exactly in the clay phase).
+        it: the iteration (the regularisers' start iterations).
+        background: the losses' background behind a masked view, [1, 1, 3] linear
+            (``None``: black).
 
     Returns:
-        World points, a ``mi.Vector3f`` of width ``H*W`` (row-major pixels).
+        The loss (``mi.Float`` of size 1), its terms by name, the sRGB render and target.
     """
-    h, w = camera.height, camera.width
-    if tuple(depth.shape) not in ((h, w), (h, w, 1)):
-        raise ValueError(f"depth_to_points(): depth has shape {tuple(depth.shape)} but the "
-                         f"camera is {w}x{h}; pass the depth map of this view")
-    if kind not in ("ray_distance", "planar"):
-        raise ValueError(f"depth_to_points(): kind={kind!r}; use 'ray_distance' or 'planar'")
-    dirs, norms = _pixel_rays(camera)
-    t = depth.array
-    if kind == "planar":
-        t = t * mi.Float(norms.astype(np.float32))
-    elif near_clip:
-        t = t + mi.Float((near_clip * norms).astype(np.float32))
-    o = camera.center
-    d = mi.Vector3f(*[mi.Float(dirs[:, i].astype(np.float32)) for i in range(3)])
-    return mi.Vector3f(float(o[0]), float(o[1]), float(o[2])) + d * t
+    c, ch = config.loss, renders.channels
+    bg = background if view.has_mask else None
+    img, cimg = renders.rgb, renders.clay
+    target = view.target("rgb", bg)
+    rgb = srgb_for_loss(over_background(img, bg, ch["alpha"]), target)
+    loss_rgb = dssim_l1(rgb, target, c.dssim_rgb)
+    loss = loss_rgb
+    terms = {"rgb": loss_rgb}
+    geo = img  # the render whose geometry gradients are not detached
+    if cimg is not None:
+        ctarget = view.target("clay", bg)
+        loss_clay = dssim_l1(srgb_for_loss(over_background(cimg, bg, ch["alpha"]), ctarget), ctarget,
+                             c.dssim_clay)
+        loss = loss + c.lambda_clay * loss_clay
+        terms["clay"] = loss_clay
+        geo = cimg
+        if "albedo.R" in ch and c.lambda_clay_albedo > 0:   # clay_albedo="surfels"
+            a = ch["albedo.R"]
+            loss_alb = dr.mean(dr.abs(cimg[:, :, a:a + 1] - CLAY_REFLECTANCE * cimg[:, :, ch["alpha"]:ch["alpha"] + 1]),
+                               axis=None)
+            loss = loss + c.lambda_clay_albedo * loss_alb
+            terms["clay_albedo"] = loss_alb
+    alpha = geo[:, :, ch["alpha"]:ch["alpha"] + 1]
+    if view.has_mask and c.lambda_mask > 0:
+        loss_mask = dr.mean(dr.abs(alpha - view.mask), axis=None)
+        loss = loss + c.lambda_mask * loss_mask
+        terms["mask"] = loss_mask
+    if c.lambda_normal > 0 and it >= c.normal_from:
+        depth = geo[:, :, ch["median_depth" if c.normal_depth == "median" else "depth"]]
+        n_rendered = geo[:, :, ch["normal.X"]:ch["normal.X"] + 3]
+        if c.normal_detach == "rendered":
+            n_rendered = dr.detach(n_rendered)
+        scales = c.normal_scales_list()
+        loss_n = 0.0
+        for k in scales:   # the mean over the stencil reaches (one: 2DGS's term)
+            n_depth = reg.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP, step=k)
+            edges = (reg.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP, step=k)
+                     if c.normal_edges == "skip" else None)
+            loss_n = loss_n + reg.normal_consistency(n_rendered, n_depth, geo[:, :, ch["alpha"]],
+                                                     edges, step=k)
+        if len(scales) > 1:
+            loss_n = loss_n / len(scales)
+        loss = loss + c.lambda_normal * loss_n
+        terms["normal"] = loss_n
+    if c.lambda_dist > 0 and it >= c.dist_from:
+        loss_d = dr.mean(geo[:, :, ch["distortion"]], axis=None)
+        loss = loss + c.lambda_dist * loss_d
+        terms["dist"] = loss_d
+    return loss, terms, rgb, target
 
 
-def _check_step(step: int, fn: str) -> None:
-    if not (isinstance(step, (int, np.integer)) and step >= 1):
-        raise ValueError(f"{fn}(): step={step!r}; give the stencil's reach in pixels, an integer "
-                         f">= 1 (1: 2DGS's central differences)")
-
-
-def depth_to_normal(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_distance",
-                    near_clip: float = 0.0, step: int = 1) -> mi.TensorXf:
-    """World-space normals from a depth map by central differences (2DGS's ``depth_to_normal``).
-
-    ``n = normalize((P[y+k,x] - P[y-k,x]) x (P[y,x+k] - P[y,x-k]))`` of the
-    back-projected points P, k = ``step`` (2DGS: 1); with OpenCV image axes (x right, y down)
-    this faces the camera, like the ``claygs_clay`` normal AOV. Pixels within k of the image
-    border, or with a stencil neighbour of depth <= 0 (no surface), get the zero vector.
-
-    Args:
-        depth: ``[H, W]`` or ``[H, W, 1]`` (differentiable).
-        camera: the view's :class:`~mi_claygs.data.cameras.Camera`.
-        kind: see :func:`depth_to_points`.
-        near_clip: see :func:`depth_to_points`.
-        step: the stencil's reach k in pixels. A wider stencil gives the depth's normal at a
-            coarser scale, whose gradient moves depth k pixels away (``--normal-scales``).
-
-    Returns:
-        ``[H, W, 3]`` unit normals (zero where undefined).
-    """
-    _check_step(step, "depth_to_normal")
-    h, w = camera.height, camera.width
-    p = depth_to_points(depth, camera, kind=kind, near_clip=near_clip)
-    idx, valid = _depth_stencil(depth, w, step)
-    k = step
-
-    def at(off: int) -> mi.Vector3f:
-        return dr.gather(mi.Vector3f, p, mi.UInt32(idx + off), valid)
-
-    nrm = dr.cross(at(k * w) - at(-k * w), at(k) - at(-k))  # down x right: towards the camera
-    length = dr.norm(nrm)
-    valid &= length > 1e-20
-    nrm = dr.select(valid, nrm / dr.maximum(length, 1e-20), 0.0)
-    return _interleave3(nrm, h, w)
-
-
-def _depth_stencil(depth: mi.TensorXf, w: int, step: int = 1) -> tuple[mi.Int32, mi.Bool]:
-    """(flat pixel index, whether the pixel is at least ``step`` pixels off the border and its
-    four neighbours ``step`` pixels away have a surface: depth > 0) of a ``[H, W]`` /
-    ``[H, W, 1]`` depth map ``w`` pixels wide."""
-    d_sg = dr.detach(depth.array)
-    n = dr.width(d_sg)
-    idx = mi.Int32(dr.arange(mi.UInt32, n))
-    x, y = idx % w, idx // w
-    k = step
-    valid = (x >= k) & (x < w - k) & (y >= k) & (y < n // w - k)
-    for off in (-k, k, -k * w, k * w):
-        valid &= dr.gather(mi.Float, d_sg, mi.UInt32(idx + off), valid) > 0.0
-    return idx, valid
-
-
-#: :func:`depth_edge_weight`: along an axis, a pixel's weight starts to fall where the larger of
-#: its two one-sided depth steps exceeds this many times the smaller plus one pixel footprint,
-#: and reaches 0 one footprint further.
-DEPTH_EDGE_RATIO = 2.0
-
-
-def depth_edge_weight(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_distance",
-                      near_clip: float = 0.0, ratio: float = DEPTH_EDGE_RATIO,
-                      step: int = 1) -> mi.TensorXf:
-    """Detached ``[H, W]`` weights in [0, 1] that switch off depth normals taken across edges.
-
-    :func:`depth_to_normal` differences the two neighbours on each axis. Where one of them lies
-    on another surface (a strand in front of the one behind, the rim of a fold), that normal is
-    meaningless: on a 64² gold knot's *true* depth, 14% of the depth normals are more than 30°
-    off the true normals, and pulling rendered normals towards them bends the surfels. Per axis,
-    with ``a``, ``b`` the distances from the camera of the pixel's point minus each neighbour's
-    (larger and smaller step) and ``f`` one pixel's footprint at the pixel's distance
-    (distance / focal length):
-
-    ``e = |a| - ratio |b| - f``,  ``w_axis = clamp(1 - e / f, 0, 1)``
-
-    so a smooth surface (equal steps, or steps under a footprint) keeps weight 1, a jump gets 0,
-    and the weight falls linearly in between (the loss stays continuous in the depth). The
-    weight is ``w_x w_y``; the border and pixels without a full stencil get 0. On the true depth
-    of the 64² benchmark scenes' test views this takes 18% / 4% / 2% of the weight of the gold
-    knot's / ceramic torus's / chrome sphere's depth normals, and lowers their weighted mean
-    error against the true normals 13.4° → 5.8°, 3.3° → 2.1° and 2.1° → 1.9°.
-
-    The footprint is the on-axis one (off-axis it is about cos² of the angle smaller, 7% at the
-    edge of a 30° field of view). A plane seen at more than about 80° from its normal has
-    growing steps and falls out too. A step that the expected depth blends over two or more
-    pixels has two near-equal steps at its middle pixels and is *not* detected; the median
-    depth (``--normal-depth median``) keeps steps sharp.
-
-    Args:
-        depth: ``[H, W]`` or ``[H, W, 1]`` (not differentiated).
-        camera: the view's :class:`~mi_claygs.data.cameras.Camera`.
-        kind: see :func:`depth_to_points`.
-        near_clip: see :func:`depth_to_points`.
-        ratio: see above (> 1).
-        step: the stencil's reach k, as :func:`depth_to_normal`'s: the steps are taken to the
-            neighbours k pixels away and the footprint is k pixels'.
-
-    Returns:
-        ``[H, W]`` weights for :func:`normal_consistency`'s ``weight``.
-    """
-    _check_step(step, "depth_edge_weight")
-    if not ratio > 1:
-        raise ValueError(f"depth_edge_weight(): ratio={ratio}; it must be > 1 (the default is "
-                         f"{DEPTH_EDGE_RATIO})")
-    h, w = camera.height, camera.width
-    depth = dr.detach(depth)
-    p = depth_to_points(depth, camera, kind=kind, near_clip=near_clip)
-    o = camera.center
-    r = dr.norm(p - mi.Vector3f(float(o[0]), float(o[1]), float(o[2])))
-    idx, valid = _depth_stencil(depth, w, step)
-    valid &= depth.array > 0.0      # its own surface too: the steps are measured from it
-    weight = mi.Float(1.0)
-    for off, focal in ((step, float(camera.K[0, 0])), (step * w, float(camera.K[1, 1]))):
-        s1 = dr.abs(dr.gather(mi.Float, r, mi.UInt32(idx + off), valid) - r)
-        s2 = dr.abs(r - dr.gather(mi.Float, r, mi.UInt32(idx - off), valid))
-        foot = dr.maximum(step * r / focal, 1e-12)
-        e = dr.maximum(s1, s2) - ratio * dr.minimum(s1, s2) - foot
-        weight *= dr.clip(1.0 - e / foot, 0.0, 1.0)
-    return mi.TensorXf(dr.select(valid, weight, 0.0), (h, w))
-
-
-def _interleave3(v: mi.Vector3f, h: int, w: int) -> mi.TensorXf:
-    """``[H*W]`` vector → ``[H, W, 3]`` tensor (gathers, so AD needs no scatter)."""
-    j = dr.arange(mi.UInt32, 3 * h * w)
-    pix, comp = j // 3, j % 3
-    out = dr.select(comp == 0, dr.gather(mi.Float, v.x, pix),
-                    dr.select(comp == 1, dr.gather(mi.Float, v.y, pix),
-                              dr.gather(mi.Float, v.z, pix)))
-    return mi.TensorXf(out, (h, w, 3))
-
-
-def normal_consistency(rendered_normal: mi.TensorXf, depth_normal: mi.TensorXf,
-                       alpha: mi.TensorXf, weight: mi.TensorXf | None = None, *,
-                       step: int = 1) -> mi.Float:
-    """2DGS's normal consistency ``1 - <n_rendered, n_depth>``, alpha-weighted.
-
-    ``L = sum_p a_p v_p (1 - <N_p, n_p>) / sum_p a_p v_p`` with ``v`` = 1 where
-    ``depth_normal`` is defined (non-zero) and ``a_p = sg(min alpha)`` over the pixel and
-    the four neighbours its depth normal differences (detached, as 2DGS weights by the
-    pixel's alpha). The minimum makes the loss continuous: a depth normal switches on
-    when a neighbour's alpha crosses the depth AOV's threshold, and at that moment its
-    weight is that small alpha, not the pixel's own (with the pixel's alpha alone,
-    finite differences of the loss jump at silhouettes). ``rendered_normal`` is used as
-    rendered: alpha-blended and *not* renormalised, so a partly transparent pixel also
-    pays for its missing opacity, as in 2DGS.
-
-    Args:
-        rendered_normal: ``[H, W, 3]`` alpha-blended surfel normals.
-        depth_normal: ``[H, W, 3]`` from :func:`depth_to_normal` of the rendered depth.
-        alpha: ``[H, W]`` or ``[H, W, 1]`` accumulated opacity.
-        weight: optional ``[H, W]`` or ``[H, W, 1]`` per-pixel factor (detached), e.g.
-            :func:`depth_edge_weight` to leave out depth normals taken across edges.
-        step: the stencil reach that ``depth_normal`` was taken with
-            (:func:`depth_to_normal`'s ``step``): the alpha minimum runs over the four
-            neighbours that far away.
-
-    Returns:
-        ``mi.Float`` of size 1 (0 when no pixel is covered).
-    """
-    _check_step(step, "normal_consistency")
-    h, w, c = _same_shape(rendered_normal, depth_normal, "normal_consistency")
-    if c != 3:
-        raise ValueError(f"normal_consistency(): normals have {c} channels; expected 3")
-    a = dr.detach(_pixel_weights(alpha, h, w, "normal_consistency"))
-    pix = dr.arange(mi.UInt32, h * w)
-    x, y = pix % w, pix // w
-    k = step
-    inner = (x >= k) & (x < w - k) & (y >= k) & (y < h - k)
-    a_min = mi.Float(a)
-    for off in (-k, k, -k * w, k * w):
-        a_min = dr.minimum(a_min, dr.gather(mi.Float, a, mi.UInt32(mi.Int32(pix) + off), inner))
-
-    def comp(t: mi.TensorXf, i: int) -> mi.Float:
-        return dr.gather(mi.Float, t.array, pix * 3 + i)
-    dot = sum(comp(rendered_normal, i) * comp(depth_normal, i) for i in range(3))
-    nd2 = sum(dr.square(comp(depth_normal, i)) for i in range(3))
-    wgt = dr.select(inner & (dr.detach(nd2) > 0.25), a_min, 0.0)
-    if weight is not None:
-        wgt *= dr.detach(_pixel_weights(weight, h, w, "normal_consistency", what="weight"))
-    return dr.sum(wgt * (1.0 - dot)) / dr.maximum(dr.sum(wgt), 1e-12)
-
-
-__all__ = ["l1", "ssim", "ssim_map", "dssim_l1", "blur", "gaussian_window", "depth_to_points",
-           "depth_to_normal", "depth_edge_weight", "normal_consistency", "DEPTH_EDGE_RATIO",
+__all__ = ["l1", "ssim", "ssim_map", "dssim_l1", "blur", "gaussian_window", "training_loss", "Renders",
            "SSIM_WINDOW", "SSIM_SIGMA", "LAMBDA_DSSIM_RGB", "LAMBDA_DSSIM_CLAY"]

@@ -15,7 +15,10 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..data.cameras import NEAR_CLIP
+from ..geometry.fusion import fuse_rendered
 from ..imageio import linear_to_srgb, write_exr, write_png
+from .views import prepare_views
 
 
 def plot_curves(history: list[dict[str, float]], path: str | os.PathLike, *,
@@ -91,7 +94,6 @@ def write_renders(trainer: Any, out: Path) -> int:
 
     from ..evaluate import normal_render_path, rgb_render_path
     from ..imageio import srgb_to_linear
-    from .trainer import prepare_views
 
     ds = trainer.dataset
     views = prepare_views(ds, "test", 1, with_clay=False) if ds.test else trainer.views[:4]
@@ -127,78 +129,42 @@ def mesh_supersample(trainer: Any, resolution: int) -> int:
     return int(np.clip(round(1.5 * resolution / side), 1, 4))
 
 
-def fuse_depth_maps(trainer: Any, render: Callable[[Any], tuple[np.ndarray, np.ndarray]], *,
-                    resolution: int | None = None, supersample: int | None = None):
-    """TSDF fusion of depth maps rendered from the trainer's training views, on the grid that
-    :func:`fuse_mesh` uses (the bounding cube of the scene, ``resolution`` voxels a side).
-
-    Args:
-        trainer: whose training cameras, scene bounds and run settings are used.
-        render: ``render(sensor) -> (depth, alpha)``, each ``[H, W]``: the ray distance
-            from the sensor's near plane (0 where nothing is hit) and the coverage.
-        resolution: voxels along the bounding cube's side (default ``run.mesh_resolution``).
-        supersample: render at this multiple of the training resolution (default
-            ``run.mesh_supersample``, 0 = automatic, see :func:`mesh_supersample`).
-    """
-    from ..geometry.tsdf import MASK_THRESHOLD, FusionError, extract_mesh
-    from .trainer import NEAR_CLIP
-
-    res = resolution or trainer.config.run.mesh_resolution
-    k = supersample or mesh_supersample(trainer, res)
-    depths, alphas, cams = [], [], []
-    for view in trainer.views:
-        cam = view.camera.resized(view.camera.width * k, view.camera.height * k) if k > 1 \
-            else view.camera
-        sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP) if k > 1 else view.sensor
-        depth, alpha = render(sensor)
-        depths.append(depth)
-        alphas.append(alpha)
-        cams.append(cam)
-    c, rad = trainer.center, trainer.radius
-    bbox = (c - 1.1 * rad, c + 1.1 * rad)
-    try:
-        return extract_mesh(depths, alphas, cams, bbox=bbox, voxel_size=2.2 * rad / res,
-                            near_clip=NEAR_CLIP)
-    except FusionError as e:
-        # Surfels that render (nearly) transparent leave no pixel to fuse as a surface: say so,
-        # and what makes them so, rather than leaving the user to suspect the cameras. The
-        # training views hold their masks (all ones without masks).
-        solid = float(np.mean([np.mean(np.asarray(a) >= MASK_THRESHOLD) for a in alphas]))
-        inside = float(np.mean([np.mean(np.asarray(v.mask)) for v in trainer.views]))
-        if solid >= 0.25 * inside:
-            raise
-        peak = max(float(np.max(a)) for a in alphas)
-        raise FusionError(
-            f"no surface to fuse into a mesh: the surfels render nearly transparent ({solid:.1%} "
-            f"of the pixels reach alpha {MASK_THRESHOLD}, against {inside:.1%} inside the "
-            f"training masks; the most opaque pixel {peak:.2f}). Rays that run out of hits see "
-            f"the surfels beyond as empty: raise --max-hits (now "
-            f"{trainer.config.render.max_hits}); after an opacity reset (--opacity-reset-every) "
-            f"train long enough for the opacities to recover; or check --init-opacity.") from e
-
-
 def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
-              depth: str | None = None):
-    """TSDF fusion of the surfels' depth seen from the training views.
+              depth: str | None = None, render: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = None):
+    """TSDF fusion of the surfels' depth seen from the trainer's training views
+    (:func:`mi_claygs.geometry.fusion.fuse_rendered`).
 
     Args:
-        trainer: whose surfels and training cameras are used.
+        trainer: whose surfels, training cameras, scene bounds and run settings are used.
         resolution: voxels along the bounding cube's side (default ``run.mesh_resolution``).
         supersample: render the depth at this multiple of the training resolution
             (default ``run.mesh_supersample``, 0 = automatic, see :func:`mesh_supersample`).
         depth: ``"median"`` or ``"mean"`` (default ``run.mesh_depth``).
+        render: instead of the surfels, fuse what ``render(sensor) -> (depth, alpha)`` gives
+            (each [H, W]: ray distance from the near plane, 0 where nothing is hit; coverage)
+            on the same grid, e.g. the true surface's depth.
     """
     import mitsuba as mi
 
-    aov = {"median": "median_depth", "mean": "depth"}[depth or trainer.config.run.mesh_depth]
-    integrator = mi.load_dict({"type": "claygs_clay", "aovs": f"alpha,{aov}",
-                               "max_hits": trainer.config.render.max_hits})
+    if render is None:
+        aov = {"median": "median_depth", "mean": "depth"}[depth or trainer.config.run.mesh_depth]
+        integrator = mi.load_dict({"type": "claygs_clay", "aovs": f"alpha,{aov}",
+                                   "max_hits": trainer.config.render.max_hits})
 
-    def render(sensor):
-        img = np.array(mi.render(trainer.scene, sensor=sensor, integrator=integrator, spp=1))
-        return img[..., 4], img[..., 3]
+        def render(sensor):
+            img = np.array(mi.render(trainer.scene, sensor=sensor, integrator=integrator, spp=1))
+            return img[..., 4], img[..., 3]
 
-    return fuse_depth_maps(trainer, render, resolution=resolution, supersample=supersample)
+    res = resolution or trainer.config.run.mesh_resolution
+    advice = (f"Rays that run out of hits see the surfels beyond as empty: raise --max-hits (now "
+              f"{trainer.config.render.max_hits}); after an opacity reset (--opacity-reset-every) "
+              f"train long enough for the opacities to recover; or check --init-opacity.")
+    return fuse_rendered(
+        [v.camera for v in trainer.views],
+        lambda cam: render(cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)),
+        center=trainer.center, radius=trainer.radius, resolution=res,
+        supersample=supersample or mesh_supersample(trainer, res),
+        masks=[v.mask for v in trainer.views], advice=advice)
 
 
 def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float) -> dict[str, Any]:

@@ -2,8 +2,9 @@
 
 :class:`DensifyStrategy` is a small dataclass; its running statistics live in
 a plain dict owned by the caller. The pure operations (:func:`clone`,
-:func:`split`, :func:`remove`) resize every per-surfel parameter *and* its
-Adam moments and learning rate together: Dr.Jit's Adam resets both when a
+:func:`split`, :func:`remove`) resize every per-surfel parameter, and
+:func:`apply_index` writes them with their Adam moments and learning rate
+(:func:`mi_claygs.train.adam.resize`): Dr.Jit's Adam resets both when a
 parameter changes size, which would silently restart the optimisation.
 """
 
@@ -14,48 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from ..parameters import NAMES
 from ..surfels import logit_of, opacity_of, quat_to_matrix
+from . import adam
 from .config import DensifyConfig
-
-#: Per-surfel parameters as exposed by the shape (``surfels.<name>``).
-SURFEL_KEYS = ("centers", "quaternions", "log_scales", "opacity_logits", "sh", "albedo",
-               "metallic", "roughness", "clay", "ind_sh")
 
 
 def _np(x: Any) -> np.ndarray:
     return np.array(x, dtype=np.float32)
-
-
-def resize_optimizer(opt: Any, key: str, value: np.ndarray, index: np.ndarray) -> None:
-    """Sets ``opt[key] = value`` carrying the Adam state over by ``index``.
-
-    Args:
-        opt: a ``mi.ad.Adam`` (``drjit.opt.Adam``).
-        key: parameter name.
-        value: the new parameter [M, ...].
-        index: [M] row of the old parameter each new row inherits its moments
-            from, or -1 for fresh rows (zero moments).
-    """
-    import mitsuba as mi
-
-    old = opt.state[key]
-    _, promoted, lr, extra = old
-    t, m, v, vmax = extra
-    shape = value.shape
-
-    def remap(a: Any) -> Any:
-        # Dr.Jit's Adam keeps its moments as flat arrays of the parameter's leaf type.
-        if a is None:
-            return None
-        arr = np.array(a, dtype=np.float32).reshape((-1,) + shape[1:])
-        out = np.zeros(shape, np.float32)
-        ok = index >= 0
-        out[ok] = arr[index[ok]]
-        return type(a)(out.ravel())
-
-    opt[key] = mi.TensorXf(value)                # registers the new size (resets the state) ...
-    new_value = opt.state[key][0]
-    opt.state[key] = (new_value, promoted, lr, (t, remap(m), remap(v), remap(vmax)))  # ... restore it
 
 
 def apply_index(params: Any, opt: Any, arrays: dict[str, np.ndarray], index: np.ndarray,
@@ -66,7 +33,7 @@ def apply_index(params: Any, opt: Any, arrays: dict[str, np.ndarray], index: np.
     for name, arr in arrays.items():
         key = prefix + name
         if opt is not None and key in opt:
-            resize_optimizer(opt, key, arr, index)
+            adam.resize(opt, key, arr, index)
             params[key] = opt[key]
         else:
             params[key] = mi.TensorXf(arr)
@@ -75,7 +42,7 @@ def apply_index(params: Any, opt: Any, arrays: dict[str, np.ndarray], index: np.
 
 def gather_arrays(params: Any, prefix: str = "surfels.") -> dict[str, np.ndarray]:
     """The per-surfel arrays currently in the scene, as NumPy."""
-    return {k: _np(params[prefix + k]) for k in SURFEL_KEYS}
+    return {k: _np(params[prefix + k]) for k in NAMES}
 
 
 def clone(arrays: dict[str, np.ndarray], mask: np.ndarray, rng: np.random.Generator,
@@ -123,7 +90,7 @@ def revised_opacity_logits(logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def fresh_moments(index: np.ndarray) -> np.ndarray:
-    """The moment index for :func:`resize_optimizer`: -1 (zero moments) for every row whose
+    """The moment index for :func:`~mi_claygs.train.adam.resize`: -1 (zero moments) for every row whose
     parent row appears more than once (both rows of a clone, all children of a split).
 
     A split child or a clone sits somewhere its parent did not and (with the revised opacity)
@@ -265,7 +232,7 @@ class DensifyStrategy:
             key = "surfels.opacity_logits"
             logits = np.minimum(_np(params[key]), np.float32(logit_of(0.01)))
             opt[key] = mi.TensorXf(logits)
-            opt.reset(key)
+            adam.reset(opt, key)
             params[key] = opt[key]
             params.update()
             done["reset"] = 1

@@ -14,184 +14,26 @@ N_smooth = (1 - t/T) sg(N) + (t/T) N.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from ..data.cameras import Camera
 from ..data.dataset import Dataset
+from ..parameters import UNIT
+from . import build, checkpoint
+from .checkpoint import CHECKPOINT
 from .config import DETACH_SETS, Config
-from .strategy import SURFEL_KEYS, DensifyStrategy, ndc_gradient
-
-#: Parameter groups that must stay in [0, 1].
-UNIT_PARAMS = ("albedo", "metallic", "roughness", "clay")
-
-CHECKPOINT = "checkpoint.npz"
-#: Version of what a checkpoint holds. 2: the densification statistics are screen-space
-#: gradients in NDC units (``strategy.ndc_gradient``); format 1 (no ``format`` key) held them
-#: per pixel, so resuming one would densify by the wrong measure.
-CHECKPOINT_FORMAT = 2
+from .errors import TrainingError
+from .losses import Renders, training_loss
+from .strategy import DensifyStrategy, ndc_gradient
+from .views import TrainView, prepare_views
 
 #: Iterations between checks that rays do not run out of the hit budget.
 BUDGET_CHECK_EVERY = 100
-
-#: Near clipping distance of the training sensors: rendered depths start there.
-NEAR_CLIP = 1e-2
-
-
-class TrainingError(RuntimeError):
-    """The optimisation cannot start or continue (bad data, diverged, ...)."""
-
-
-def _unreadable(path: Path, e: Exception) -> TrainingError:
-    return TrainingError(f"checkpoint {str(path)!r} is unreadable ({e}); delete it or start "
-                         f"without --resume")
-
-
-def checkpoint_meta(path: str | os.PathLike) -> dict[str, Any]:
-    """The metadata of a checkpoint written by :meth:`Trainer.save_checkpoint` (reads only that
-    entry, so ``--resume`` can check it before any work); raises :class:`TrainingError` naming
-    the fix when the file is missing, unreadable or of another format."""
-    path = Path(path)
-    if not path.is_file():
-        raise TrainingError(f"checkpoint {str(path)!r} does not exist; start without --resume")
-    try:
-        with np.load(path) as z:
-            meta = json.loads(bytes(z["meta"]).decode())
-    except Exception as e:
-        raise _unreadable(path, e) from None
-    fmt = meta.get("format", 1)
-    if fmt != CHECKPOINT_FORMAT:
-        raise TrainingError(
-            f"checkpoint {str(path)!r} has format {fmt}; this mi_claygs reads format "
-            f"{CHECKPOINT_FORMAT} (format 1 accumulated the densification gradient per pixel, "
-            f"format 2 in NDC units): start the run afresh (--force) instead of --resume")
-    return meta
-
-
-#: Target values at or above this (8-bit 255) are saturated: the true value may be brighter.
-SATURATED = 254.5 / 255.0
-
-
-def _encode_srgb(x: Any) -> Any:
-    """The sRGB transfer curve of non-negative linear values (not clipped above 1)."""
-    import drjit as dr
-
-    return dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(dr.maximum(x, 1e-8), 1.0 / 2.4) - 0.055)
-
-
-def srgb(x: Any) -> Any:
-    """Linear -> sRGB encoding clipped to [0, 1], differentiable (Dr.Jit arrays or tensors)."""
-    import drjit as dr
-
-    return _encode_srgb(dr.clip(x, 0.0, 1.0))
-
-
-def srgb_for_loss(x: Any, target: Any) -> Any:
-    """Linear -> sRGB for a loss against an 8-bit ``target``, clipped only where the target is.
-
-    Clipping the render at 1 everywhere gives over-exposed pixels a zero gradient, so
-    whatever made them too bright (environment texels, albedo) is never pulled back
-    (measured with the clipped loss: after 1000 iterations 19% of the default scene's
-    object pixels were over-exposed and carried 44% of its L1 error). Where the target
-    itself is saturated it only bounds the true value from below, so there a brighter
-    render costs nothing.
-    """
-    import drjit as dr
-
-    enc = _encode_srgb(dr.maximum(x, 0.0))
-    return dr.select(target >= SATURATED, dr.minimum(enc, 1.0), enc)
-
-
-def _over(image: Any, background: Any | None, alpha: int = 3) -> Any:
-    """The linear RGB of a render [H, W, 3 + k] (alpha in channel ``alpha``) over ``background``."""
-    if background is None:
-        return image[:, :, 0:3]
-    return image[:, :, 0:3] + (1.0 - image[:, :, alpha:alpha + 1]) * background
-
-
-@dataclass
-class TrainView:
-    """A training or test view, ready for rendering.
-
-    Only the linear targets are stored (premultiplied by the mask, clipped to [0, 1]); the
-    sRGB ones are encoded when asked for, which halves the image memory of a run.
-    """
-
-    name: str
-    camera: Camera
-    sensor: Any
-    mask: Any         # mi.TensorXf [H, W, 1]
-    has_mask: bool
-    rgb_linear: Any          # mi.TensorXf [H, W, 3], linear, premultiplied by the mask
-    clay_linear: Any | None  # the same for the clay image, or None
-
-    @property
-    def rgb(self) -> Any:
-        """The sRGB target over black (mi.TensorXf [H, W, 3])."""
-        return srgb(self.rgb_linear)
-
-    @property
-    def clay(self) -> Any | None:
-        """The sRGB clay target over black, or ``None`` without clay."""
-        return None if self.clay_linear is None else srgb(self.clay_linear)
-
-    def target(self, which: str, background: Any | None) -> Any:
-        """The sRGB target of ``which`` (``"rgb"`` or ``"clay"``) over ``background``
-        (a [1, 1, 3] linear colour tensor; ``None``: black, i.e. the stored image)."""
-        lin = self.rgb_linear if which == "rgb" else self.clay_linear
-        if background is None or not self.has_mask:
-            return srgb(lin)
-        return srgb(lin + (1.0 - self.mask) * background)
-
-
-def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
-    import cv2
-
-    if image.shape[1] == width and image.shape[0] == height:
-        return image
-    out = cv2.resize(image.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA)
-    return out if out.ndim == image.ndim else out[..., None]
-
-
-def prepare_views(dataset: Dataset, split: str, res: int, *, with_clay: bool,
-                  max_views: int = 0) -> list[TrainView]:
-    """Loads and downsamples the images of ``split`` into Dr.Jit tensors."""
-    import mitsuba as mi
-
-    views = list(dataset.views(split))
-    if max_views:
-        views = views[:: max(1, len(views) // max_views)][:max_views]
-    out = []
-    for v in views:
-        w, h = max(1, v.width // res), max(1, v.height // res)
-        cam = v.camera.resized(w, h)
-        # Premultiply in linear at full resolution, then area-filter (straight-alpha images).
-        full_mask = v.mask()
-        lin = _resize(v.rgb(linear=True) * full_mask[..., None], w, h)
-        mask = _resize(full_mask, w, h)
-        has_mask = bool(mask.min() < 1.0)
-        clay_lin = None
-        if with_clay:
-            if not v.has_clay:
-                raise TrainingError(f"view {v.name!r} has no clay image; use --clay rendered, "
-                                    f"--clay folder:PATH or --clay none")
-            c = _resize(v.clay(linear=True) * full_mask[..., None], w, h)
-            clay_lin = mi.TensorXf(np.clip(c, 0.0, 1.0).astype(np.float32))
-        for arr, what in ((lin, "image"), (mask, "mask")):
-            if not np.isfinite(arr).all():
-                raise TrainingError(f"view {v.name!r}: the {what} has NaN/inf values ({v.image_path})")
-        sensor = cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)
-        out.append(TrainView(v.name, cam, sensor, mi.TensorXf(mask[..., None].astype(np.float32)),
-                             has_mask, mi.TensorXf(np.clip(lin, 0.0, 1.0).astype(np.float32)),
-                             clay_lin))
-    return out
 
 
 class Trainer:
@@ -231,7 +73,6 @@ class Trainer:
         import mitsuba as mi
 
         from ..render.base import aov_channel
-        from ..scene import surfels_shape
         from .init import initial_surfels
 
         c = self.config
@@ -239,63 +80,18 @@ class Trainer:
                                   opacity=c.model.init_opacity, ind_degree=c.model.ind_degree,
                                   seed=c.run.seed, shell=c.model.init_shell,
                                   carve=c.carve)
-        h = c.model.env_height
-        env = np.full((h, 2 * h, 3), c.model.env_init, np.float32)
-        # The geometry AOVs every branch renders (and the distortion with its term), so that
-        # the regularisers act on whichever render moves the geometry in each phase.
-        geometry = "alpha,depth,normal" + (",distortion" if c.loss.lambda_dist > 0 else "")
-        geometry += ",median_depth" if c.loss.normal_depth == "median" else ""
-        # The shaded clay's blended per-surfel reflectance, for its prior (the reflective
-        # render lays out the same AOVs: there it is the material's albedo, unused).
-        surfel_albedo = c.surfel_clay_albedo and c.clay_enabled   # the RGS baseline renders none
-        geometry += ",albedo" if surfel_albedo else ""
-        self.refl = mi.load_dict({"type": "claygs", "aovs": geometry,
-                                  "indirect": c.render.indirect,
-                                  "visibility": "off" if c.render.visibility == "mesh" else c.render.visibility,
-                                  "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
-        if c.loss.clay_branch == "shaded":
-            from ..synth.materials import CLAY_REFLECTANCE
-
-            self.clay = mi.load_dict({"type": "claygs", "aovs": geometry,
-                                      "indirect": "off", "visibility": "off",
-                                      "clay_reflectance": CLAY_REFLECTANCE,
-                                      "clay_light": c.loss.clay_light,
-                                      "clay_light_init": c.model.env_init,
-                                      "clay_shadows": c.loss.clay_shadows,
-                                      "clay_shading": c.loss.clay_shading,
-                                      "clay_albedo": "surfels" if surfel_albedo else "constant",
-                                      "clay_transfer": c.loss.clay_transfer,
-                                      "clay_transfer_rays": c.loss.clay_transfer_rays,
-                                      **({"clay_transfer_offset": c.loss.clay_transfer_offset}
-                                         if c.loss.clay_transfer_offset > 0 else {}),
-                                      "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
-        else:
-            self.clay = mi.load_dict({"type": "claygs_clay", "aovs": geometry,
-                                      "max_hits": c.render.max_hits})
+        self.refl = build.reflective_integrator(c)
+        self.clay = build.clay_integrator(c)
         # Where the geometry AOVs lie in each branch's render (the same in both).
         self.channels = {name: aov_channel(self.refl, name) for name in self.refl.aov_names()}
         if self.clay.aov_names() != self.refl.aov_names():
             raise RuntimeError(f"the clay and reflective renders lay out their AOVs differently: "
                                f"{self.clay.aov_names()} against {self.refl.aov_names()}")
-        self.scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=c.model.kappa),
-                                   "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
-                                   "integrator": self.refl})
+        self.scene = build.training_scene(c, surfels, self.refl)
         self.params = mi.traverse(self.scene)
         # The clay integrator's own parameters (the shaded clay's SH light), if any.
         self.clay_params = mi.traverse(self.clay)
-        o = c.optim
-        lrs = {"surfels.centers": o.center_lr(0, c.schedule.iters) * self.radius, "surfels.quaternions": o.lr_quaternions,
-               "surfels.log_scales": o.lr_log_scales, "surfels.opacity_logits": o.lr_opacity,
-               "surfels.albedo": o.lr_albedo, "surfels.metallic": o.lr_metallic,
-               "surfels.roughness": o.lr_roughness, "surfels.ind_sh": o.lr_ind, "env.data": o.lr_env}
-        if c.clay_enabled and c.model.learn_clay and (c.loss.clay_branch == "colour" or surfel_albedo):
-            lrs["surfels.clay"] = o.lr_clay
-        if c.clay_enabled and "clay_light_sh" in self.clay_params:
-            lrs["clay_light_sh"] = o.lr_env
-        self.opt = mi.ad.Adam(lr=1e-3)
-        for key, lr in lrs.items():
-            self.opt[key] = (self.clay_params if key in self.clay_params else self.params)[key]
-        self.opt.set_learning_rate(lrs)
+        self.opt = build.optimizer(c, self.params, self.clay_params, self.radius)
         self.update_params()
 
     def update_params(self) -> None:
@@ -341,66 +137,14 @@ class Trainer:
         ``dr.backward(loss)`` gives the gradient of exactly this loss (tests compare it with
         finite differences). Sets the phase of ``it`` (detach set, N_smooth weight) first.
         """
-        import drjit as dr
-
         from ..render.differentiable import render
-        from . import losses
 
         c = self.config
         in_clay, _, _ = self._set_phase(it)
-        bg = background if view.has_mask else None
         # Not mi.render: its adjoint pass re-jitters the rays (see render.differentiable).
         img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
-        target = view.target("rgb", bg)
-        ch = self.channels
-        rgb = srgb_for_loss(_over(img, bg, ch["alpha"]), target)
-        loss_rgb = losses.dssim_l1(rgb, target, c.loss.dssim_rgb)
-        loss = loss_rgb
-        terms = {"rgb": loss_rgb}
-        geo = img  # the render whose geometry gradients are not detached
-        if in_clay:
-            cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp)
-            ctarget = view.target("clay", bg)
-            loss_clay = losses.dssim_l1(srgb_for_loss(_over(cimg, bg, ch["alpha"]), ctarget), ctarget,
-                                        c.loss.dssim_clay)
-            loss = loss + c.loss.lambda_clay * loss_clay
-            terms["clay"] = loss_clay
-            geo = cimg
-            if "albedo.R" in ch and c.loss.lambda_clay_albedo > 0:   # clay_albedo="surfels"
-                from ..synth.materials import CLAY_REFLECTANCE
-
-                a = ch["albedo.R"]
-                loss_alb = dr.mean(dr.abs(cimg[:, :, a:a + 1] - CLAY_REFLECTANCE * cimg[:, :, ch["alpha"]:ch["alpha"] + 1]),
-                                   axis=None)
-                loss = loss + c.loss.lambda_clay_albedo * loss_alb
-                terms["clay_albedo"] = loss_alb
-        alpha = geo[:, :, ch["alpha"]:ch["alpha"] + 1]
-        if view.has_mask and c.loss.lambda_mask > 0:
-            loss_mask = dr.mean(dr.abs(alpha - view.mask), axis=None)
-            loss = loss + c.loss.lambda_mask * loss_mask
-            terms["mask"] = loss_mask
-        if c.loss.lambda_normal > 0 and it >= c.loss.normal_from:
-            depth = geo[:, :, ch["median_depth" if c.loss.normal_depth == "median" else "depth"]]
-            n_rendered = geo[:, :, ch["normal.X"]:ch["normal.X"] + 3]
-            if c.loss.normal_detach == "rendered":
-                n_rendered = dr.detach(n_rendered)
-            scales = c.loss.normal_scales_list()
-            loss_n = 0.0
-            for k in scales:   # the mean over the stencil reaches (one: 2DGS's term)
-                n_depth = losses.depth_to_normal(depth, view.camera, near_clip=NEAR_CLIP, step=k)
-                edges = (losses.depth_edge_weight(depth, view.camera, near_clip=NEAR_CLIP, step=k)
-                         if c.loss.normal_edges == "skip" else None)
-                loss_n = loss_n + losses.normal_consistency(n_rendered, n_depth, geo[:, :, ch["alpha"]],
-                                                            edges, step=k)
-            if len(scales) > 1:
-                loss_n = loss_n / len(scales)
-            loss = loss + c.loss.lambda_normal * loss_n
-            terms["normal"] = loss_n
-        if c.loss.lambda_dist > 0 and it >= c.loss.dist_from:
-            loss_d = dr.mean(geo[:, :, ch["distortion"]], axis=None)
-            loss = loss + c.loss.lambda_dist * loss_d
-            terms["dist"] = loss_d
-        return loss, terms, rgb, target
+        cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp) if in_clay else None
+        return training_loss(c, view, Renders(img, cimg, self.channels), it=it, background=background)
 
     def draw_views(self) -> list[tuple[TrainView, Any | None]]:
         """This iteration's training views (``batch_views`` distinct ones) and, for each, the
@@ -457,7 +201,7 @@ class Trainer:
 
         self._schedule_lr(it)
         self.opt.step()
-        for name in UNIT_PARAMS:
+        for name in UNIT:
             key = f"surfels.{name}"
             if key in self.opt:
                 self.opt[key] = dr.clip(self.opt[key], 0.0, 1.0)
@@ -576,78 +320,16 @@ class Trainer:
     # --------------------------------------------------------- checkpoints
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        """Everything needed to continue bit for bit, as NumPy arrays."""
-        arrays: dict[str, np.ndarray] = {}
-        for key, (value, _, lr, extra) in self.opt.state.items():
-            t, m, v, _ = extra
-            arrays[f"value/{key}"] = np.array(value)
-            arrays[f"m/{key}"] = np.array(m)
-            arrays[f"v/{key}"] = np.array(v)
-            arrays[f"t/{key}"] = np.array(t)
-            arrays[f"lr/{key}"] = np.array(np.nan if lr is None else float(np.array(lr).ravel()[0]))
-        for name in SURFEL_KEYS:   # also the per-surfel arrays the optimiser does not own
-            arrays[f"param/surfels.{name}"] = np.array(self.params[f"surfels.{name}"])
-        for k, v in self.densify_state.items():
-            arrays[f"densify/{k}"] = np.asarray(v)
-        if getattr(self.clay, "clay_transfer", False) and self.clay._transfer is not None:
-            arrays["clay_transfer"] = np.array(self.clay._transfer)
-        meta = {"format": CHECKPOINT_FORMAT, "iteration": self.iteration,
-                "rng": self.rng.bit_generator.state, "history": self.history}
-        arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        return arrays
+        """Everything needed to continue bit for bit, as NumPy arrays (:mod:`.checkpoint`)."""
+        return checkpoint.state_arrays(self)
 
     def save_checkpoint(self, path: str | os.PathLike) -> Path:
-        """Writes a checkpoint atomically (temporary file, then rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, **self.state_arrays())
-        os.replace(tmp, path)
-        return path
+        """Writes a checkpoint atomically (:func:`.checkpoint.save_checkpoint`)."""
+        return checkpoint.save_checkpoint(self, path)
 
     def load_checkpoint(self, path: str | os.PathLike) -> None:
         """Restores a checkpoint written by :meth:`save_checkpoint`."""
-        import mitsuba as mi
-
-        path = Path(path)
-        meta = checkpoint_meta(path)
-        try:
-            data = dict(np.load(path))
-        except Exception as e:
-            raise _unreadable(path, e) from None
-        del data["meta"]
-        keys = [k[len("value/"):] for k in data if k.startswith("value/")]
-        missing = set(self.opt.state) - set(keys)
-        if missing:
-            raise TrainingError(f"checkpoint {str(path)!r} lacks {sorted(missing)}: it was written by a "
-                                f"different configuration")
-        for name in SURFEL_KEYS:
-            key = f"param/surfels.{name}"
-            if key not in data:
-                raise TrainingError(f"checkpoint {str(path)!r} lacks {key[6:]}; it is not a "
-                                    f"mi_claygs checkpoint")
-            self.params[key[6:]] = mi.TensorXf(data[key])
-        for key in keys:
-            value = mi.TensorXf(data[f"value/{key}"])
-            self.opt[key] = value
-            _, promoted, lr, _ = self.opt.state[key]
-            lr_val = float(data[f"lr/{key}"])
-            # Adam's state: a UInt32 step count and flat moment arrays.
-            self.opt.state[key] = (self.opt.state[key][0], promoted, lr, (
-                mi.UInt32(int(np.asarray(data[f"t/{key}"]).ravel()[0])),
-                mi.Float(data[f"m/{key}"].ravel()), mi.Float(data[f"v/{key}"].ravel()), None))
-            if not math.isnan(lr_val):
-                self.opt.set_learning_rate({key: lr_val})
-        self.update_params()
-        self.densify_state = {k[len("densify/"):]: data[k].copy() for k in data if k.startswith("densify/")}
-        if "clay_transfer" in data and getattr(self.clay, "clay_transfer", False):
-            # The shading constant of the checkpoint's surfels (recomputing it would not continue
-            # bit for bit: it was computed for the geometry of its last refresh).
-            self.clay._transfer = mi.Float(data["clay_transfer"])
-            self.clay._transfer_count = self.surfel_count
-        self.iteration = int(meta["iteration"])
-        self.rng.bit_generator.state = meta["rng"]
-        self.history = list(meta["history"])
+        checkpoint.load_checkpoint(self, path)
 
     # ----------------------------------------------------------- results
 

@@ -1,0 +1,149 @@
+"""The configuration's files and command line: TOML in and out, ``--<field-name>`` options.
+
+The schema itself (sections, fields, their help and choices) is :mod:`mi_claygs.train.config`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+import warnings
+from dataclasses import MISSING, asdict, fields
+from pathlib import Path
+from typing import Any
+
+from .config import Config, choices_of, help_of, preset
+
+
+def field_index(config: Config) -> dict[str, tuple[str, Any]]:
+    """Field name -> (section name, dataclass field), over all sections."""
+    out: dict[str, tuple[str, Any]] = {}
+    for sname, section in config.sections():
+        for f in fields(section):
+            if f.name in out:
+                raise RuntimeError(f"config: field name {f.name!r} is used by two sections")
+            out[f.name] = (sname, f)
+    return out
+
+
+def apply_overrides(config: Config, values: dict[str, Any], *, source: str) -> Config:
+    """Sets fields by name (flat) or by section (nested dicts, as from TOML)."""
+    index = field_index(config)
+    for key, value in values.items():
+        if isinstance(value, dict):
+            section = getattr(config, key, None)
+            if section is None or key not in dict(config.sections()):
+                raise ValueError(f"{source}: unknown section [{key}]; sections: "
+                                 f"{', '.join(n for n, _ in config.sections())}")
+            apply_overrides(config, {k: v for k, v in value.items()}, source=f"{source} [{key}]")
+            continue
+        if key not in index:
+            raise ValueError(f"{source}: unknown option {key!r}")
+        sname, f = index[key]
+        section = getattr(config, sname)
+        current = getattr(section, key)
+        setattr(section, key, _coerce(value, type(current), f"{source}: {key}"))
+    return config
+
+
+def _coerce(value: Any, kind: type, what: str) -> Any:
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        if str(value).lower() in ("1", "true", "yes", "on"):
+            return True
+        if str(value).lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{what}: {value!r} is not a boolean")
+    try:
+        if kind is int and isinstance(value, float) and not value.is_integer():
+            raise ValueError
+        return kind(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: {value!r} is not a valid {kind.__name__}") from None
+
+
+#: Format of the configuration files :func:`to_toml` writes. 2: ``grad_threshold`` in NDC units.
+#: Files without the number may hold it either way: those resolved before densification moved to
+#: NDC units held it per pixel (W/2 times smaller), later ones in NDC units.
+CONFIG_FORMAT = 2
+
+
+def load_toml(path: str | Path, config: Config | None = None) -> Config:
+    """Applies a TOML file (one table per section, or flat keys) to ``config``.
+
+    A file of another ``format`` than :data:`CONFIG_FORMAT` is refused. One without the key
+    (hand-written, or resolved by an mi_claygs older than the number) that sets
+    ``grad_threshold`` gets a warning naming the units, since the oldest resolved files held it
+    per pixel."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {str(path)!r} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+    fmt = data.pop("format", None)
+    if fmt is not None and fmt != CONFIG_FORMAT:
+        raise ValueError(f"config file {str(path)!r} has format {fmt!r}; this mi_claygs reads "
+                         f"format {CONFIG_FORMAT}: remove the key, check the options against "
+                         f"`python -m mi_claygs.optimize --help`, and set format = {CONFIG_FORMAT}")
+    if fmt is None and any(k == "grad_threshold" or isinstance(v, dict) and "grad_threshold" in v
+                           for k, v in data.items()):
+        warnings.warn(f"config file {str(path)!r} sets grad_threshold without a format key: it is "
+                      f"read in NDC units (3DGS's, default 2e-4). A config.toml resolved by an "
+                      f"mi_claygs from before densification moved to NDC units held it per pixel: "
+                      f"multiply such a value by half the training image width. Add "
+                      f"`format = {CONFIG_FORMAT}` to the file's top to silence this.", stacklevel=2)
+    base = preset(data.pop("preset", "default")) if config is None else config
+    return apply_overrides(base, data, source=f"config file {str(path)!r}")
+
+
+def to_toml(config: Config) -> str:
+    """The configuration as TOML (one table per section)."""
+    lines = ["# mi_claygs resolved configuration", f"format = {CONFIG_FORMAT}"]
+    for sname, section in config.sections():
+        lines.append(f"\n[{sname}]")
+        for key, value in asdict(section).items():
+            lines.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--<field-name>`` for every field, in one argument group per section (defaults None:
+    only given ones override). Enumerated fields list their ``choices``; each help line ends with
+    the field's default and, where the ``default`` preset (the one a plain ``python -m
+    mi_claygs.optimize`` runs) sets it otherwise, that preset's value."""
+    base = preset("default")
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    for name, (sname, f) in field_index(Config()).items():
+        section = getattr(base, sname)
+        if sname not in groups:
+            groups[sname] = parser.add_argument_group(f"{sname} ({type(section).__doc__.splitlines()[0].rstrip('.')})")
+        group = groups[sname]
+        default = f.default if f.default is not MISSING else None
+        used = getattr(section, name)
+        # argparse %-formats help texts: a help's "3% of" must not read as a format.
+        value = (f"default {default!r}" + ("" if used == default else f", the default preset {used!r}")
+                 ).replace("%", "%%")
+        flag = "--" + name.replace("_", "-")
+        doc = help_of(f).replace("%", "%%")
+        if isinstance(default, bool):
+            off = "--no-" + name.replace("_", "-")
+            group.add_argument(flag, dest=name, action="store_true", default=None,
+                               help=f"{doc} [{sname}; {value}; {off} turns it off]")
+            group.add_argument(off, dest=name, action="store_false", default=None, help=argparse.SUPPRESS)
+            continue
+        choices = choices_of(type(section), name)
+        kind = type(default) if default is not None else str
+        group.add_argument(flag, dest=name, type=kind, default=None, choices=choices,
+                           metavar=None if choices else kind.__name__.upper(),
+                           help=f"{doc} [{sname}; {value}]")
