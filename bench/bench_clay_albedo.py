@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from results_io import RESULTS_DIR, run_folder, write_results  # noqa: E402
+from common import RESULTS_DIR, run_folder, write_results  # noqa: E402
 
 
 def shading_ratio(data: Path, views, rho: float) -> list[np.ndarray]:
@@ -64,10 +64,10 @@ def shading_ratio(data: Path, views, rho: float) -> list[np.ndarray]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import bench_clay_guidance as bcg
+    import common
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--scene", default="gold-knot", choices=[s[0] for s in bcg.SCENES])
+    p.add_argument("--scene", default="gold-knot", choices=[s[0] for s in common.SCENES])
     p.add_argument("--run", required=True, help="a run folder (its surfels.ply) trained with --clay-albedo surfels")
     p.add_argument("--res", type=int, default=64)
     p.add_argument("--views", type=int, default=32)
@@ -87,12 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.scene import surfels_shape
     from mi_claygs.surfels import SurfelSet
-    from mi_claygs.synth.materials import CLAY_REFLECTANCE
-    from mi_claygs.train.trainer import prepare_views
+    from mi_claygs.parameters import CLAY_REFLECTANCE
+    from mi_claygs.train import prepare_views
 
     mi_claygs.register()
     t0 = time.perf_counter()
-    data = bcg.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
+    data = common.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
     views = prepare_views(attach_clay(load_dataset(data), "rendered"), "test", 1, with_clay=True)
     ratios = shading_ratio(data, views, CLAY_REFLECTANCE)
     surfels = SurfelSet.load_ply(ply)

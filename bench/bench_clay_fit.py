@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from results_io import RESULTS_DIR, write_results  # noqa: E402
+from common import RESULTS_DIR, write_results  # noqa: E402
 
 #: The constant SH term the coefficient images are rendered on (E/pi ~ 2.8, above any |Y_k|).
 _DC = 10.0
@@ -77,10 +77,10 @@ def fit(scene, integrator, views, target: np.ndarray, interior_mask: np.ndarray,
 
 
 def main(argv: list[str] | None = None) -> int:
-    import bench_clay_guidance as bcg
+    import common
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--scene", default="gold-knot", choices=[s[0] for s in bcg.SCENES])
+    p.add_argument("--scene", default="gold-knot", choices=[s[0] for s in common.SCENES])
     p.add_argument("--surfels-from", required=True, help="a run folder, a surfels .ply, or mesh:N")
     p.add_argument("--offsets", default="0.01,0.03",
                    help="transfer ray offsets, as fractions of the surfels' bounding radius")
@@ -106,12 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.scene import surfels_shape
     from mi_claygs.shape import bounding_radius
-    from mi_claygs.synth.materials import CLAY_REFLECTANCE
-    from mi_claygs.train.trainer import prepare_views
+    from mi_claygs.parameters import CLAY_REFLECTANCE
+    from mi_claygs.train import prepare_views
 
     mi_claygs.register()
     t0 = time.perf_counter()
-    data = bcg.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
+    data = common.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
     views = prepare_views(attach_clay(load_dataset(data), "rendered"), "test", 1, with_clay=True)
     target = np.concatenate([np.array(v.clay_linear).reshape(-1, 3) for v in views])
     interior = np.concatenate([np.array(v.mask).reshape(-1) for v in views]) > 0.99

@@ -36,8 +36,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_clay_guidance import SCENES, Reference, build_named_scene, fmt  # noqa: E402
-from results_io import run_folder, write_results  # noqa: E402
+from common import SCENES, Reference, build_named_scene, fmt  # noqa: E402
+from common import run_folder, write_results  # noqa: E402
 
 #: Bands of the gap (radii): where the hull lies within 1% of the radius of the truth (the
 #: reference band), and three depths of concavity.

@@ -16,7 +16,7 @@ import argparse
 import json
 import time
 
-from bench_clay_guidance import RESULTS, parse_set
+from common import RESULTS, parse_set
 
 
 def main() -> None:
@@ -32,7 +32,7 @@ def main() -> None:
     ap.add_argument("--name", default="course")
     args = ap.parse_args()
 
-    from mi_claygs.train.config import apply_overrides, preset
+    from mi_claygs.train import apply_overrides, preset
 
     settings = parse_set(ap, args.set, reserved=(), base=args.preset)
     try:
@@ -49,9 +49,7 @@ def main() -> None:
     import trimesh
 
     from mi_claygs.metrics import chamfer_nero
-    from mi_claygs.optimize import load_data
-    from mi_claygs.train.outputs import fuse_mesh
-    from mi_claygs.train.trainer import Trainer
+    from mi_claygs.train import Trainer, fuse_mesh, load_data
 
     dataset = load_data(config, progress=True)
     if dataset.mesh_path is None:

@@ -1,12 +1,12 @@
 """How far off are the normals from depth that the normal consistency pulls towards?
 
 2DGS's normal consistency pulls each pixel's rendered normal towards the normal of its rendered
-depth, taken by central differences (``losses.depth_to_normal``). Where a pixel's neighbours lie
+depth, taken by central differences (``regularizers.depth_to_normal``). Where a pixel's neighbours lie
 on different surfaces (one strand of a knot in front of another, the rim of a fold) that normal
 is meaningless, and the stronger the weight the more it bends the surfels. This measures it on
 the *true* depth of the benchmark scenes' test views, against their true normals, with every
 depth normal kept (2DGS; ``--normal-edges keep``) and with the ones across depth edges weighted
-out (``--normal-edges skip``, ``losses.depth_edge_weight``):
+out (``--normal-edges skip``, ``regularizers.depth_edge_weight``):
 
 * the share of the depth normals' weight that is kept;
 * the weighted mean and median angle to the true normal, and the weighted share above 30°.
@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from results_io import RESULTS_DIR, run_folder, write_results  # noqa: E402
+from common import RESULTS_DIR, run_folder, write_results  # noqa: E402
 
 
 def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
@@ -50,7 +50,7 @@ def run_depths(run: Path, views) -> list[np.ndarray]:
     from mi_claygs.render.base import aov_channel
     from mi_claygs.scene import surfels_shape
     from mi_claygs.surfels import SurfelSet
-    from mi_claygs.train.trainer import NEAR_CLIP
+    from mi_claygs.data.cameras import NEAR_CLIP
 
     mi_claygs.register()
     integrator = mi.load_dict({"type": "claygs_clay", "aovs": "alpha,depth"})
@@ -71,8 +71,8 @@ def measure(data: Path, run: Path | None = None) -> tuple[dict[str, dict[str, fl
     import mitsuba as mi
 
     from mi_claygs.data.loaders import load_dataset
-    from mi_claygs.train import losses
-    from mi_claygs.train.trainer import NEAR_CLIP
+    from mi_claygs.train import regularizers
+    from mi_claygs.data.cameras import NEAR_CLIP
 
     views = load_dataset(data).views("test")
     if not views or views[0].depth() is None or views[0].normals() is None:
@@ -84,11 +84,11 @@ def measure(data: Path, run: Path | None = None) -> tuple[dict[str, dict[str, fl
         h, w = v.height, v.width
         depth = mi.TensorXf(np.asarray(d).reshape(h, w).astype(np.float32))
         truth = v.normals().reshape(h, w, 3)
-        nd = np.array(losses.depth_to_normal(depth, v.camera, near_clip=near))
+        nd = np.array(regularizers.depth_to_normal(depth, v.camera, near_clip=near))
         ok = (np.linalg.norm(nd, axis=-1) > 0.5) & (np.linalg.norm(truth, axis=-1) > 0.5)
         cos = (nd * truth).sum(-1) / np.maximum(np.linalg.norm(truth, axis=-1), 1e-9)
         ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        edge = np.array(losses.depth_edge_weight(depth, v.camera, near_clip=near)).reshape(h, w)
+        edge = np.array(regularizers.depth_edge_weight(depth, v.camera, near_clip=near)).reshape(h, w)
         angles.append(ang[ok])
         weights["keep"].append(np.ones(ok.sum()))
         weights["skip"].append(edge[ok])
@@ -108,9 +108,9 @@ def measure(data: Path, run: Path | None = None) -> tuple[dict[str, dict[str, fl
 
 
 def main(argv: list[str] | None = None) -> int:
-    import bench_clay_guidance as bcg
+    import common
 
-    names = [s[0] for s in bcg.SCENES]
+    names = [s[0] for s in common.SCENES]
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--scenes", default="gold-knot,ceramic-torus,chrome-dimpled",
                    help=f"comma-separated, of: {', '.join(names)}")
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     rows, lines = {}, ["| scene | depth normals | weight kept | mean | median | > 30° |",
                        "|---|---|---|---|---|---|"]
     for scene in scenes:
-        data = bcg.build_named_scene(p, scene, res=args.res, views=args.views, spp=args.spp)
+        data = common.build_named_scene(p, scene, res=args.res, views=args.views, spp=args.spp)
         rows[scene], picture = measure(data, run)
         for mode, r in rows[scene].items():
             lines.append(f"| {scene} | {mode} | {r['weight_kept']:.1%} | {r['mean_deg']:.2f}° | "

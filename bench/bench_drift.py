@@ -18,11 +18,10 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 
-from bench_clay_guidance import (METHODS, RESULTS, SCENES, Reference, add_run_options, build_scene,
+from common import (METHODS, RESULTS, SCENES, Reference, add_run_options, build_scene,
                                  make_trainer, parse_set)
 
 #: The loss terms the trainer reports and the configuration weight of each.

@@ -68,7 +68,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from results_io import write_results
+from common import write_results
 from typing import Any
 
 import numpy as np

@@ -2,7 +2,7 @@
 shaded clay (its own SH light, with and without shadows, and the environment's), on one
 evidence scene.
 
-Each method's trainer (``bench_clay_guidance.make_trainer``: the fast preset at full
+Each method's trainer (``common.make_trainer``: the fast preset at full
 resolution, the clay phase for the whole run so that every iteration renders both
 branches) runs ``--warmup`` iterations (the first ones JIT-compile), then ``--reps``
 rounds of ``--steps`` iterations each, the methods taking turns within each round so
@@ -31,7 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from results_io import write_results  # noqa: E402
+from common import write_results  # noqa: E402
 
 #: The label of the reference every ratio is taken against (always timed).
 BASELINE = "RGS baseline"
@@ -62,10 +62,10 @@ def timed(fn, reps: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import bench_clay_guidance as bcg
+    import common
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    names = [s[0] for s in bcg.SCENES]
+    names = [s[0] for s in common.SCENES]
     p.add_argument("--scene", default="chrome-dimpled", choices=names)
     p.add_argument("--res", type=int, default=64)
     p.add_argument("--views", type=int, default=32)
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                         "baseline is always timed, as the ratios' reference)")
     args = p.parse_args(argv)
     labels = [label for label, _ in METHODS]
-    chosen, unknown = bcg.split_methods(args.methods, labels)
+    chosen, unknown = common.split_methods(args.methods, labels)
     if unknown:
         p.error(f"--methods: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(labels)}")
     methods = [(label, extra) for label, extra in METHODS
@@ -97,9 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     from mi_claygs.render.differentiable import render
 
     t_start = time.perf_counter()
-    data = bcg.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
+    data = common.build_named_scene(p, args.scene, res=args.res, views=args.views, spp=args.spp)
     iters = 10 * (args.warmup + args.steps * args.reps)   # the clay phase covers every timed step
-    trainers = {label: bcg.make_trainer(data, None, iters=iters, clay_iters=iters,
+    trainers = {label: common.make_trainer(data, None, iters=iters, clay_iters=iters,
                                         surfels=args.surfels, **extra) for label, extra in methods}
     for t in trainers.values():
         for _ in range(args.warmup):

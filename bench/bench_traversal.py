@@ -55,10 +55,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
 import numpy as np
-from results_io import write_results
-
-#: SH basis constant of degree 0 (Y_0^0).
-SH_C0 = 0.28209479177387814
+from common import write_results
 
 
 # --------------------------------------------------------------------- config
@@ -178,13 +175,15 @@ def volprim_scene(cfg: BenchConfig, surfels: Any, res: int) -> Any:
     """The surfels as flat ellipsoids for ``volprim_rf_basic``."""
     import mitsuba as mi
 
+    from mi_claygs.parameters import rgb_to_sh_dc
+
     n = len(surfels)
     s = surfels.scales.astype(np.float64)                                        # [N, 2]
     scales = np.concatenate([s, cfg.thickness * s.min(axis=1, keepdims=True)], axis=1)
     q = surfels.quaternions.astype(np.float64)                                   # [N, 4] (w, x, y, z)
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     quats = np.concatenate([q[:, 1:], q[:, :1]], axis=1)                         # Mitsuba: (x, y, z, w)
-    sh = (surfels.clay - 0.5) / SH_C0                                            # degree 0: c = SH_C0 * k + 0.5
+    sh = rgb_to_sh_dc(surfels.clay)                                              # degree 0: c = SH_C0 * k + 0.5
     prims = {
         "type": cfg.volprim_shape,
         "centers": mi.TensorXf(surfels.centers.astype(np.float32)),

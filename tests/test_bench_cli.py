@@ -10,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
-from bench_clay_guidance import METHODS, settings_line, split_methods, starts  # noqa: E402
+from common import METHODS, settings_line, split_methods, starts  # noqa: E402
 
 
 def test_every_method_name_round_trips_alone_and_together():
@@ -121,7 +121,7 @@ def test_the_concavity_bench_measures_descent_into_a_dent():
     inward drift shared by every surfel does not count as descent."""
     import numpy as np
     import trimesh
-    from bench_clay_guidance import Reference
+    from common import Reference
     from bench_concavity import descent_by_band
 
     hull = trimesh.creation.icosphere(subdivisions=5)
@@ -148,7 +148,7 @@ def test_the_concavity_bench_says_where_a_mesh_is_wrong():
     bands' shares add up to the whole."""
     import numpy as np
     import trimesh
-    from bench_clay_guidance import Reference
+    from common import Reference
     from bench_concavity import mesh_error_by_band
 
     hull = trimesh.creation.icosphere(subdivisions=5)
@@ -174,7 +174,7 @@ def test_the_concavity_bench_says_how_tight_a_hull_is():
     top percentile near the dent's depth; a hull that is the truth, or lies inside it, has no room."""
     import numpy as np
     import trimesh
-    from bench_clay_guidance import Reference
+    from common import Reference
     from bench_concavity import hull_tightness
 
     hull = trimesh.creation.icosphere(subdivisions=5)
@@ -218,7 +218,8 @@ def test_the_drift_bench_splits_a_term_by_pixel_region(tmp_path, variant):
     from mi_claygs.clay.registry import attach_clay
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.synth.scene import default_scene_config, render_dataset
-    from mi_claygs.train.config import apply_overrides, preset
+    from mi_claygs.train.config import preset
+    from mi_claygs.train.config_io import apply_overrides
     from mi_claygs.train.trainer import Trainer
 
     yy, xx = np.mgrid[:16, :16]
