@@ -29,6 +29,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .data.cameras import Camera
+from .geometry.raycast import check_mesh, raycast_points
 
 #: NeRO's voxel size for downsampling evaluation points (unit-scale objects).
 NERO_VOXEL = 0.01
@@ -246,67 +247,8 @@ def chamfer(points_pred: np.ndarray, points_gt: np.ndarray, *,
 
 
 # --------------------------------------------------------------------------
-#  Meshes: ray casting, surface sampling
+#  Meshes: surface sampling (ray casting: mi_claygs.geometry.raycast)
 # --------------------------------------------------------------------------
-
-def _check_mesh(mesh, what: str):
-    import trimesh
-
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise TypeError(f"{what}: expected a trimesh.Trimesh, got {type(mesh).__name__}; load "
-                        f"files with trimesh.load(path, force='mesh')")
-    if len(mesh.faces) == 0:
-        raise ValueError(f"{what}: the mesh has no faces")
-    return mesh
-
-
-def mitsuba_mesh(mesh, name: str = "mesh"):
-    """A Mitsuba ``Mesh`` with ``mesh``'s vertices and faces (needs a JIT variant)."""
-    import mitsuba as mi
-
-    from .runtime import check_variant
-
-    check_variant()
-    mesh = _check_mesh(mesh, "mitsuba_mesh()")
-    v = np.asarray(mesh.vertices, dtype=np.float32)
-    f = np.asarray(mesh.faces, dtype=np.uint32)
-    out = mi.Mesh(name, len(v), len(f), has_vertex_normals=False, has_vertex_texcoords=False)
-    params = mi.traverse(out)
-    params["vertex_positions"] = mi.Float(v.ravel())
-    params["faces"] = mi.UInt32(f.ravel())
-    params.update()
-    return out
-
-
-def raycast_points(mesh, cameras: Sequence[Camera]) -> list[np.ndarray]:
-    """First-hit surface points of ``mesh`` through every pixel centre of every camera.
-
-    Args:
-        mesh: ``trimesh.Trimesh`` in the cameras' frame.
-        cameras: the views.
-
-    Returns:
-        Per camera, the hit points ``[N_i, 3]`` (float64).
-    """
-    import drjit as dr
-    import mitsuba as mi
-
-    scene = mi.load_dict({"type": "scene", "mesh": mitsuba_mesh(mesh)})
-    out = []
-    for cam in cameras:
-        u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
-        d = cam.ray_directions(np.stack([u.ravel(), v.ravel()], 1))
-        o = cam.center
-        ray = mi.Ray3f(mi.Point3f(*[float(x) for x in o]),
-                       mi.Vector3f(*[mi.Float(d[:, i].astype(np.float32)) for i in range(3)]))
-        si = scene.ray_intersect(ray)
-        t = si.t
-        dr.eval(t)
-        t = np.array(t, dtype=np.float64)
-        hit = np.isfinite(t) & np.array(si.is_valid())
-        out.append(o + d[hit] * t[hit, None])
-    return out
-
 
 def sample_surface(mesh, density: float, *, seed: int = 0) -> np.ndarray:
     """Points on ``mesh``, two random samples per ``density^2`` of area, voxel-downsampled.
@@ -321,7 +263,7 @@ def sample_surface(mesh, density: float, *, seed: int = 0) -> np.ndarray:
     """
     import trimesh
 
-    mesh = _check_mesh(mesh, "sample_surface()")
+    mesh = check_mesh(mesh, "sample_surface()")
     n = int(np.clip(2.0 * mesh.area / density ** 2, 1000, 20_000_000))
     pts, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
     return voxel_downsample(pts, density)
@@ -494,6 +436,6 @@ def chamfer_dtu(pred_mesh, gt_points: np.ndarray, *,
 
 
 __all__ = ["psnr", "ssim", "normal_mae_deg", "ChamferResult", "chamfer", "chamfer_nero",
-           "chamfer_dtu", "voxel_downsample", "nearest_distances", "raycast_points",
-           "nero_points", "mask_cull_fn", "sample_surface", "mitsuba_mesh",
+           "chamfer_dtu", "voxel_downsample", "nearest_distances",
+           "nero_points", "mask_cull_fn", "sample_surface",
            "NERO_VOXEL", "DTU_DENSITY_MM", "DTU_MAX_DIST_MM"]

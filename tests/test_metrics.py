@@ -12,6 +12,7 @@ import trimesh
 from mi_claygs import metrics
 from mi_claygs.data.cameras import Camera
 from mi_claygs.data.nerf import write_transforms
+from mi_claygs.geometry.raycast import raycast_points
 from mi_claygs.evaluate import (METRICS_FILE, EvaluationError, evaluate, main,
                                 normal_render_path, rgb_render_path)
 from mi_claygs.imageio import read_image, write_exr, write_png
@@ -116,7 +117,7 @@ def test_chamfer_nero_self_zero_and_known_offset(variant):
 
 def test_raycast_points_lie_on_the_surface(variant):
     cams = ring_cameras(2, 32)
-    pts = metrics.raycast_points(trimesh.creation.icosphere(4, radius=1.0), cams)
+    pts = raycast_points(trimesh.creation.icosphere(4, radius=1.0), cams)
     assert len(pts) == 4 and all(len(p) > 100 for p in pts)
     r = np.linalg.norm(np.concatenate(pts), axis=1)
     assert np.abs(r - 1).max() < 2e-3  # the icosphere's facets

@@ -68,7 +68,7 @@ def clay_carve_depths(dataset: Dataset, hull: Any, points: np.ndarray, normals: 
     """
     import mitsuba as mi
 
-    from ..metrics import mitsuba_mesh
+    from ..geometry.raycast import mitsuba_mesh
     from ..rotations import unit_rows
 
     if not dataset.has_clay:
