@@ -168,7 +168,29 @@ def set_variant(variant: str = SUPPORTED_VARIANTS[0], *, threads: int | None = N
         if threads < 1:
             raise ValueError(f"set_variant(): threads={threads} must be >= 1")
         dr.set_thread_count(threads)
-    from . import register
-
     register()
+    return variant
+
+
+#: Plugin modules under ``mi_claygs.plugins``; each has a ``register()``.
+PLUGIN_MODULES: tuple[str, ...] = ("surfels", "claygs_clay", "claygs")
+
+
+def register() -> str:
+    """Registers every mi_claygs plugin for the active Mitsuba variant.
+
+    Safe to call repeatedly; must be called again after ``mi.set_variant``
+    because Python plugin classes derive from variant-specific base classes.
+
+    Returns:
+        The variant the plugins were registered for.
+
+    Raises:
+        ValueError: no variant set, or a scalar / non-AD / non-RGB variant.
+    """
+    import importlib
+
+    variant = check_variant()
+    for name in PLUGIN_MODULES:
+        importlib.import_module(f"mi_claygs.plugins.{name}").register()
     return variant
