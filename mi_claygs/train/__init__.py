@@ -9,13 +9,15 @@ Where each concept lives:
 ``views``           training and test views ready for rendering
 ``init``, ``carve`` the initial surfels (visual hull, carved with the clay)
 ``build``           the branches' integrators, the scene and the optimiser groups
+``schedule``        what each iteration trains: clay phase, N_smooth, detaching, lr decay
 ``losses``          image losses and the training loss of one view
 ``regularizers``    normals from depth, the normal consistency (2DGS)
 ``strategy``        densification and pruning (gsplat style)
 ``adam``            the one reader and writer of Dr.Jit's Adam state
-``trainer``         the loop: schedule (clay phase, N_smooth, detaching), steps
+``trainer``         the loop: one iteration's renders, backward pass, step, constraints
 ``checkpoint``      bit-exact checkpoints and ``--resume``
 ``outputs``         the result files of a run (surfels, mesh, renders, metrics)
+``errors``          :class:`TrainingError`
 ==================  ===========================================================
 
 The names below are the public API for notebooks and scripts::

@@ -10,6 +10,7 @@ import numpy as np
 from ..parameters import CLAY_REFLECTANCE, LEARNED
 from ..surfels import SurfelSet
 from .config import Config
+from .schedule import position_lr
 
 
 def geometry_aovs(config: Config) -> str:
@@ -81,8 +82,7 @@ def learning_rates(config: Config, radius: float, clay_params: Any) -> dict[str,
     for p in LEARNED:
         if p.name == "clay" and not learns_clay:
             continue
-        lr = getattr(o, p.lr_field)
-        lrs[f"surfels.{p.name}"] = o.center_lr(0, c.schedule.iters) * radius if p.name == "centers" else lr
+        lrs[f"surfels.{p.name}"] = position_lr(c, 0, radius) if p.name == "centers" else getattr(o, p.lr_field)
     lrs["env.data"] = o.lr_env
     if c.clay_enabled and "clay_light_sh" in clay_params:
         lrs["clay_light_sh"] = o.lr_env

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -26,9 +27,10 @@ from ..data.dataset import Dataset
 from ..parameters import UNIT
 from . import build, checkpoint
 from .checkpoint import CHECKPOINT
-from .config import DETACH_SETS, Config
+from .config import Config
 from .errors import TrainingError
 from .losses import Renders, training_loss
+from .schedule import phase_at, position_lr
 from .strategy import DensifyStrategy, ndc_gradient
 from .views import TrainView, prepare_views
 
@@ -112,17 +114,12 @@ class Trainer:
     # -------------------------------------------------------------- one step
 
     def phase(self, it: int) -> tuple[bool, float, frozenset]:
-        """(clay phase?, lambda of N_smooth, detached geometry) at iteration ``it``."""
-        c = self.config
-        in_clay = c.clay_enabled and it < c.schedule.clay_iters
-        if not in_clay:
-            return False, 1.0, frozenset()
-        lam = it / c.schedule.clay_iters if c.schedule.smooth_normal else 1.0
-        return True, lam, DETACH_SETS[c.schedule.detach]
+        """(clay phase?, lambda of N_smooth, detached geometry) at iteration ``it``
+        (:func:`~mi_claygs.train.schedule.phase_at`)."""
+        p = phase_at(self.config, it)
+        return p.clay, p.smooth_normal, p.detach
 
     def _set_phase(self, it: int) -> tuple[bool, float, frozenset]:
-        from dataclasses import replace
-
         in_clay, lam, detach = self.phase(it)
         self.refl.smooth_normal = lam
         if self.refl.options.detach != detach:
@@ -267,8 +264,7 @@ class Trainer:
         self.refl.visibility = "mesh"
 
     def _schedule_lr(self, it: int) -> None:
-        c = self.config
-        self.opt.set_learning_rate({"surfels.centers": c.optim.center_lr(it, c.schedule.iters) * self.radius})
+        self.opt.set_learning_rate({"surfels.centers": position_lr(self.config, it, self.radius)})
 
     # ------------------------------------------------------------- the loop
 
