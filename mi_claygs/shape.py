@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .surfels import DEFAULTS, SurfelSet, sh_coeff_count
+from .variants import per_variant
 
 #: Parameter names exposed through ``mi.traverse`` and their per-surfel widths.
 PARAM_WIDTHS: dict[str, int] = {
@@ -92,22 +93,9 @@ A set of 2D Gaussian surfels (2DGS) with principled-BSDF attributes.
     </shape>
 """
 
-_CLASSES: dict[str, type] = {}
-
-
-def surfels_class() -> type:
-    """The ``Surfels`` shape class for the active Mitsuba variant."""
-    import mitsuba as mi
-
-    variant = mi.variant()
-    if variant not in _CLASSES:
-        _CLASSES[variant] = _make_class()
-    return _CLASSES[variant]
-
-
 def is_surfels(obj: Any) -> bool:
     """Whether ``obj`` is a ``surfels`` shape (of any variant)."""
-    return any(isinstance(obj, cls) for cls in _CLASSES.values())
+    return isinstance(obj, surfels_class.built())
 
 
 def find_surfels(scene: Any) -> Any:
@@ -137,7 +125,9 @@ def _resolve(path: str) -> Path:
     return resolved
 
 
-def _make_class() -> type:
+@per_variant
+def surfels_class() -> type:
+    """The ``Surfels`` shape class for the active Mitsuba variant."""
     import drjit as dr
     import mitsuba as mi
 

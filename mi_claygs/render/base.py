@@ -16,9 +16,8 @@ from typing import Any
 import drjit as dr
 import mitsuba as mi
 
+from ..variants import per_variant
 from .traversal import MarchOptions
-
-_BASES: dict[str, type] = {}
 
 
 def leaves(values: list) -> list:
@@ -63,15 +62,9 @@ def read_march_options(props: mi.Properties, plugin: str, *, median: bool = Fals
         raise ValueError(f"{plugin}: {e}") from None
 
 
+@per_variant
 def integrator_base() -> type:
     """The shared integrator base class for the active variant."""
-    variant = mi.variant()
-    if variant not in _BASES:
-        _BASES[variant] = _make_base()
-    return _BASES[variant]
-
-
-def _make_base() -> type:
     # Mitsuba re-creates this module for each variant; take the current one.
     common = importlib.import_module("mitsuba.python.ad.integrators.common")
     RBIntegrator = common.RBIntegrator

@@ -8,6 +8,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..shape import find_surfels
+from ..variants import per_variant
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
@@ -139,18 +140,9 @@ def clay_outputs(features: Features, names: list[str], blend: list,
     return mi.Color3f(*clay), aovs
 
 
-_CLASSES: dict[str, type] = {}
-
-
+@per_variant
 def clay_integrator_class() -> type:
     """The ``claygs_clay`` integrator class for the active variant."""
-    variant = mi.variant()
-    if variant not in _CLASSES:
-        _CLASSES[variant] = _make_class()
-    return _CLASSES[variant]
-
-
-def _make_class() -> type:
     class ClayIntegrator(integrator_base()):
         __doc__ = _DOC
 

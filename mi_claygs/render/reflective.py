@@ -30,6 +30,7 @@ import mitsuba as mi
 from ..shading.sh import C0 as SH_C0
 from ..shading.sh import sh_basis, sh_combine_rgb, sh_eval_rgb
 from ..shape import bounding_radius, find_surfels
+from ..variants import per_variant
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
@@ -258,18 +259,9 @@ def reflected_features(indirect: str) -> Features:
     return f
 
 
-_CLASSES: dict[str, type] = {}
-
-
+@per_variant
 def reflective_integrator_class() -> type:
     """The ``claygs`` integrator class for the active variant."""
-    variant = mi.variant()
-    if variant not in _CLASSES:
-        _CLASSES[variant] = _make_class()
-    return _CLASSES[variant]
-
-
-def _make_class() -> type:
     from ..shading.envlight import EnvironmentLight, check_texels
     from ..shading.ggx import DFG
 
