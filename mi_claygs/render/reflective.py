@@ -22,6 +22,7 @@ the blend holds the hits' SH basis values Y_k(N_s,i); E/pi = sum_k c_k Y_k is ap
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import Any
 
 import drjit as dr
@@ -32,6 +33,7 @@ from ..shading.sh import sh_basis, sh_combine_rgb, sh_eval_rgb
 from ..shape import bounding_radius, find_surfels
 from ..variants import per_variant
 from .base import backward_outputs, integrator_base, leaves, read_march_options
+from .clay_options import property_name, read_clay_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
 from .transfer import COEFFS, clay_transfer, shadow_features
@@ -200,9 +202,7 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
     "distortion": ("distortion",),
 }
 
-_CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off"),
-            "clay_light": ("environment", "sh"), "clay_shading": ("deferred", "forward"),
-            "clay_albedo": ("constant", "surfels")}
+_CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off")}
 
 #: Resolution (height; the width is twice it) of the lat-long quadrature that projects the
 #: environment's irradiance onto degree-2 SH for forward-shaded clay.
@@ -282,47 +282,14 @@ def reflective_integrator_class() -> type:
             self.smooth_normal = float(props.get("smooth_normal", 1.0))
             if not 0.0 <= self.smooth_normal <= 1.0:
                 raise ValueError(f"claygs: smooth_normal={self.smooth_normal} must lie in [0, 1]")
-            self.clay_reflectance = float(props.get("clay_reflectance", 0.0))
-            if not 0.0 <= self.clay_reflectance <= 1.0:
-                raise ValueError(f"claygs: clay_reflectance={self.clay_reflectance} must lie in [0, 1]")
-            self.clay_light = _choice(props, "clay_light", "environment")
-            init = float(props.get("clay_light_init", 1.0))
+            clay = read_clay_options(props)
+            # The clay options, also as attributes named as the properties (clay_shading, ...).
+            for option in fields(clay):
+                setattr(self, property_name(option.name), getattr(clay, option.name))
             if self.clay_light == "sh":
-                if self.clay_reflectance == 0.0:
-                    raise ValueError('claygs: clay_light="sh" lights the shaded clay; set clay_reflectance > 0')
-                if not init >= 0.0:
-                    raise ValueError(f"claygs: clay_light_init={init} must be >= 0")
                 coeffs = [0.0] * (CLAY_LIGHT_SHAPE[0] * 3)
-                coeffs[0:3] = [init / SH_C0] * 3
+                coeffs[0:3] = [self.clay_light_init / SH_C0] * 3
                 self.clay_light_sh = mi.TensorXf(mi.Float(coeffs), CLAY_LIGHT_SHAPE)
-            self.clay_shading = _choice(props, "clay_shading", "deferred")
-            if self.clay_shading == "forward" and self.clay_reflectance == 0.0:
-                raise ValueError('claygs: clay_shading="forward" shades the shaded clay; set clay_reflectance > 0')
-            self.clay_shadows = bool(props.get("clay_shadows", False))
-            if self.clay_shadows and self.clay_reflectance == 0.0:
-                raise ValueError("claygs: clay_shadows shadows the shaded clay; set clay_reflectance > 0")
-            self.clay_albedo = _choice(props, "clay_albedo", "constant")
-            if self.clay_albedo == "surfels" and self.clay_shading != "forward":
-                raise ValueError('claygs: clay_albedo="surfels" gives each hit of the forward-shaded clay its '
-                                 'own reflectance; set clay_shading="forward" (and clay_reflectance > 0)')
-            if self.clay_albedo == "surfels" and self.clay_shadows:
-                raise ValueError('claygs: clay_albedo="surfels" and clay_shadows do not combine; drop one '
-                                 '(clay_transfer shadows the forward-shaded clay)')
-            self.clay_transfer = bool(props.get("clay_transfer", False))
-            self.clay_transfer_rays = int(props.get("clay_transfer_rays", 32))
-            self.clay_transfer_offset = (float(props["clay_transfer_offset"])
-                                         if "clay_transfer_offset" in props else None)
-            if self.clay_transfer_offset is not None and not self.clay_transfer_offset > 0:
-                raise ValueError(f"claygs: clay_transfer_offset={self.clay_transfer_offset} must be > 0 "
-                                 "(rays from the surfel's own centre start inside its layer; "
-                                 "leave it out for 3% of the surfels' bounding radius)")
-            if self.clay_transfer and self.clay_shading != "forward":
-                raise ValueError('claygs: clay_transfer shadows the forward-shaded clay; set '
-                                 'clay_shading="forward" (and clay_reflectance > 0)')
-            if self.clay_transfer and self.clay_shadows:
-                raise ValueError("claygs: clay_transfer and clay_shadows both shadow the clay; choose one")
-            if self.clay_transfer_rays < 1:
-                raise ValueError(f"claygs: clay_transfer_rays={self.clay_transfer_rays} must be >= 1")
             self._transfer: Any = None
             self._transfer_count = -1
             self._quadrature: Any = None   # forward shading's projection of the environment
