@@ -1,23 +1,15 @@
 """The ``claygs`` integrator: the reflective branch (Reflective Gaussian Splatting on Mitsuba).
 
-Per camera ray the shared traversal blends the G-buffer B = [albedo, metallic,
-roughness, normal, alpha, depth] (and, in ``sh`` indirect mode, the surfels'
-indirect SH colours at their own reflected directions). Shading is deferred
-per pixel with the split-sum approximation under the scene's environment::
-
-    N_s  = normalize((1 - lam) sg(N) + lam N)            (N_smooth; lam = smooth_normal)
-    w_r  = reflect(-v, N_s),   F0 = 0.04 (1 - M) + Lambda M
-    S    = F0 A(n.v, R) + B(n.v, R)                      (pre-integrated GGX, DFG table)
-    spec = S (L_pre(w_r, R) chi + L_ind (1 - chi))
-    diff = (1 - M) Lambda E(N_s) (1 - S if energy_conserving)
-    L    = alpha (diff + spec)                           (premultiplied over black)
-
-chi is the visibility of the environment along w_r from the surface point
-(ray traced against the surfels, or a mesh), L_ind the indirect light.
-
-With ``clay_reflectance`` rho > 0 it renders shaded clay instead, L = alpha rho E(N_s)/pi
-(deferred), or L = rho sum_i w_i E(N_s,i)/pi, each hit shaded at its own normal (forward:
-the blend holds the hits' SH basis values Y_k(N_s,i); E/pi = sum_k c_k Y_k is applied after).
+Per camera ray the shared traversal (:func:`~mi_claygs.render.traversal.march`) blends the
+G-buffer B = [albedo, metallic, roughness, normal, alpha, depth] (and, in ``sh`` indirect mode,
+the surfels' indirect SH colours at their own reflected directions); one secondary ray per
+sample from the surface point at the median depth gives the visibility chi of the environment
+(and the traced indirect light). Shading is deferred per pixel, at the smooth normal
+N_s = normalize((1 - lam) sg(N) + lam N) (lam = ``smooth_normal``), premultiplied over black:
+the split-sum GGX under the scene's environment (:mod:`mi_claygs.shading.splitsum`) or, with
+``clay_reflectance`` > 0, shaded clay (:mod:`mi_claygs.render.clay_shading`, its options
+:mod:`mi_claygs.render.clay_options`). This module reads the properties, traces the rays (their
+layouts: :mod:`mi_claygs.render.gbuffer`) and assembles the outputs.
 """
 
 from __future__ import annotations
@@ -28,20 +20,19 @@ from typing import Any
 import drjit as dr
 import mitsuba as mi
 
-from ..shading.sh import C0 as SH_C0
-from ..shading.sh import sh_basis, sh_combine_rgb, sh_eval_rgb
+from ..shading.deferred import blended_surface
+from ..shading.envlight import EnvironmentLight, check_texels
+from ..shading.ggx import DFG
+from ..shading.splitsum import shade_split_sum
 from ..shape import bounding_radius, find_surfels
 from ..variants import per_variant
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .clay_options import property_name, read_clay_options
-from .features import (Features, add_distortion_feature, distortion, gather_rows,
-                       read_depth_planes, sh_colour)
-from .transfer import COEFFS, clay_transfer, shadow_features
+from .clay_shading import CLAY_LIGHT_SHAPE, ClayShading, shadow_ray
+from .features import distortion, read_depth_planes
+from .gbuffer import gbuffer_features, reflected_features, reflected_ray, surface_point
+from .transfer import shadow_features
 from .traversal import MarchOptions, MarchResult, march
-
-#: Shape of the ``sh`` clay light: degree-2 SH (9 coefficients) x RGB.
-CLAY_LIGHT_SHAPE = (9, 3)
-
 
 _DOC = r"""
 Reflective surfels (:monosp:`claygs`)
@@ -204,10 +195,6 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
 
 _CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off")}
 
-#: Resolution (height; the width is twice it) of the lat-long quadrature that projects the
-#: environment's irradiance onto degree-2 SH for forward-shaded clay.
-_PROJECTION_HEIGHT = 32
-
 
 def _choice(props: mi.Properties, name: str, default: str) -> str:
     value = str(props.get(name, default))
@@ -216,54 +203,9 @@ def _choice(props: mi.Properties, name: str, default: str) -> str:
     return value
 
 
-def reflect(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
-    """Mirror direction of the incoming direction ``d`` about the normal ``n``."""
-    return d - 2.0 * dr.dot(d, n) * n
-
-
-def gbuffer_features(indirect: str, planes: tuple[float, float] | None = None, *,
-                     material: bool = True, clay_basis: Any = None,
-                     clay_albedo: Any = None) -> Features:
-    """Per-hit G-buffer channels (plus indirect SH colours in ``sh`` mode, and the depth
-    distortion's channels when ``planes`` = (near, far) is given).
-
-    ``material=False`` leaves out albedo, metallic and roughness (the shaded clay has none).
-    ``clay_basis``, a function of the hit giving nine Floats, adds them as the channels
-    ``clay_basis`` (forward-shaded clay: the degree-2 SH basis at the hit's normal);
-    ``clay_albedo``, a function of the hit giving one Float, adds it as ``clay_albedo``."""
-    f = Features()
-    if material:
-        f.add("albedo", 3, lambda h: gather_rows(h.shape.albedo, h.index, 3, h.valid))
-        f.add("metallic", 1, lambda h: gather_rows(h.shape.metallic, h.index, 1, h.valid))
-        f.add("roughness", 1, lambda h: gather_rows(h.shape.roughness, h.index, 1, h.valid))
-    if clay_basis is not None:
-        f.add("clay_basis", CLAY_LIGHT_SHAPE[0], clay_basis)
-    if clay_albedo is not None:
-        f.add("clay_albedo", 1, clay_albedo)
-    f.add("normal", 3, lambda h: [h.shading_normal.x, h.shading_normal.y, h.shading_normal.z])
-    f.add("one", 1, lambda h: [mi.Float(1.0)])
-    f.add("t", 1, lambda h: [h.t])
-    if indirect == "sh":
-        f.add("ind", 3, lambda h: sh_colour(h.shape.ind_sh, h, reflect(h.d, h.shading_normal)))
-    if planes is not None:
-        add_distortion_feature(f, *planes)
-    return f
-
-
-def reflected_features(indirect: str) -> Features:
-    """Channels blended along the reflected rays: opacity and, when traced, L_ind."""
-    f = Features()
-    f.add("one", 1, lambda h: [mi.Float(1.0)])
-    if indirect == "traced":
-        f.add("ind", 3, lambda h: sh_colour(h.shape.ind_sh, h, h.d))
-    return f
-
-
 @per_variant
 def reflective_integrator_class() -> type:
     """The ``claygs`` integrator class for the active variant."""
-    from ..shading.envlight import EnvironmentLight, check_texels
-    from ..shading.ggx import DFG
 
     class ReflectiveIntegrator(integrator_base()):
         __doc__ = _DOC
@@ -286,13 +228,9 @@ def reflective_integrator_class() -> type:
             # The clay options, also as attributes named as the properties (clay_shading, ...).
             for option in fields(clay):
                 setattr(self, property_name(option.name), getattr(clay, option.name))
-            if self.clay_light == "sh":
-                coeffs = [0.0] * (CLAY_LIGHT_SHAPE[0] * 3)
-                coeffs[0:3] = [self.clay_light_init / SH_C0] * 3
-                self.clay_light_sh = mi.TensorXf(mi.Float(coeffs), CLAY_LIGHT_SHAPE)
-            self._transfer: Any = None
+            self.clay = ClayShading(clay)
+            self._transfer: Any = None   # clay_transfer's P, for _transfer_count surfels
             self._transfer_count = -1
-            self._quadrature: Any = None   # forward shading's projection of the environment
             self.energy_conserving = bool(props.get("energy_conserving", True))
             self.env_levels = int(props.get("env_levels", 8))
             if self.env_levels < 2:
@@ -311,9 +249,8 @@ def reflective_integrator_class() -> type:
             self._lam: Any = None
             self.gbuffer = gbuffer_features(
                 self.indirect, planes if "distortion" in names else None,
-                material=self.clay_reflectance == 0.0,
-                clay_basis=self._hit_clay_basis if self.clay_shading == "forward" else None,
-                clay_albedo=self._hit_clay_albedo if self.clay_albedo == "surfels" else None)
+                material=not clay.enabled, clay=self.clay, lam=lambda: self._lam,
+                transfer=lambda: self._transfer)
             # Features of the one secondary ray per sample: the shadow ray of the shaded clay
             # (clay_shadows) or the reflected ray (visibility, traced indirect light).
             self.secondary = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
@@ -334,79 +271,25 @@ def reflective_integrator_class() -> type:
 
         def traverse(self, cb: Any) -> None:
             if self.clay_light == "sh":
-                cb.put("clay_light_sh", self.clay_light_sh, mi.ParamFlags.Differentiable)
+                cb.put("clay_light_sh", self.clay.light_sh, mi.ParamFlags.Differentiable)
 
         def parameters_changed(self, keys: list[str] = []) -> None:
             if self.clay_light == "sh":
-                shape = tuple(getattr(self.clay_light_sh, "shape", ()))
+                shape = tuple(getattr(self.clay.light_sh, "shape", ()))
                 if shape != CLAY_LIGHT_SHAPE:
                     raise ValueError(f"claygs: clay_light_sh has shape {shape}; expected {CLAY_LIGHT_SHAPE} "
                                      f"(degree-2 SH coefficients x RGB)")
 
         def clay_irradiance(self, light: Any, n: Any) -> Any:
             """E/pi at unit normals ``n``: the shaded clay's light (see ``clay_light``)."""
-            if self.clay_light == "environment":
-                return light.irradiance(n)
-            rgb = sh_eval_rgb(self.clay_light_coefficients(light, dr.width(n)), 2, n.x, n.y, n.z)
-            return dr.maximum(mi.Color3f(*rgb), 0.0)
-
-        def _hit_clay_basis(self, h: Any) -> list:
-            """Y_k(N_s,i) of one hit, N_s,i = (1 - lam) sg(n_i) + lam n_i (unit: both terms are
-            n_i), less the transfer P of the side it meets (``clay_transfer``), times the hit's
-            reflectance rho_i with ``clay_albedo="surfels"``."""
-            n = h.shading_normal
-            n = (1.0 - self._lam) * dr.detach(n) + self._lam * n
-            basis = sh_basis(2, n.x, n.y, n.z)
-            if self.clay_transfer:
-                base = (h.index * 2 + dr.select(h.front, 0, 1)) * COEFFS
-                basis = [b - dr.gather(mi.Float, self._transfer, base + k, h.valid)
-                         for k, b in enumerate(basis)]
-            if self.clay_albedo == "surfels":
-                (rho,) = self._hit_clay_albedo(h)
-                basis = [b * rho for b in basis]
-            return basis
-
-        def _hit_clay_albedo(self, h: Any) -> list:
-            """rho_i of one hit with ``clay_albedo="surfels"``: the mean of its clay colour."""
-            r, g, b = gather_rows(h.shape.clay, h.index, 3, h.valid)
-            return [(r + g + b) * (1.0 / 3.0)]
+            return self.clay.irradiance(light, n)
 
         def update_clay_transfer(self, scene: mi.Scene, seed: int = 0) -> None:
             """Recomputes the shadowing and bounce of ``clay_transfer`` for the surfels' current
             geometry (``sample`` does so by itself when the surfel count changed)."""
             shape = find_surfels(scene)
-            self._transfer = clay_transfer(scene, shape, rays=self.clay_transfer_rays,
-                                           offset=self._transfer_offset(shape),
-                                           reflectance=self.clay_reflectance,
-                                           options=self.secondary_options, seed=seed)
+            self._transfer = self.clay.transfer(scene, shape, options=self.secondary_options, seed=seed)
             self._transfer_count = shape.surfel_count()
-
-        def clay_light_coefficients(self, light: Any, width: int = 1) -> list:
-            """The shaded clay's light E/pi as 27 degree-2 SH coefficients (coefficient-major RGB):
-            ``clay_light_sh`` itself, or the environment's irradiance projected onto the basis."""
-            if self.clay_light == "sh":
-                # Gathered at the lanes' width: the reverse pass is then one kernel of scatter-adds.
-                # From a width-1 gather, each coefficient's gradient is a separate reduction that
-                # re-runs the whole shading (measured: the clay render's backward 7.5x slower).
-                base = dr.zeros(mi.UInt32, width)
-                return [dr.gather(mi.Float, self.clay_light_sh.array, base + k)
-                        for k in range(CLAY_LIGHT_SHAPE[0] * 3)]
-            if self._quadrature is None:   # built once: renders only evaluate it
-                import numpy as np
-
-                from ..shading.envlight import texel_directions, texel_solid_angles
-
-                h = _PROJECTION_HEIGHT
-                dirs = texel_directions(h, 2 * h).reshape(-1, 3).astype(np.float32)
-                # Any quadrature of the sphere serves (the directions need not be the map's frame).
-                dw = np.broadcast_to(texel_solid_angles(h, 2 * h)[:, None], (h, 2 * h))
-                w = mi.Vector3f(*(mi.Float(dirs[:, i]) for i in range(3)))
-                self._quadrature = (w, mi.Float(dw.reshape(-1).astype(np.float32)),
-                                    sh_basis(2, w.x, w.y, w.z))
-                dr.eval(self._quadrature)
-            w, dw, basis = self._quadrature
-            e = light.irradiance(w)
-            return [dr.sum(e[c] * b * dw) for b in basis for c in range(3)]
 
         def set_visibility_mesh(self, mesh: Any) -> None:
             """Uses ``mesh`` (a Mitsuba mesh, a trimesh mesh or a file) for ``visibility="mesh"``."""
@@ -454,93 +337,29 @@ def reflective_integrator_class() -> type:
             """Origin offset of the secondary rays: ``ray_offset``, or 1% of the bounding radius."""
             return self.ray_offset if self.ray_offset is not None else 0.01 * bounding_radius(shape)
 
-        def _transfer_offset(self, shape: Any) -> float:
-            """Origin offset of the transfer rays: ``clay_transfer_offset``, or 3% of the radius."""
-            if self.clay_transfer_offset is not None:
-                return self.clay_transfer_offset
-            return 0.03 * bounding_radius(shape)
-
         # -------------------------------------------------------- rendering
-
-        def _surface_point(self, res: MarchResult, ray: mi.Ray3f,
-                           offset: float) -> tuple[mi.Point3f, mi.Vector3f, mi.Bool]:
-            """(just above the surface point at the median depth, the blended unit normal there,
-            whether the ray hit enough surfel to have one)."""
-            f = self.gbuffer
-            (alpha,) = f.slice(res.blend, "one")
-            n = dr.normalize(mi.Vector3f(*f.slice(res.blend, "normal")))
-            d = mi.Vector3f(dr.detach(ray.d))
-            x = dr.fma(d, res.median_t, mi.Point3f(dr.detach(ray.o))) + n * offset
-            return x, n, alpha > 1e-3
-
-        def _reflected_rays(self, res: MarchResult, ray: mi.Ray3f, offset: float) -> tuple[mi.Ray3f, mi.Bool]:
-            """Rays along w_r from just above the surface point at the median depth."""
-            x, n, hit = self._surface_point(res, ray, offset)
-            wr = dr.normalize(reflect(mi.Vector3f(dr.detach(ray.d)), n))
-            return mi.Ray3f(x, wr), hit
-
-        def _shadow_rays(self, res: MarchResult, ray: mi.Ray3f, offset: float,
-                         sample: mi.Point2f) -> tuple[mi.Ray3f, mi.Bool]:
-            """The shaded clay's shadow rays: cosine-distributed about the (smooth) normal."""
-            x, n, hit = self._surface_point(res, ray, offset)
-            n = dr.detach(n)   # the value of N_s, whatever lam (only its gradient differs)
-            w = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(sample))
-            return mi.Ray3f(x, w), hit
 
         def _shade(self, light: Any, blend: list, refl: list | None, ray: mi.Ray3f,
                    median: Any = None):
             """Shading of the blended G-buffer (differentiable in ``blend``, ``refl``, the light
             and ``median``, the median depth that the ``median_depth`` AOV reports)."""
             f = self.gbuffer
-            (alpha,) = f.slice(blend, "one")
-            inv = dr.rcp(dr.maximum(alpha, 1e-4))
-            n = mi.Vector3f(*f.slice(blend, "normal"))
-            v = -mi.Vector3f(dr.detach(ray.d))
-            covered = (alpha > 1e-4) & (dr.squared_norm(dr.detach(n)) > 1e-12)
-            lam = self._lam
-            n_s = (1.0 - lam) * dr.detach(n) + lam * n
-            n_s = dr.select(covered, n_s, v) * dr.rsqrt(dr.maximum(dr.squared_norm(n_s), 1e-20))
-            n_s = dr.select(covered, n_s, v)
+            surface = blended_surface(f, blend, ray.d, self._lam)
+            alpha, inv, covered = surface.alpha, surface.inv, surface.covered
             if self.clay_reflectance > 0.0:
-                # Shaded clay: white Lambertian under the irradiance at N_s; no material.
-                albedo, metallic, rough = mi.Color3f(self.clay_reflectance), mi.Float(0.0), mi.Float(1.0)
-                if self.clay_shading == "forward":
-                    # sum_i w_i E(N_s,i) = sum_k c_k sum_i w_i Y_k(N_s,i): the light after the blend.
-                    basis = f.slice(blend, "clay_basis")
-                    coeffs = self.clay_light_coefficients(light, dr.width(alpha))
-                    rgb = dr.maximum(mi.Color3f(*sh_combine_rgb(coeffs, basis)), 0.0) * inv
-                    if self.clay_albedo == "surfels":   # rho_i is inside the blended basis
-                        (rho,) = f.slice(blend, "clay_albedo")
-                        albedo = mi.Color3f(rho * inv)
-                        diff = rgb
-                    else:
-                        diff = albedo * rgb
-                else:
-                    diff = albedo * self.clay_irradiance(light, n_s)
-                spec, chi, l_ind = mi.Color3f(0.0), mi.Float(1.0), mi.Color3f(0.0)
-                if self.clay_shadows:   # this sample's shadow ray (see clay_shadows)
-                    (occ,) = self.secondary.slice(refl, "one")
-                    occ = dr.detach(dr.clip(occ, 0.0, 1.0))
-                    n_h = dr.detach(mi.Vector3f(*self.secondary.slice(refl, "normal")))
-                    n_h = n_h * dr.rsqrt(dr.maximum(dr.squared_norm(n_h), 1e-20))
-                    bounce = albedo * self.clay_irradiance(light, n_h)
-                    chi = 1.0 - occ
-                    diff = diff * chi + albedo * dr.select(occ > 1e-4, bounce, 0.0) * occ
+                s = self.clay.shade(light, f, blend, surface, self.secondary, refl)
             else:
-                albedo = mi.Color3f(*f.slice(blend, "albedo")) * inv
-                (metallic,) = f.slice(blend, "metallic")
-                (rough,) = f.slice(blend, "roughness")
-                metallic = dr.clip(metallic * inv, 0.0, 1.0)
-                rough = dr.clip(rough * inv, 0.0, 1.0)
-                diff, spec, chi, l_ind = self._principled(light, f, blend, refl, inv, albedo,
-                                                          metallic, rough, n_s, v)
-            L = dr.select(covered, (diff + spec) * alpha, 0.0)
-            diff = dr.select(covered, diff, 0.0)
-            spec = dr.select(covered, spec, 0.0)
+                s = shade_split_sum(light, self.dfg, f, blend, surface, self.secondary, refl,
+                                    indirect=self.indirect, visibility=self.visibility,
+                                    visibility_soft=self.visibility_soft,
+                                    energy_conserving=self.energy_conserving)
+            L = dr.select(covered, (s.diffuse + s.specular) * alpha, 0.0)
+            diff = dr.select(covered, s.diffuse, 0.0)
+            spec = dr.select(covered, s.specular, 0.0)
             (bt,) = f.slice(blend, "t")
-            out = {"diffuse": diff * alpha, "specular": spec * alpha, "visibility": chi,
-                   "indirect": l_ind, "albedo": albedo * alpha, "metallic": metallic * alpha,
-                   "roughness": rough * alpha, "normal": n, "alpha": alpha,
+            out = {"diffuse": diff * alpha, "specular": spec * alpha, "visibility": s.visibility,
+                   "indirect": s.indirect, "albedo": s.albedo * alpha, "metallic": s.metallic * alpha,
+                   "roughness": s.roughness * alpha, "normal": surface.n, "alpha": alpha,
                    "depth": dr.select(alpha > 1e-4, bt * inv, 0.0), "median_depth": median}
             if "distortion" in self.names:
                 out["distortion"] = distortion(f, blend)
@@ -549,32 +368,6 @@ def reflective_integrator_class() -> type:
                 value = out[name]
                 aovs.extend([value] if len(AOV_CHANNELS[name]) == 1 else [value[0], value[1], value[2]])
             return L, aovs
-
-        def _principled(self, light: Any, f: Any, blend: list, refl: list | None, inv: Any,
-                        albedo: Any, metallic: Any, rough: Any, n_s: Any, v: Any):
-            """Split-sum GGX: (diffuse, specular, visibility chi, indirect light) per lane."""
-            n_dot_v = dr.clip(dr.dot(n_s, v), 1e-4, 1.0)
-            wr = reflect(-v, n_s)
-            f0 = 0.04 * (1.0 - metallic) + albedo * metallic
-            A, B = self.dfg.eval(n_dot_v, rough)
-            S = f0 * A + B
-            l_dir = light.specular(wr, rough)
-            if self.visibility == "off":
-                chi = mi.Float(1.0)
-            else:
-                (occ,) = self.secondary.slice(refl, "one")
-                T = 1.0 - occ
-                chi = T if self.visibility_soft else dr.select(T > 0.5, 1.0, 0.0)
-            if self.indirect == "sh":
-                l_ind = mi.Color3f(*f.slice(blend, "ind")) * inv
-            elif self.indirect == "traced":
-                (occ,) = self.secondary.slice(refl, "one")
-                l_ind = mi.Color3f(*self.secondary.slice(refl, "ind")) * dr.rcp(dr.maximum(occ, 1e-4))
-            else:
-                l_ind = mi.Color3f(0.0)
-            spec = S * (l_dir * chi + l_ind * (1.0 - chi))
-            kd = (1.0 - metallic) * (1.0 - S if self.energy_conserving else 1.0)
-            return albedo * kd * light.irradiance(n_s), spec, chi, l_ind
 
         def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
                    δL: Any = None, δaovs: Any = None, state_in: Any = None,
@@ -592,11 +385,13 @@ def reflective_integrator_class() -> type:
                 res = march(mode, scene, shape, ray, active, g, g.count, options=self.options)
                 refl = None
                 if self.clay_shadows:   # not differentiated: the backward pass reuses it
-                    sray, sactive = self._shadow_rays(res, ray, offset, sampler.next_2d(active))
+                    sample = sampler.next_2d(active)
+                    x, n, sactive = surface_point(g, res, ray, offset)
+                    sray = shadow_ray(x, n, sample)
                     refl = march(mode, scene, shape, sray, active & sactive, r, r.count,
                                  options=self.secondary_options)
                 elif traced:
-                    rray, ractive = self._reflected_rays(res, ray, offset)
+                    rray, ractive = reflected_ray(g, res, ray, offset)
                     if self.visibility == "mesh":
                         hit = self._mesh_scene.ray_test(rray, active & ractive)
                         occ = dr.select(hit, 1.0, 0.0)
@@ -635,7 +430,7 @@ def reflective_integrator_class() -> type:
             needs_reflected = refl is not None and not self.clay_shadows and (
                 self.indirect == "traced" or (self.visibility == "surfels" and self.visibility_soft))
             if needs_reflected:
-                rray, ractive = self._reflected_rays(res, ray, offset)
+                rray, ractive = reflected_ray(g, res, ray, offset)
                 if self.visibility != "surfels":
                     grad_refl = [mi.Float(0.0)] + grad_refl[1:]   # mesh / no visibility: no occlusion grads
                 march(mode, scene, shape, rray, active & ractive, r, r.count,
