@@ -10,7 +10,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -18,8 +18,23 @@ from ..parameters import NAMES
 from . import adam
 from .errors import TrainingError
 
-if TYPE_CHECKING:
-    from .trainer import Trainer
+
+class Trainer(Protocol):
+    """What a checkpoint saves and restores of a run (:class:`~mi_claygs.train.trainer.Trainer`
+    has it)."""
+
+    opt: Any                     # the mi.ad.Adam
+    params: Any                  # the scene's mi.SceneParameters
+    clay: Any                    # the clay branch's integrator (its radiance transfer)
+    densify_state: dict[str, np.ndarray]
+    iteration: int
+    rng: np.random.Generator
+    history: list[dict[str, float]]
+
+    @property
+    def surfel_count(self) -> int: ...
+
+    def update_params(self) -> None: ...
 
 #: The checkpoint's file name in a run folder.
 CHECKPOINT = "checkpoint.npz"
