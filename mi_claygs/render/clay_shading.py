@@ -25,7 +25,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..shading.deferred import BlendedSurface, Shading
-from ..shading.envlight import texel_directions, texel_solid_angles
+from ..shading.prefilter import texel_directions, texel_solid_angles
 from ..shading.sh import C0 as SH_C0
 from ..shading.sh import sh_basis, sh_combine_rgb, sh_eval_rgb
 from ..shape import bounding_radius
