@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .train.config import PRESETS, Config, preset
+from .train.config import Config
+from .train.presets import PRESETS, preset
 from .train.config_io import add_arguments, apply_overrides, load_toml, to_toml
 
 if TYPE_CHECKING:

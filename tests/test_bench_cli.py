@@ -218,7 +218,7 @@ def test_the_drift_bench_splits_a_term_by_pixel_region(tmp_path, variant):
     from mi_claygs.clay.registry import attach_clay
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.synth.scene import default_scene_config, render_dataset
-    from mi_claygs.train.config import preset
+    from mi_claygs.train.presets import preset
     from mi_claygs.train.config_io import apply_overrides
     from mi_claygs.train.trainer import Trainer
 

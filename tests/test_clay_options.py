@@ -28,7 +28,8 @@ BAD = [
                                      'its own reflectance; set clay_shading="forward" (and '
                                      'clay_reflectance > 0)'),
     (dict(FORWARD, albedo="surfels", shadows=True), 'clay_albedo="surfels" and clay_shadows do not '
-                                                    'combine; drop one (clay_transfer shadows the '
+                                                    'combine; set clay_albedo="constant" or drop '
+                                                    'clay_shadows (clay_transfer shadows the '
                                                     'forward-shaded clay)'),
     (dict(FORWARD, transfer=True, transfer_offset=0.0), "clay_transfer_offset=0.0 must be > 0 (rays "
                                                         "from the surfel's own centre start inside "

@@ -99,7 +99,7 @@ def test_densify_splits_surfels_too_large_for_the_curvature(variant, tolerance):
 
 
 def test_flat_tolerance_must_not_be_negative():
-    from mi_claygs.train.config import preset
+    from mi_claygs.train.presets import preset
 
     c = preset("fast")
     c.densify.flat_tolerance = -0.001

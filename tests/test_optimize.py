@@ -11,7 +11,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_claygs.train.config import Config, preset
+from mi_claygs.train.config import Config
+from mi_claygs.train.presets import preset
 from mi_claygs.train.config_io import apply_overrides, load_toml, to_toml
 
 
@@ -462,7 +463,7 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_branch": "grey"}, source="t").validate()
     with pytest.raises(ValueError, match="clay_light='sun' is not one of sh, environment"):
         apply_overrides(Config(), {"clay_light": "sun"}, source="t").validate()
-    with pytest.raises(ValueError, match="clay_shadows shadows the shaded clay; add --clay-branch shaded"):
+    with pytest.raises(ValueError, match="--clay-shadows shadows the shaded clay; add --clay-branch shaded"):
         apply_overrides(Config(), {"clay_branch": "colour", "clay_shadows": True}, source="t").validate()
     # The default clay is forward-shaded with surfel albedo; the paper's clay colour and the
     # deferred shading ignore what they do not use.
@@ -471,19 +472,19 @@ def test_config_round_trip_and_errors(tmp_path):
     assert c.surfel_clay_albedo
     for other in ({"clay_branch": "colour"}, {"clay_shading": "deferred"}):
         assert not apply_overrides(Config(), other, source="t").validate().surfel_clay_albedo
-    with pytest.raises(ValueError, match="clay_transfer shadows the forward-shaded clay; drop --clay-branch colour and --clay-shading deferred"):
+    with pytest.raises(ValueError, match=r'--clay-transfer shadows the forward-shaded clay; set --clay-shading="forward" \(and keep --clay-branch shaded\)'):
         apply_overrides(Config(), {"clay_shading": "deferred", "clay_transfer": True}, source="t").validate()
-    with pytest.raises(ValueError, match="clay_transfer and clay_shadows both shadow the clay"):
+    with pytest.raises(ValueError, match="--clay-transfer and --clay-shadows both shadow the clay"):
         apply_overrides(Config(), {"clay_albedo": "constant", "clay_transfer": True,
                                    "clay_shadows": True}, source="t").validate()
-    with pytest.raises(ValueError, match=r"clay_albedo='surfels' \(the default\) and clay_shadows do not "
-                                         r"combine; add --clay-albedo constant"):
+    with pytest.raises(ValueError, match=r'--clay-albedo="surfels" and --clay-shadows do not combine; set '
+                                         r'--clay-albedo="constant" or drop --clay-shadows.*the defaults: '):
         apply_overrides(Config(), {"clay_shadows": True}, source="t").validate()
     with pytest.raises(ValueError, match="clay_albedo='grey' is not one of constant, surfels"):
         apply_overrides(Config(), {"clay_albedo": "grey"}, source="t").validate()
     with pytest.raises(ValueError, match=r"lambda_clay_albedo=-1.0 must be >= 0"):
         apply_overrides(Config(), {"lambda_clay_albedo": -1.0}, source="t").validate()
-    with pytest.raises(ValueError, match="clay_transfer_rays must be >= 1"):
+    with pytest.raises(ValueError, match="--clay-transfer-rays=0 must be >= 1"):
         apply_overrides(Config(), {"clay_transfer_rays": 0}, source="t").validate()
     with pytest.raises(ValueError, match=r"clay_transfer_offset=-0.1 must be >= 0 \(--clay-transfer-offset\)"):
         apply_overrides(Config(), {"clay_transfer_offset": -0.1}, source="t").validate()
@@ -856,7 +857,7 @@ def test_write_outputs_writes_every_result_file(tiny_dataset, tmp_path, branch):
     import mitsuba as mi
 
     from mi_claygs.imageio import read_image
-    from mi_claygs.shading.envlight import texel_directions
+    from mi_claygs.shading.prefilter import texel_directions
     from mi_claygs.train.outputs import write_outputs
     from mi_claygs.train.trainer import Trainer
 

@@ -66,7 +66,7 @@ class ClayShadingOptions:
         return self.reflectance > 0.0
 
     def validate(self, spell: Callable[[str], str] = property_name, *,
-                 prefix: str = "claygs") -> ClayShadingOptions:
+                 prefix: str = "claygs", enable: str | None = None) -> ClayShadingOptions:
         """Checks every value and which options combine.
 
         Args:
@@ -74,6 +74,9 @@ class ClayShadingOptions:
                 property, ``clay_shading``. A command line passes e.g.
                 ``lambda f: "--clay-" + f.replace("_", "-")``.
             prefix: what the messages start with (``"claygs: ..."``).
+            enable: how the messages tell the user to turn the shaded clay on (default: ``set
+                clay_reflectance > 0``, in ``spell``'s words); a command line may have its own
+                switch (``add --clay-branch shaded``).
 
         Returns:
             ``self``, valid.
@@ -83,6 +86,8 @@ class ClayShadingOptions:
                 and the fix.
         """
         s = spell
+        on = enable or f"set {s('reflectance')} > 0"
+        also = f"(and {enable or s('reflectance') + ' > 0'})"
 
         def fail(text: str) -> NoReturn:
             raise ValueError(f"{prefix}: {text}")
@@ -97,28 +102,28 @@ class ClayShadingOptions:
         choice("light")
         if self.light == "sh":
             if not self.enabled:
-                fail(f'{s("light")}="sh" lights the shaded clay; set {s("reflectance")} > 0')
+                fail(f'{s("light")}="sh" lights the shaded clay; {on}')
             if not self.light_init >= 0.0:
                 fail(f"{s('light_init')}={self.light_init} must be >= 0")
         choice("shading")
         if self.shading == "forward" and not self.enabled:
-            fail(f'{s("shading")}="forward" shades the shaded clay; set {s("reflectance")} > 0')
+            fail(f'{s("shading")}="forward" shades the shaded clay; {on}')
         if self.shadows and not self.enabled:
-            fail(f"{s('shadows')} shadows the shaded clay; set {s('reflectance')} > 0")
+            fail(f"{s('shadows')} shadows the shaded clay; {on}")
         choice("albedo")
         if self.albedo == "surfels" and self.shading != "forward":
             fail(f'{s("albedo")}="surfels" gives each hit of the forward-shaded clay its own '
-                 f'reflectance; set {s("shading")}="forward" (and {s("reflectance")} > 0)')
+                 f'reflectance; set {s("shading")}="forward" {also}')
         if self.albedo == "surfels" and self.shadows:
-            fail(f'{s("albedo")}="surfels" and {s("shadows")} do not combine; drop one '
-                 f'({s("transfer")} shadows the forward-shaded clay)')
+            fail(f'{s("albedo")}="surfels" and {s("shadows")} do not combine; set {s("albedo")}='
+                 f'"constant" or drop {s("shadows")} ({s("transfer")} shadows the forward-shaded clay)')
         if self.transfer_offset is not None and not self.transfer_offset > 0:
             fail(f"{s('transfer_offset')}={self.transfer_offset} must be > 0 (rays from the "
                  "surfel's own centre start inside its layer; leave it out for 3% of the "
                  "surfels' bounding radius)")
         if self.transfer and self.shading != "forward":
             fail(f'{s("transfer")} shadows the forward-shaded clay; set {s("shading")}="forward" '
-                 f'(and {s("reflectance")} > 0)')
+                 f'{also}')
         if self.transfer and self.shadows:
             fail(f"{s('transfer')} and {s('shadows')} both shadow the clay; choose one")
         if self.transfer_rays < 1:

@@ -3,7 +3,8 @@
 Where each concept lives:
 
 ==================  ===========================================================
-``config``          the schema of the configuration (sections, presets, checks)
+``config``          the schema of the configuration (sections, fields, checks)
+``presets``         the named configurations (fast, default, paper)
 ``config_io``       TOML files and the ``--<field-name>`` command line
 ``inputs``          the dataset a run trains on, with its clay attached
 ``views``           training and test views ready for rendering
@@ -39,7 +40,7 @@ from typing import Any
 
 #: Public name -> the module (under ``mi_claygs.train``) that defines it.
 _EXPORTS = {
-    "Config": "config", "preset": "config", "PRESETS": "config",
+    "Config": "config", "preset": "presets", "PRESETS": "presets",
     "apply_overrides": "config_io", "load_toml": "config_io", "to_toml": "config_io",
     "load_data": "inputs", "prepare_views": "views", "TrainView": "views",
     "initial_surfels": "init", "hull_mesh": "init",

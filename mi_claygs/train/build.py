@@ -3,11 +3,13 @@ of the surfels under the learned environment, and the optimiser's parameter grou
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
 
-from ..parameters import CLAY_REFLECTANCE, LEARNED
+from ..parameters import LEARNED
+from ..render.clay_options import property_name
 from ..surfels import SurfelSet
 from .config import Config
 from .schedule import position_lr
@@ -45,18 +47,10 @@ def clay_integrator(config: Config) -> Any:
     aovs = geometry_aovs(c)
     if c.loss.clay_branch != "shaded":
         return mi.load_dict({"type": "claygs_clay", "aovs": aovs, "max_hits": c.render.max_hits})
-    surfel_albedo = c.surfel_clay_albedo and c.clay_enabled
-    return mi.load_dict({"type": "claygs", "aovs": aovs, "indirect": "off", "visibility": "off",
-                         "clay_reflectance": CLAY_REFLECTANCE,
-                         "clay_light": c.loss.clay_light,
-                         "clay_light_init": c.model.env_init,
-                         "clay_shadows": c.loss.clay_shadows,
-                         "clay_shading": c.loss.clay_shading,
-                         "clay_albedo": "surfels" if surfel_albedo else "constant",
-                         "clay_transfer": c.loss.clay_transfer,
-                         "clay_transfer_rays": c.loss.clay_transfer_rays,
-                         **({"clay_transfer_offset": c.loss.clay_transfer_offset}
-                            if c.loss.clay_transfer_offset > 0 else {}),
+    options = c.clay_shading_options(surfel_albedo=c.surfel_clay_albedo and c.clay_enabled)
+    clay = {property_name(f.name): getattr(options, f.name) for f in fields(options)
+            if getattr(options, f.name) is not None}
+    return mi.load_dict({"type": "claygs", "aovs": aovs, "indirect": "off", "visibility": "off", **clay,
                          "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
 
 

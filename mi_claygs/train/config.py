@@ -5,16 +5,17 @@ enumerated option, a ``Literal`` type whose values drive both :meth:`Config.vali
 argparse's ``choices``. Field names are unique across sections: each is settable as
 ``--<field-name>`` (:mod:`mi_claygs.train.config_io`), from a TOML file with one table per
 section, and from Python. Why each default is what it is, with the measurements behind it:
-``docs/configuration.md``. Named presets: :data:`PRESETS`.
+``docs/configuration.md``. Named presets: :mod:`mi_claygs.train.presets`.
 """
 
 from __future__ import annotations
 
 import typing
-from dataclasses import dataclass, field, fields, make_dataclass, replace
+from dataclasses import dataclass, field, fields, make_dataclass
 from typing import Any, Literal
 
-from ..parameters import LEARNED
+from ..parameters import CLAY_REFLECTANCE, LEARNED
+from ..render.clay_options import ClayShadingOptions
 
 
 def opt(default: Any, help: str) -> Any:
@@ -271,23 +272,18 @@ class Config:
         self._check_carve()
         if not 0 < self.model.init_opacity < 1:
             raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
-        if self.loss.clay_shadows and self.loss.clay_branch != "shaded":
-            raise ValueError("config: clay_shadows shadows the shaded clay; add --clay-branch shaded "
-                             "(the clay colour learns its shadows) or drop --clay-shadows")
-        if self.loss.clay_transfer and (self.loss.clay_branch, self.loss.clay_shading) != ("shaded", "forward"):
-            raise ValueError("config: clay_transfer shadows the forward-shaded clay; drop --clay-branch colour "
-                             "and --clay-shading deferred (the defaults are shaded, forward) or drop "
-                             "--clay-transfer")
-        if self.surfel_clay_albedo and self.loss.clay_shadows:
-            raise ValueError("config: clay_albedo='surfels' (the default) and clay_shadows do not combine; "
-                             "add --clay-albedo constant or drop --clay-shadows (--clay-transfer shadows "
-                             "the forward-shaded clay)")
-        if self.loss.clay_transfer and self.loss.clay_shadows:
-            raise ValueError("config: clay_transfer and clay_shadows both shadow the clay; drop one of "
-                             "--clay-transfer and --clay-shadows")
-        for name in ("clay_transfer_every", "clay_transfer_rays"):
-            if getattr(self.loss, name) < 1:
-                raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
+        if self.loss.clay_transfer_every < 1:
+            raise ValueError("config: clay_transfer_every must be >= 1 (--clay-transfer-every)")
+        shaded = self.loss.clay_branch == "shaded"
+        try:   # which clay options combine: the plugin's rules, in this command line's words
+            self.clay_shading_options().validate(
+                _CLAY_FLAGS.__getitem__, prefix="config",
+                enable="keep --clay-branch shaded" if shaded else "add --clay-branch shaded")
+        except ValueError as e:
+            hint = ""
+            if "--clay-albedo" in str(e) or "--clay-shading" in str(e):
+                hint = " (the defaults: --clay-branch shaded, --clay-shading forward, --clay-albedo surfels)"
+            raise ValueError(f"{e}{hint}") from None
         self.loss.normal_scales_list()   # raises on a malformed list
         if self.loss.lambda_normal == 0:   # the choices of how the normal consistency is taken, without it
             for name in ("normal_edges", "normal_depth", "normal_detach", "normal_scales"):
@@ -321,6 +317,25 @@ class Config:
         label = START_LABELS.get(self.model.init, self.model.init)
         return label + " carved by the clay" if self.carve else label
 
+    def clay_shading_options(self, *, surfel_albedo: bool | None = None) -> ClayShadingOptions:
+        """The shaded clay's options as the clay branch's ``claygs`` integrator gets them
+        (:func:`mi_claygs.train.build.clay_integrator`) and :meth:`validate` checks them.
+
+        Under the clay colour (``clay_branch="colour"``) the reflectance is 0 and only the
+        shadowing options reach the integrator's rules (the others are ignored there).
+        ``surfel_albedo`` overrides :attr:`surfel_clay_albedo` (the trainer gives a surfel
+        albedo only to a clay branch that trains)."""
+        l = self.loss
+        if l.clay_branch != "shaded":
+            return ClayShadingOptions(shadows=l.clay_shadows, transfer=l.clay_transfer,
+                                      transfer_rays=l.clay_transfer_rays)
+        albedo = self.surfel_clay_albedo if surfel_albedo is None else surfel_albedo
+        return ClayShadingOptions(
+            reflectance=CLAY_REFLECTANCE, light=l.clay_light, light_init=self.model.env_init,
+            shading=l.clay_shading, albedo="surfels" if albedo else "constant",
+            shadows=l.clay_shadows, transfer=l.clay_transfer, transfer_rays=l.clay_transfer_rays,
+            transfer_offset=l.clay_transfer_offset if l.clay_transfer_offset > 0 else None)
+
     @property
     def surfel_clay_albedo(self) -> bool:
         """Whether each surfel has its own clay reflectance (``clay_albedo="surfels"`` with the
@@ -339,6 +354,13 @@ class Config:
         (``init_carve``, also without the clay branch, e.g. an RGS baseline from the same start)."""
         return self.clay_enabled or self.carve > 0
 
+
+#: The command-line flag of each :class:`~mi_claygs.render.clay_options.ClayShadingOptions`
+#: field, for the plugin's messages about which clay options combine.
+_CLAY_FLAGS = {"reflectance": "--clay-branch shaded", "light": "--clay-light", "light_init": "--env-init",
+               "shading": "--clay-shading", "albedo": "--clay-albedo", "shadows": "--clay-shadows",
+               "transfer": "--clay-transfer", "transfer_rays": "--clay-transfer-rays",
+               "transfer_offset": "--clay-transfer-offset"}
 
 #: Each ``init`` start in words (:attr:`Config.start`).
 START_LABELS = {"hull": "on the visual hull", "sphere": "in the bounding sphere",
@@ -375,62 +397,3 @@ def check_init_carve(carve: float, init: str) -> None:
         ValueError: ``carve`` outside [0, 1), or carving with another start than ``hull``.
     """
     _check_hull_fraction("init_carve", carve, init, "carves the visual hull")
-
-
-def _preset_fast() -> Config:
-    c = Config()
-    c.data.res = 2
-    c.model.surfels = 6000
-    c.model.env_height = 8
-    c.render.max_hits = 128   # 32 ran out on chrome: alpha 0.68 inside the mask, holes (measured)
-    c.schedule.iters = 300
-    c.schedule.clay_iters = 100
-    c.densify = replace(c.densify, densify_from=60, densify_until=240, densify_every=60,
-                        opacity_reset_every=0, max_surfels=30000)
-    c.run.checkpoint_every = 100
-    c.run.mesh_every = 100
-    c.run.mesh_resolution = 128
-    return c
-
-
-def _preset_paper() -> Config:
-    c = Config()
-    c.model.surfels = 100000
-    c.model.env_height = 64
-    c.render.max_hits = 128
-    c.schedule.iters = 50000
-    c.schedule.clay_iters = 10000
-    c.densify = replace(c.densify, densify_from=500, densify_until=15000, densify_every=100,
-                        opacity_reset_every=3000, max_surfels=1000000)
-    c.optim.lr_centers_final = 0.01
-    c.run.checkpoint_every = 5000
-    c.run.mesh_every = 2000
-    c.run.mesh_resolution = 512
-    return c
-
-
-def _preset_default() -> Config:
-    # Sized so that `python -m mi_claygs.optimize` (dataset build included) stays within
-    # 15 minutes on 2 CPU cores: 64 x 64 training renders of the 128 x 128 default scene.
-    c = Config()
-    c.data.res = 2
-    c.model.surfels = 10000
-    c.render.max_hits = 128
-    c.schedule.iters = 1000
-    c.schedule.clay_iters = 350
-    c.densify = replace(c.densify, densify_from=100, densify_until=800, densify_every=100,
-                        opacity_reset_every=0, max_surfels=40000)
-    c.run.mesh_resolution = 160
-    return c
-
-
-#: Named presets: ``fast`` (a few minutes on 2 CPU cores), ``default`` (10-15 minutes),
-#: ``paper`` (the paper's 50k iterations, clay for the first 10k).
-PRESETS = {"fast": _preset_fast, "default": _preset_default, "paper": _preset_paper}
-
-
-def preset(name: str) -> Config:
-    """A fresh copy of a named preset."""
-    if name not in PRESETS:
-        raise ValueError(f"config: unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
-    return PRESETS[name]()

@@ -12,7 +12,8 @@ from dataclasses import MISSING, asdict, fields
 from pathlib import Path
 from typing import Any
 
-from .config import Config, choices_of, help_of, preset
+from .config import Config, choices_of, help_of
+from .presets import preset
 
 
 def field_index(config: Config) -> dict[str, tuple[str, Any]]:
