@@ -232,6 +232,36 @@ def test_visibility_sees_the_self_occlusion_of_a_torus(variant):
         assert (vis > 0.5).mean() >= need
 
 
+def test_visibility_against_a_mesh(variant, tmp_path):
+    """visibility="mesh": the torus's own mesh (given as a trimesh, and as a file) occludes its
+    inner ring's reflections as the surfels do; a sphere enclosing the camera occludes every one."""
+    import trimesh
+
+    torus = trimesh.creation.torus(major_radius=0.7, minor_radius=0.3, major_sections=64, minor_sections=32)
+    s = SurfelSet.on_mesh(torus, 30000, opacities=0.95, seed=1)
+    sensor = perspective_sensor((0, -2.6, 1.6), fov=40, width=32)
+    extra = {"env": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}}
+
+    def occluded(visibility, mesh=None):
+        integ = {"type": "claygs", "visibility": visibility, "indirect": "off", "aovs": "alpha,visibility"}
+        scene = surfel_scene(s, integrator=integ if mesh is None else {**integ, "visibility_mesh": str(mesh)},
+                             sensors=[sensor], extra=extra)
+        ch = render_aovs(scene)
+        return ch["visibility"][ch["alpha"] > 0.9] < 0.5, scene
+
+    surfels, _ = occluded("surfels")
+    torus.export(tmp_path / "torus.ply")
+    from_file, scene = occluded("mesh", tmp_path / "torus.ply")
+    assert 0.02 < from_file.mean() < 0.6
+    assert np.mean(from_file == surfels) > 0.9
+    scene.integrator().set_visibility_mesh(torus)   # a trimesh
+    ch = render_aovs(scene)
+    assert np.array_equal(ch["visibility"][ch["alpha"] > 0.9] < 0.5, from_file)
+    scene.integrator().set_visibility_mesh(trimesh.creation.icosphere(2, radius=10.0))
+    ch = render_aovs(scene)
+    assert np.all(ch["visibility"][ch["alpha"] > 0.9] == 0.0)
+
+
 def test_bad_input(variant, tmp_path):
     s = sphere_surfels(200)
     sensor = perspective_sensor((0, -3.5, 0.5), width=8)

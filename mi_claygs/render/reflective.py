@@ -21,6 +21,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..shading.deferred import blended_surface
+from ..geometry.raycast import mitsuba_mesh
 from ..shading.envlight import EnvironmentLight, check_texels
 from ..shading.ggx import DFG
 from ..shading.splitsum import shade_split_sum
@@ -291,6 +292,16 @@ def reflective_integrator_class() -> type:
             self._transfer = self.clay.transfer(scene, shape, options=self.secondary_options, seed=seed)
             self._transfer_count = shape.surfel_count()
 
+        def clay_transfer_state(self) -> Any:
+            """The current ``clay_transfer`` P (flat [N, 2, 9] Float) or ``None`` before the first
+            refresh: what a checkpoint saves to continue bit for bit."""
+            return self._transfer
+
+        def set_clay_transfer_state(self, transfer: Any, count: int) -> None:
+            """Restores a saved ``clay_transfer`` P, computed for ``count`` surfels (recomputing it
+            would not continue bit for bit: it belongs to the geometry of its last refresh)."""
+            self._transfer, self._transfer_count = mi.Float(transfer), int(count)
+
         def set_visibility_mesh(self, mesh: Any) -> None:
             """Uses ``mesh`` (a Mitsuba mesh, a trimesh mesh or a file) for ``visibility="mesh"``."""
             if isinstance(mesh, (str, bytes)) or hasattr(mesh, "__fspath__"):
@@ -303,16 +314,7 @@ def reflective_integrator_class() -> type:
                     raise FileNotFoundError(f"claygs: visibility_mesh {str(mesh)!r} does not exist")
                 mesh = trimesh.load(path, force="mesh")
             if not isinstance(mesh, mi.Mesh):
-                import numpy as np
-
-                v = np.asarray(mesh.vertices, np.float32)
-                f = np.asarray(mesh.faces, np.uint32)
-                m = mi.Mesh("visibility_mesh", len(v), len(f))
-                params = mi.traverse(m)
-                params["vertex_positions"] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
-                params["faces"] = dr.ravel(mi.Vector3u(f[:, 0], f[:, 1], f[:, 2]))
-                params.update()
-                mesh = m
+                mesh = mitsuba_mesh(mesh, "visibility_mesh")
             self._mesh_scene = mi.load_dict({"type": "scene", "mesh": mesh})
 
         def environment(self, scene: mi.Scene) -> Any:

@@ -10,13 +10,17 @@ can feed more than one shading. Every layout they read holds the channels ``one`
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import drjit as dr
 import mitsuba as mi
 
-if TYPE_CHECKING:
-    from ..render.features import Features
+
+class FeatureLayout(Protocol):
+    """Where each feature's channels lie in a blend (:class:`mi_claygs.render.features.Features`
+    is one): all the shading needs of the traversal's output."""
+
+    def slice(self, blend: list, key: str) -> list: ...
 
 
 class BlendedSurface(NamedTuple):
@@ -39,7 +43,7 @@ class BlendedSurface(NamedTuple):
     n_s: mi.Vector3f
 
 
-def blended_surface(features: Features, blend: list, direction: mi.Vector3f,
+def blended_surface(features: FeatureLayout, blend: list, direction: mi.Vector3f,
                     lam: Any) -> BlendedSurface:
     """Decodes the surface of a blend whose layout ``features`` holds ``one`` and ``normal``.
 

@@ -42,12 +42,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_claygs.shading.prefilter import (Product, default_min_roughness, operators, product,
-                                         texel_directions, texel_solid_angles)
+from .prefilter import Product, default_min_roughness, operators, product
 
-# The geometry of the map's grid is defined with the prefiltering that needs it; it is also
-# this module's (the trainer and the tests read texel_directions from here).
-__all__ = ["EnvironmentLight", "check_texels", "texel_directions", "texel_solid_angles"]
+__all__ = ["EnvironmentLight", "check_texels"]
 
 
 # ---------------------------------------------------------------------------

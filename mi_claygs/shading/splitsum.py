@@ -15,16 +15,14 @@ that the secondary ray met), L_ind the indirect light: the blended per-surfel in
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import drjit as dr
 import mitsuba as mi
 
-from .deferred import BlendedSurface, Shading
+from .deferred import BlendedSurface, FeatureLayout, Shading
 from .ggx import DFG
 
-if TYPE_CHECKING:
-    from ..render.features import Features
 
 
 def reflect(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
@@ -32,8 +30,8 @@ def reflect(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
     return d - 2.0 * dr.dot(d, n) * n
 
 
-def shade_split_sum(light: Any, dfg: DFG, gbuffer: Features, blend: list, surface: BlendedSurface,
-                    secondary: Features, refl: list | None, *, indirect: str, visibility: str,
+def shade_split_sum(light: Any, dfg: DFG, gbuffer: FeatureLayout, blend: list, surface: BlendedSurface,
+                    secondary: FeatureLayout, refl: list | None, *, indirect: str, visibility: str,
                     visibility_soft: bool, energy_conserving: bool) -> Shading:
     """Shades a blend (differentiable in ``blend``, ``refl`` and the light).
 

@@ -86,8 +86,8 @@ def state_arrays(trainer: Trainer) -> dict[str, np.ndarray]:
     for k, v in trainer.densify_state.items():
         arrays[f"densify/{k}"] = np.asarray(v)
     clay = trainer.clay
-    if getattr(clay, "clay_transfer", False) and clay._transfer is not None:
-        arrays["clay_transfer"] = np.array(clay._transfer)
+    if getattr(clay, "clay_transfer", False) and clay.clay_transfer_state() is not None:
+        arrays["clay_transfer"] = np.array(clay.clay_transfer_state())
     meta = {"format": CHECKPOINT_FORMAT, "iteration": trainer.iteration,
             "rng": trainer.rng.bit_generator.state, "history": trainer.history}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
@@ -138,10 +138,7 @@ def load_checkpoint(trainer: Trainer, path: str | os.PathLike) -> None:
     trainer.densify_state = {k[len("densify/"):]: data[k].copy() for k in data if k.startswith("densify/")}
     clay = trainer.clay
     if "clay_transfer" in data and getattr(clay, "clay_transfer", False):
-        # The shading constant of the checkpoint's surfels (recomputing it would not continue
-        # bit for bit: it was computed for the geometry of its last refresh).
-        clay._transfer = mi.Float(data["clay_transfer"])
-        clay._transfer_count = trainer.surfel_count
+        clay.set_clay_transfer_state(data["clay_transfer"], trainer.surfel_count)
     trainer.iteration = int(meta["iteration"])
     trainer.rng.bit_generator.state = meta["rng"]
     trainer.history = list(meta["history"])

@@ -344,7 +344,7 @@ class Trainer:
         reflects) towards every direction of a latitude-longitude map [H, 2H, 3] laid out like
         :meth:`environment` (``height``: the environment's by default). ``None`` unless the
         clay branch is shaded with its own SH light (``--clay-branch shaded --clay-light sh``)."""
-        from ..shading.envlight import texel_directions
+        from ..shading.prefilter import texel_directions
         from ..shading.sh import sh_eval_rgb
 
         if "clay_light_sh" not in self.clay_params:
