@@ -19,17 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from .surfels import DEFAULTS, SurfelSet, sh_coeff_count
+from .parameters import GEOMETRY, NAMES, PARAMS, SH, sh_coeff_count
+from .surfels import SurfelSet
 from .variants import per_variant
-
-#: Parameter names exposed through ``mi.traverse`` and their per-surfel widths.
-PARAM_WIDTHS: dict[str, int] = {
-    "centers": 3, "quaternions": 4, "log_scales": 2, "opacity_logits": 1,
-    "sh": -1, "albedo": 3, "metallic": 1, "roughness": 1, "clay": 3, "ind_sh": -1,
-}
-
-#: Parameters that move the surfels (changes rebuild the proxy).
-GEOMETRY_PARAMS: tuple[str, ...] = ("centers", "quaternions", "log_scales")
 
 _DOC = r"""
 Surfels (:monosp:`surfels`)
@@ -161,7 +153,7 @@ def surfels_class() -> type:
 
         def surfels(self) -> SurfelSet:
             """The current surfels as a NumPy :class:`SurfelSet` (a copy)."""
-            return SurfelSet(**{name: np.array(getattr(self, name)) for name in PARAM_WIDTHS})
+            return SurfelSet(**{name: np.array(getattr(self, name)) for name in NAMES})
 
         def surfel_count(self) -> int:
             """Number of surfels N."""
@@ -181,8 +173,8 @@ def surfels_class() -> type:
                 super().traverse(cb)
                 return
             disc = mi.ParamFlags.Differentiable | mi.ParamFlags.Discontinuous
-            for name in PARAM_WIDTHS:
-                flags = disc if name in GEOMETRY_PARAMS else mi.ParamFlags.Differentiable
+            for name in NAMES:
+                flags = disc if name in GEOMETRY else mi.ParamFlags.Differentiable
                 cb.put(name, getattr(self, name), flags)
 
         def parameters_changed(self, keys: list[str] = []) -> None:
@@ -190,23 +182,23 @@ def surfels_class() -> type:
                 super().parameters_changed(keys)
                 return
             self._check_sizes()
-            if not keys or any(k in GEOMETRY_PARAMS for k in keys) \
+            if not keys or any(k in GEOMETRY for k in keys) \
                     or self._faces_for != self.surfel_count():
                 self._rebuild_proxy()
 
         def _check_sizes(self) -> None:
             n = self.surfel_count()
-            for name, width in PARAM_WIDTHS.items():
+            for name, p in PARAMS.items():
                 arr = getattr(self, name)
                 if not isinstance(arr, mi.TensorXf):
                     raise TypeError(f"surfels: parameter {name!r} must be a mi.TensorXf, got {type(arr).__name__}")
                 shape = tuple(arr.shape)
-                if width == -1:
+                if p.width == SH:
                     ok = len(shape) == 3 and shape[0] == n and shape[2] == 3 and shape[1] in (1, 4, 9, 16)
                     want = "[N, K, 3] with K in 1, 4, 9, 16"
                 else:
-                    ok = shape == ((n,) if width == 1 else (n, width))
-                    want = f"[{n}]" if width == 1 else f"[{n}, {width}]"
+                    ok = shape == p.shape(n)
+                    want = str(list(p.shape(n)))
                 if not ok:
                     raise ValueError(
                         f"surfels: parameter {name!r} has shape {list(shape)}, expected {want} "
@@ -280,8 +272,7 @@ def _surfels_from_props(props: Any) -> SurfelSet:
     count = int(props.get("count", 10000))
     if count < 1:
         raise ValueError(f"surfels: count={count} must be >= 1")
-    common = dict(sh_degree=sh_degree, ind_degree=ind_degree,
-                  clay=DEFAULTS["clay"], seed=seed)
+    common = dict(sh_degree=sh_degree, ind_degree=ind_degree, seed=seed)
     if has("mesh_filename"):
         name = props.get("mesh_filename")
         path = _resolve(name)
