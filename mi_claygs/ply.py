@@ -19,6 +19,12 @@ defaults of :data:`DEFAULTS` and black indirect light. 3DGS viewers (SuperSplat,
 expect a third scale: they read ``scale_2`` as missing and most treat the
 splat as flat; for viewers that insist, write with ``flat_scale=True`` to add
 ``scale_2 = log(1e-6)`` (ignored on read).
+
+A **3DGS model** (a ``scale_2`` that is not flat) is converted by one rule: each
+Gaussian becomes the surfel of its two longest axes, its shortest axis the
+normal (the rotation's columns permuted cyclically, so the frame stays
+right-handed); a warning gives the thickness given up (the median ratio of the
+shortest to the longest axis).
 """
 
 from __future__ import annotations
@@ -148,13 +154,20 @@ def read_surfel_ply(path: str | os.PathLike) -> dict[str, np.ndarray]:
             raise SurfelFileError(f"surfel file {str(path)!r}: {e}") from None
         return k
 
+    if n == 0:
+        raise SurfelFileError(f"surfel file {str(path)!r} holds no surfels (its vertex element is "
+                              f"empty); give a model with at least one surfel")
     k = sh_count("f_rest_", "f_rest", 1)
     sh = np.zeros((n, k, 3), np.float32)
     sh[:, 0, :] = stack("f_dc_", 3)
     if k > 1:
         sh[:, 1:, :] = stack("f_rest_", 3 * (k - 1)).reshape(n, 3, k - 1).transpose(0, 2, 1)
+    quaternions, log_scales = stack("rot_", 4), stack("scale_", 2)
+    if "scale_2" in names:
+        quaternions, log_scales = flatten_3dgs(quaternions, np.concatenate([log_scales, col("scale_2")[:, None]], 1),
+                                               str(path))
     out = {"centers": np.stack([col("x"), col("y"), col("z")], axis=1),
-           "quaternions": stack("rot_", 4), "log_scales": stack("scale_", 2),
+           "quaternions": quaternions, "log_scales": log_scales,
            "opacity_logits": col("opacity"), "sh": sh}
     for p in EXTRAS:
         keys = _keys(p.name, p.width)
@@ -166,9 +179,61 @@ def read_surfel_ply(path: str | os.PathLike) -> dict[str, np.ndarray]:
             out[p.name] = arr if p.width > 1 else arr[:, 0]
         else:
             out[p.name] = np.full(p.shape(n), DEFAULTS[p.name], np.float32)
+    _warn_suspicious(out, str(path))
     if count_of("ind_"):
         ki = sh_count("ind_", "ind", 0)
         out["ind_sh"] = stack("ind_", 3 * ki).reshape(n, 3, ki).transpose(0, 2, 1)
     else:
         out["ind_sh"] = black_sh(n, 1)
     return out
+
+
+#: A ``scale_2`` at or below this log-scale is flat (ours write log(1e-6)): not a 3DGS model.
+FLAT_LOG_SCALE = math.log(1e-5)
+
+
+def flatten_3dgs(quaternions: np.ndarray, log_scales: np.ndarray, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """The 2DGS surfels of 3DGS Gaussians: (quaternions [N, 4], log-scales [N, 2]) from the
+    Gaussians' quaternions [N, 4] and three log-scales [N, 3] (see the module doc for the rule).
+    Flat third scales (our ``flat_scale`` files) are dropped without a word."""
+    import warnings
+
+    from .rotations import quat_from_matrix, quat_to_matrix
+
+    if not np.any(log_scales[:, 2] > FLAT_LOG_SCALE):
+        return quaternions, np.ascontiguousarray(log_scales[:, :2])
+    if not np.isfinite(log_scales).all() or not np.isfinite(quaternions).all():
+        return quaternions, np.ascontiguousarray(log_scales[:, :2])   # SurfelSet.validate names them
+    shortest = np.argmin(log_scales, axis=1)
+    # The cyclic column order that puts the shortest axis last: a rotation stays a rotation.
+    order = np.stack([(shortest + 1) % 3, (shortest + 2) % 3, shortest], axis=1)
+    R = np.take_along_axis(quat_to_matrix(quaternions), np.repeat(order[:, None, :], 3, axis=1), axis=2)
+    flat = np.take_along_axis(log_scales, order, axis=1)
+    ratio = float(np.median(np.exp(flat[:, 2] - np.maximum(flat[:, 0], flat[:, 1]))))
+    warnings.warn(f"surfel file {source!r} is a 3DGS model (scale_2 is not flat): each Gaussian is "
+                  f"read as the surfel of its two longest axes, its shortest axis the normal; the "
+                  f"median thickness given up is {ratio:.2g} of a Gaussian's length", stacklevel=3)
+    return quat_from_matrix(R).astype(np.float32), np.ascontiguousarray(flat[:, :2], dtype=np.float32)
+
+
+#: Radiance SH coefficients beyond this are suspicious (a DC of 1e3 is a colour of about 280).
+SH_WARN = 1e3
+
+
+def _warn_suspicious(arrays: dict[str, np.ndarray], source: str) -> None:
+    """Warnings for legal but suspicious values of a surfel file: radiance SH far out of range,
+    surfels much larger or smaller than the model they belong to."""
+    import warnings
+
+    sh = arrays["sh"]
+    if np.isfinite(sh).all() and np.abs(sh).max() > SH_WARN:
+        warnings.warn(f"surfel file {source!r}: radiance SH coefficients up to {np.abs(sh).max():.3g} "
+                      f"(2DGS models stay within a few units): the colours will be far out of range",
+                      stacklevel=3)
+    c, ls = arrays["centers"], arrays["log_scales"]
+    if len(c) > 1 and np.isfinite(c).all() and np.all(np.abs(ls) <= 40):   # else: refused by SurfelSet
+        extent = float(np.max(c.max(0) - c.min(0)))
+        big = float(np.exp(ls.max()))
+        if extent > 0 and big > 100 * extent:
+            warnings.warn(f"surfel file {source!r}: a surfel {big:.3g} wide in a model {extent:.3g} "
+                          f"across; check the scales (2DGS stores log-scales)", stacklevel=3)

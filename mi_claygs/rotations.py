@@ -66,3 +66,36 @@ def random_quaternions(count: int, rng: np.random.Generator) -> np.ndarray:
     """Uniformly distributed random rotations [count, 4]."""
     q = rng.normal(size=(count, 4))
     return (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
+
+
+def quat_from_matrix(m: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w, x, y, z) [N, 4] of rotation matrices [N, 3, 3] (Shepperd's method:
+    the largest of w, x, y, z is found first, so the division is always well conditioned);
+    the inverse of :func:`quat_to_matrix` up to the sign of q."""
+    m = np.asarray(m, np.float64)
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    cands = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], 1)
+    k = np.argmax(cands, 1)
+    q = np.empty((len(m), 4))
+    for i in range(4):
+        sel = k == i
+        if not sel.any():
+            continue
+        a = m[sel]
+        if i == 0:
+            r = np.sqrt(1.0 + tr[sel]) * 2
+            q[sel] = np.stack([0.25 * r, (a[:, 2, 1] - a[:, 1, 2]) / r, (a[:, 0, 2] - a[:, 2, 0]) / r,
+                               (a[:, 1, 0] - a[:, 0, 1]) / r], 1)
+        elif i == 1:
+            r = np.sqrt(1.0 + a[:, 0, 0] - a[:, 1, 1] - a[:, 2, 2]) * 2
+            q[sel] = np.stack([(a[:, 2, 1] - a[:, 1, 2]) / r, 0.25 * r, (a[:, 0, 1] + a[:, 1, 0]) / r,
+                               (a[:, 0, 2] + a[:, 2, 0]) / r], 1)
+        elif i == 2:
+            r = np.sqrt(1.0 + a[:, 1, 1] - a[:, 0, 0] - a[:, 2, 2]) * 2
+            q[sel] = np.stack([(a[:, 0, 2] - a[:, 2, 0]) / r, (a[:, 0, 1] + a[:, 1, 0]) / r, 0.25 * r,
+                               (a[:, 1, 2] + a[:, 2, 1]) / r], 1)
+        else:
+            r = np.sqrt(1.0 + a[:, 2, 2] - a[:, 0, 0] - a[:, 1, 1]) * 2
+            q[sel] = np.stack([(a[:, 1, 0] - a[:, 0, 1]) / r, (a[:, 0, 2] + a[:, 2, 0]) / r,
+                               (a[:, 1, 2] + a[:, 2, 1]) / r, 0.25 * r], 1)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)

@@ -48,6 +48,10 @@ _VERSION_PATTERNS = (
 )
 
 
+class VariantError(ValueError):
+    """The Mitsuba variant asked for cannot run on this machine."""
+
+
 class LLVMNotFoundError(ImportError):
     """No libLLVM >= 16 could be found for Dr.Jit's LLVM backend."""
 
@@ -163,7 +167,14 @@ def set_variant(variant: str = SUPPORTED_VARIANTS[0], *, threads: int | None = N
     if variant not in mi.variants():
         raise ValueError(f"mi_claygs: this Mitsuba build has no variant {variant!r}; "
                          f"available: {mi.variants()}")
-    mi.set_variant(variant)
+    try:
+        mi.set_variant(variant)
+    except ImportError as e:
+        if variant.startswith("cuda"):
+            raise VariantError(f"mi_claygs: variant {variant!r} needs an NVIDIA GPU with its driver, "
+                               f"and none answers here ({str(e).splitlines()[0][:120]}); use "
+                               f"llvm_ad_rgb (--variant llvm_ad_rgb)") from None
+        raise
     if threads is not None:
         if threads < 1:
             raise ValueError(f"set_variant(): threads={threads} must be >= 1")

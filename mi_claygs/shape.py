@@ -22,6 +22,7 @@ import numpy as np
 from .parameters import GEOMETRY, NAMES, PARAMS, SH, sh_coeff_count
 from .surfels import SurfelSet
 from .variants import per_variant
+from .properties import prop
 
 _DOC = r"""
 Surfels (:monosp:`surfels`)
@@ -127,7 +128,7 @@ def surfels_class() -> type:
         __doc__ = _DOC
 
         def __init__(self, props: mi.Properties) -> None:
-            kappa = float(props.get("kappa", 3.0))
+            kappa = prop(props, "surfels", "kappa", float, 3.0)
             if not (kappa > 0.5 and math.isfinite(kappa)):
                 raise ValueError(f"surfels: kappa={kappa} must be a finite number > 0.5 (default 3)")
             surfel_set = _surfels_from_props(props)
@@ -147,6 +148,9 @@ def surfels_class() -> type:
             ``params.update()`` so that the scene rebuilds its BVH.
             """
             surfels.validate("surfels")
+            if len(surfels) == 0:
+                raise ValueError("surfels: the surfel set is empty; a surfels shape needs at least one "
+                                 "surfel (check the PLY file or the pruning that emptied it)")
             for name, arr in surfels.as_dict().items():
                 setattr(self, name, mi.TensorXf(arr))
             self._rebuild_proxy()
@@ -260,26 +264,26 @@ def _surfels_from_props(props: Any) -> SurfelSet:
     has = props.__contains__
     if has("filename") and has("mesh_filename"):
         raise ValueError("surfels: give either 'filename' (a surfel PLY) or 'mesh_filename', not both")
-    seed = int(props.get("seed", 0))
-    sh_degree, ind_degree = int(props.get("sh_degree", 0)), int(props.get("ind_degree", 0))
+    seed = prop(props, "surfels", "seed", int, 0)
+    sh_degree, ind_degree = (prop(props, "surfels", name, int, 0) for name in ("sh_degree", "ind_degree"))
     for name, d in (("sh_degree", sh_degree), ("ind_degree", ind_degree)):
         if d not in (0, 1, 2, 3):
             raise ValueError(f"surfels: {name}={d} must be 0, 1, 2 or 3")
     if has("filename"):
-        name = props.get("filename")
+        name = prop(props, "surfels", "filename", str)
         path = _resolve(name)
         return SurfelSet.load_ply(path)
-    count = int(props.get("count", 10000))
+    count = prop(props, "surfels", "count", int, 10000)
     if count < 1:
         raise ValueError(f"surfels: count={count} must be >= 1")
     common = dict(sh_degree=sh_degree, ind_degree=ind_degree, seed=seed)
     if has("mesh_filename"):
-        name = props.get("mesh_filename")
+        name = prop(props, "surfels", "mesh_filename", str)
         path = _resolve(name)
         if not path.is_file():
             raise FileNotFoundError(f"surfels: mesh_filename {name!r} does not exist (resolved to {str(path)!r})")
         return SurfelSet.on_mesh(path, count, **common)
-    radius = float(props.get("radius", 1.0))
+    radius = prop(props, "surfels", "radius", float, 1.0)
     return SurfelSet.in_sphere(count, radius=radius, **common)
 
 

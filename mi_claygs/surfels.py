@@ -41,6 +41,11 @@ def logit_of(opacity: np.ndarray | float) -> np.ndarray:
     return np.log(o / (1.0 - o))
 
 
+#: Log-scales beyond +-this are refused: a float32 surfel that small or large breaks the
+#: intersection (its squared local coordinates overflow) or the ray-tracing proxy.
+LOG_SCALE_LIMIT = 40.0
+
+
 @dataclass
 class SurfelSet:
     """A model of N 2D Gaussian surfels (NumPy arrays, float32); see the module doc."""
@@ -119,6 +124,13 @@ class SurfelSet:
         if n and (qn < 1e-8).any():
             idx = int(np.argmin(qn))
             raise ValueError(f"{source}: quaternion of surfel {idx} is zero; rotations must be non-zero")
+        bad = ~(np.abs(self.log_scales) <= LOG_SCALE_LIMIT)
+        if bad.any():
+            idx = int(np.argwhere(bad)[0][0])
+            raise ValueError(f"{source}: log_scales must lie in [-{LOG_SCALE_LIMIT:g}, {LOG_SCALE_LIMIT:g}] "
+                             f"(scales e^-{LOG_SCALE_LIMIT:g} to e^{LOG_SCALE_LIMIT:g}), got "
+                             f"{float(self.log_scales[idx][np.argmax(np.abs(self.log_scales[idx]))]):g} at surfel "
+                             f"{idx}: such a surfel renders nothing or covers everything; fix or drop it")
         for name in UNIT:
             arr = getattr(self, name)
             bad = (arr < 0) | (arr > 1)

@@ -484,7 +484,7 @@ def test_config_round_trip_and_errors(tmp_path):
         apply_overrides(Config(), {"clay_albedo": "grey"}, source="t").validate()
     with pytest.raises(ValueError, match=r"lambda_clay_albedo=-1.0 must be >= 0"):
         apply_overrides(Config(), {"lambda_clay_albedo": -1.0}, source="t").validate()
-    with pytest.raises(ValueError, match="--clay-transfer-rays=0 must be >= 1"):
+    with pytest.raises(ValueError, match=r"clay_transfer_rays=0 must be >= 1 \(--clay-transfer-rays\)"):
         apply_overrides(Config(), {"clay_transfer_rays": 0}, source="t").validate()
     with pytest.raises(ValueError, match=r"clay_transfer_offset=-0.1 must be >= 0 \(--clay-transfer-offset\)"):
         apply_overrides(Config(), {"clay_transfer_offset": -0.1}, source="t").validate()

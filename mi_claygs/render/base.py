@@ -18,6 +18,7 @@ import mitsuba as mi
 
 from ..variants import per_variant
 from .traversal import MarchOptions
+from ..properties import prop
 
 
 def leaves(values: list) -> list:
@@ -53,9 +54,9 @@ def read_march_options(props: mi.Properties, plugin: str, *, median: bool = Fals
     """The traversal options shared by every integrator, from its properties."""
     try:
         return MarchOptions(
-            max_hits=int(props.get("max_hits", 256)),
-            min_transmittance=float(props.get("min_transmittance", 1e-3)),
-            alpha_max=float(props.get("alpha_max", 0.99)),
+            max_hits=prop(props, plugin, "max_hits", int, 256),
+            min_transmittance=prop(props, plugin, "min_transmittance", float, 1e-3),
+            alpha_max=prop(props, plugin, "alpha_max", float, 0.99),
             median=median,
         )
     except ValueError as e:

@@ -13,6 +13,7 @@ from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
 from .traversal import MarchResult, march
+from ..properties import prop
 
 _DOC = r"""
 Clay and geometry AOVs of surfels (:monosp:`claygs_clay`)
@@ -148,7 +149,7 @@ def clay_integrator_class() -> type:
 
         def __init__(self, props: mi.Properties) -> None:
             super().__init__(props)
-            self.names = parse_aovs(props.get("aovs", "alpha,depth,normal"))
+            self.names = parse_aovs(prop(props, "claygs_clay", "aovs", str, "alpha,depth,normal"))
             self.near, self.far = read_depth_planes(props, "claygs_clay")
             self.options = read_march_options(props, "claygs_clay",
                                               median="median_depth" in self.names)

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable, NoReturn
 
+from ..properties import prop
+
 if TYPE_CHECKING:
     import mitsuba as mi
 
@@ -121,6 +123,8 @@ class ClayShadingOptions:
             fail(f"{s('transfer_offset')}={self.transfer_offset} must be > 0 (rays from the "
                  "surfel's own centre start inside its layer; leave it out for 3% of the "
                  "surfels' bounding radius)")
+        if self.transfer and not self.enabled:
+            fail(f"{s('transfer')} shadows the shaded clay; {on}")
         if self.transfer and self.shading != "forward":
             fail(f'{s("transfer")} shadows the forward-shaded clay; set {s("shading")}="forward" '
                  f'{also}')
@@ -140,14 +144,12 @@ def read_clay_options(props: mi.Properties) -> ClayShadingOptions:
     """
     d = ClayShadingOptions()
 
-    def get(option: str, convert: Callable[[Any], Any]) -> Any:
-        return convert(props.get(property_name(option), getattr(d, option)))
+    def get(option: str, kind: type) -> Any:
+        return prop(props, "claygs", property_name(option), kind, getattr(d, option))
 
-    offset = property_name("transfer_offset")
     return ClayShadingOptions(
         reflectance=get("reflectance", float), light=get("light", str),
         light_init=get("light_init", float), shading=get("shading", str),
         albedo=get("albedo", str), shadows=get("shadows", bool), transfer=get("transfer", bool),
-        transfer_rays=get("transfer_rays", int),
-        transfer_offset=float(props[offset]) if offset in props else None,
+        transfer_rays=get("transfer_rays", int), transfer_offset=get("transfer_offset", float),
     ).validate()

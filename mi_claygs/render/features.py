@@ -10,6 +10,7 @@ import mitsuba as mi
 
 from ..shading.sh import sh_eval_rgb
 from .traversal import Hit
+from ..properties import prop
 
 
 def gather_rows(tensor: mi.TensorXf, index: mi.UInt32, width: int, active: mi.Bool) -> list[mi.Float]:
@@ -60,7 +61,7 @@ def sh_colour(tensor: mi.TensorXf, h: Hit, direction: Any) -> list:
 
 def read_depth_planes(props: mi.Properties, plugin: str) -> tuple[float, float]:
     """The ``near``/``far`` planes of the distortion's NDC depth mapping (2DGS: 0.2, 100)."""
-    near, far = float(props.get("near", 0.2)), float(props.get("far", 100.0))
+    near, far = prop(props, plugin, "near", float, 0.2), prop(props, plugin, "far", float, 100.0)
     if not 0 < near < far:
         raise ValueError(f"{plugin}: need 0 < near < far, got near={near}, far={far}")
     return near, far

@@ -34,6 +34,7 @@ from .features import distortion, read_depth_planes
 from .gbuffer import gbuffer_features, reflected_features, reflected_ray, surface_point
 from .transfer import shadow_features
 from .traversal import MarchOptions, MarchResult, march
+from ..properties import prop
 
 _DOC = r"""
 Reflective surfels (:monosp:`claygs`)
@@ -198,7 +199,7 @@ _CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh
 
 
 def _choice(props: mi.Properties, name: str, default: str) -> str:
-    value = str(props.get(name, default))
+    value = prop(props, "claygs", name, str, default)
     if value not in _CHOICES[name]:
         raise ValueError(f"claygs: {name}={value!r} is not one of {', '.join(_CHOICES[name])}")
     return value
@@ -213,7 +214,7 @@ def reflective_integrator_class() -> type:
 
         def __init__(self, props: mi.Properties) -> None:
             super().__init__(props)
-            names = [a.strip() for a in str(props.get("aovs", "")).split(",") if a.strip()]
+            names = [a.strip() for a in prop(props, "claygs", "aovs", str, "").split(",") if a.strip()]
             for a in names:
                 if a not in AOV_CHANNELS:
                     raise ValueError(f"claygs: unknown AOV {a!r}; known AOVs: {', '.join(AOV_CHANNELS)}")
@@ -221,8 +222,8 @@ def reflective_integrator_class() -> type:
             self.channels = [c for n in names for c in AOV_CHANNELS[n]]
             self.indirect = _choice(props, "indirect", "sh")
             self.visibility = _choice(props, "visibility", "surfels")
-            self.visibility_soft = bool(props.get("visibility_soft", False))
-            self.smooth_normal = float(props.get("smooth_normal", 1.0))
+            self.visibility_soft = prop(props, "claygs", "visibility_soft", bool, False)
+            self.smooth_normal = prop(props, "claygs", "smooth_normal", float, 1.0)
             if not 0.0 <= self.smooth_normal <= 1.0:
                 raise ValueError(f"claygs: smooth_normal={self.smooth_normal} must lie in [0, 1]")
             clay = read_clay_options(props)
@@ -232,11 +233,11 @@ def reflective_integrator_class() -> type:
             self.clay = ClayShading(clay)
             self._transfer: Any = None   # clay_transfer's P, for _transfer_count surfels
             self._transfer_count = -1
-            self.energy_conserving = bool(props.get("energy_conserving", True))
-            self.env_levels = int(props.get("env_levels", 8))
+            self.energy_conserving = prop(props, "claygs", "energy_conserving", bool, True)
+            self.env_levels = prop(props, "claygs", "env_levels", int, 8)
             if self.env_levels < 2:
                 raise ValueError(f"claygs: env_levels={self.env_levels} must be >= 2")
-            self.ray_offset = float(props["ray_offset"]) if "ray_offset" in props else None
+            self.ray_offset = prop(props, "claygs", "ray_offset", float, None)
             if self.ray_offset is not None and not self.ray_offset >= 0:
                 raise ValueError(f"claygs: ray_offset={self.ray_offset} must be >= 0")
             # The median depth places the reflected rays' origins: the expected depth is
@@ -260,7 +261,7 @@ def reflective_integrator_class() -> type:
             self._light_key: Any = None
             self._mesh_scene: Any = None
             if "visibility_mesh" in props:
-                self.set_visibility_mesh(str(props["visibility_mesh"]))
+                self.set_visibility_mesh(prop(props, "claygs", "visibility_mesh", str))
             elif self.visibility == "mesh":
                 raise ValueError('claygs: visibility="mesh" needs a visibility_mesh (a mesh file), '
                                  "or call set_visibility_mesh() before rendering")

@@ -10,6 +10,7 @@ section, and from Python. Why each default is what it is, with the measurements 
 
 from __future__ import annotations
 
+import math
 import typing
 from dataclasses import dataclass, field, fields, make_dataclass
 from typing import Any, Literal
@@ -18,9 +19,31 @@ from ..parameters import CLAY_REFLECTANCE, LEARNED
 from ..render.clay_options import ClayShadingOptions
 
 
-def opt(default: Any, help: str) -> Any:
-    """A configuration field: its default and its one-line help."""
-    return field(default=default, metadata={"help": help})
+def opt(default: Any, help: str, *, lo: float | None = None, hi: float | None = None,
+        lo_open: bool = False, hi_open: bool = False) -> Any:
+    """A configuration field: its default, its one-line help and, for a number, the range it
+    must lie in (``lo``/``hi``, open with ``lo_open``/``hi_open``; every number must be finite)."""
+    return field(default=default, metadata={"help": help, "range": (lo, hi, lo_open, hi_open)})
+
+
+def check_range(f: Any, value: Any, flag: str) -> None:
+    """Raises ``ValueError`` unless the number ``value`` of field ``f`` is finite and in its range."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    lo, hi, lo_open, hi_open = f.metadata.get("range", (None, None, False, False))
+    bad = not math.isfinite(value)
+    bad = bad or (lo is not None and (value <= lo if lo_open else value < lo))
+    bad = bad or (hi is not None and (value >= hi if hi_open else value > hi))
+    if bad:
+        if lo is not None and hi is not None:
+            want = f"lie in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        elif lo is not None:
+            want = f"be {'>' if lo_open else '>='} {lo:g}"
+        elif hi is not None:
+            want = f"be {'<' if hi_open else '<='} {hi:g}"
+        else:
+            want = "be finite"
+        raise ValueError(f"config: {f.name}={value!r} must {want} ({flag})")
 
 
 def help_of(f: Any) -> str:
@@ -45,28 +68,28 @@ class DataConfig:
     """What to reconstruct."""
 
     dataset: str = opt("", "dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP, ours); empty: the bundled default scene")
-    res: int = opt(1, "integer downscale factor of the images (2 halves the resolution)")
+    res: int = opt(1, "integer downscale factor of the images (2 halves the resolution)", lo=1)
     clay: str = opt("rendered", "clay images: rendered, folder:PATH, folder+paste:PATH, none, or an adapter name")
-    max_views: int = opt(0, "views used for training (0: all)")
+    max_views: int = opt(0, "views used for training (0: all)", lo=0)
 
 
 @dataclass
 class ModelConfig:
     """The surfels and the environment."""
 
-    surfels: int = opt(20000, "initial number of surfels")
+    surfels: int = opt(20000, "initial number of surfels", lo=1)
     init: Literal["hull", "sphere", "points", "mesh"] = opt(
         "hull", "where the surfels start: the masks' visual hull, the bounding sphere, the sparse points, "
                 "or the true mesh (debugging)")
     init_shell: float = opt(0.0, "spread half of the hull's surfels through a shell this thick under it "
                                  "(bounding radii; 0: off)")
     init_carve: float = opt(0.12, "carve the hull with the clay images, at most this deep (bounding radii; 0: off)")
-    init_opacity: float = opt(0.5, "initial opacity, in (0, 1)")
-    ind_degree: int = opt(1, "degree of the indirect-light SH (0..3)")
-    kappa: float = opt(3.0, "cut-off of each Gaussian, in sigmas")
-    env_height: int = opt(16, "height of the learned environment map (its width is twice that)")
-    env_levels: int = opt(6, "prefiltered levels of the environment")
-    env_init: float = opt(0.5, "initial environment radiance (constant)")
+    init_opacity: float = opt(0.5, "initial opacity, in (0, 1)", lo=0, hi=1, lo_open=True, hi_open=True)
+    ind_degree: int = opt(1, "degree of the indirect-light SH (0..3)", lo=0, hi=3)
+    kappa: float = opt(3.0, "cut-off of each Gaussian, in sigmas", lo=0.5, lo_open=True)
+    env_height: int = opt(16, "height of the learned environment map (its width is twice that)", lo=1)
+    env_levels: int = opt(6, "prefiltered levels of the environment", lo=2)
+    env_init: float = opt(0.5, "initial environment radiance (constant)", lo=0)
     learn_clay: bool = opt(True, "learn the per-surfel clay colour (the paper); off keeps it at 0.8")
 
 
@@ -76,8 +99,8 @@ class RenderConfig:
 
     indirect: Literal["sh", "traced", "off"] = opt("sh", "indirect light of the reflective branch")
     visibility: Literal["surfels", "mesh", "off"] = opt("surfels", "visibility of the environment along reflected rays")
-    max_hits: int = opt(128, "hit budget per ray (too few: surfels look transparent)")
-    spp: int = opt(1, "samples per pixel per training render")
+    max_hits: int = opt(128, "hit budget per ray (too few: surfels look transparent)", lo=1)
+    spp: int = opt(1, "samples per pixel per training render", lo=1)
     background: Literal["random", "black", "white"] = opt(
         "random", "background behind masked training views in the losses")
 
@@ -87,9 +110,9 @@ class LossConfig:
     """Loss weights (the paper's values, except the clay model and the normal consistency: the
     evidence's setting, bench/optimiser.md)."""
 
-    lambda_clay: float = opt(1.0, "weight of the clay loss in the clay phase (0 with --init-carve 0: the RGS baseline)")
-    dssim_rgb: float = opt(0.2, "SSIM weight l of the RGB loss (1 - l) L1 + l (1 - SSIM)")
-    dssim_clay: float = opt(0.8, "SSIM weight of the clay loss")
+    lambda_clay: float = opt(1.0, "weight of the clay loss in the clay phase (0 with --init-carve 0: the RGS baseline)", lo=0)
+    dssim_rgb: float = opt(0.2, "SSIM weight l of the RGB loss (1 - l) L1 + l (1 - SSIM)", lo=0, hi=1)
+    dssim_clay: float = opt(0.8, "SSIM weight of the clay loss", lo=0, hi=1)
     clay_branch: Literal["colour", "shaded"] = opt(
         "shaded", "what predicts the clay image: the surfels' clay colour (the paper) or shaded white clay")
     clay_light: Literal["sh", "environment"] = opt(
@@ -99,22 +122,22 @@ class LossConfig:
         "forward", "shade the clay once per pixel (deferred) or at each surfel's normal (forward)")
     clay_albedo: Literal["constant", "surfels"] = opt(
         "surfels", "reflectance of the forward-shaded clay: 0.8 everywhere, or each surfel's own")
-    lambda_clay_albedo: float = opt(0.2, "weight of the prior |rho - 0.8| on the surfels' clay reflectance")
+    lambda_clay_albedo: float = opt(0.2, "weight of the prior |rho - 0.8| on the surfels' clay reflectance", lo=0)
     clay_transfer: bool = opt(False, "shadow the forward-shaded clay with a per-surfel radiance transfer")
-    clay_transfer_every: int = opt(100, "iterations between refreshes of the clay transfer")
-    clay_transfer_rays: int = opt(32, "rays per surfel side of the clay transfer")
-    clay_transfer_offset: float = opt(0.0, "origin offset of the transfer's rays (world units; 0: 3% of the radius)")
-    lambda_normal: float = opt(0.5, "weight of the 2DGS normal-consistency loss (2DGS: 0.05)")
-    normal_from: int = opt(0, "iteration from which the normal consistency is on")
+    clay_transfer_every: int = opt(100, "iterations between refreshes of the clay transfer", lo=1)
+    clay_transfer_rays: int = opt(32, "rays per surfel side of the clay transfer", lo=1)
+    clay_transfer_offset: float = opt(0.0, "origin offset of the transfer's rays (world units; 0: 3% of the radius)", lo=0)
+    lambda_normal: float = opt(0.5, "weight of the 2DGS normal-consistency loss (2DGS: 0.05)", lo=0)
+    normal_from: int = opt(0, "iteration from which the normal consistency is on", lo=0)
     normal_edges: Literal["keep", "skip"] = opt("skip", "depth normals across depth edges: keep (2DGS) or skip")
     normal_depth: Literal["expected", "median"] = opt(
         "expected", "the depth whose normals the normal consistency pulls towards")
     normal_scales: str = opt("1", "the depth normals' stencil reaches in pixels, comma-separated (2DGS: 1)")
     normal_detach: Literal["none", "rendered"] = opt(
         "none", "detach the rendered normals in the normal consistency (rendered) or not (none, 2DGS)")
-    lambda_dist: float = opt(0.0, "weight of the 2DGS depth-distortion loss")
-    dist_from: int = opt(0, "iteration from which the distortion loss is on")
-    lambda_mask: float = opt(0.1, "weight of the mask loss |alpha - mask| (when masks exist)")
+    lambda_dist: float = opt(0.0, "weight of the 2DGS depth-distortion loss", lo=0)
+    dist_from: int = opt(0, "iteration from which the distortion loss is on", lo=0)
+    lambda_mask: float = opt(0.1, "weight of the mask loss |alpha - mask| (when masks exist)", lo=0)
 
     def normal_scales_list(self) -> tuple[int, ...]:
         """``normal_scales`` as distinct stencil reaches, ascending."""
@@ -133,9 +156,9 @@ class LossConfig:
 class ScheduleConfig:
     """Iterations and the clay phase."""
 
-    iters: int = opt(3000, "total iterations")
-    batch_views: int = opt(1, "training views per iteration, their losses averaged into one step")
-    clay_iters: int = opt(600, "T_clay: iterations of the clay phase (the paper: 10k of 50k)")
+    iters: int = opt(3000, "total iterations", lo=1)
+    batch_views: int = opt(1, "training views per iteration, their losses averaged into one step", lo=1)
+    clay_iters: int = opt(600, "T_clay: iterations of the clay phase (the paper: 10k of 50k)", lo=0)
     detach: Detach = opt("pts", "geometry the RGB loss may not move in the clay phase (p, t, s, n, o)")
     smooth_normal: bool = opt(True, "blend the split-sum normal N_smooth = (1 - t/T) sg(N) + (t/T) N in the clay phase")
 
@@ -171,11 +194,12 @@ def _optim_fields() -> list[tuple[str, type, Any]]:
     out: list[tuple[str, type, Any]] = []
     for p in LEARNED:
         unit = ", in scene radii" if p.name == "centers" else ""
-        out.append((p.lr_field, float, opt(p.lr, f"Adam learning rate of the surfels' {p.name}{unit}")))
+        out.append((p.lr_field, float, opt(p.lr, f"Adam learning rate of the surfels' {p.name}{unit}", lo=0)))
         if p.name == "centers":
             out.append(("lr_centers_final", float,
-                        opt(0.01, "final position learning rate, a fraction of the first (exponential decay)")))
-    out.append(("lr_env", float, opt(1e-2, "Adam learning rate of the environment (and the clay light)")))
+                        opt(0.01, "final position learning rate, a fraction of the first (exponential decay)",
+                            lo=0)))
+    out.append(("lr_env", float, opt(1e-2, "Adam learning rate of the environment (and the clay light)", lo=0)))
     return out
 
 
@@ -190,17 +214,17 @@ OptimConfig = make_dataclass("OptimConfig", _optim_fields(), bases=(_PositionSch
 class DensifyConfig:
     """Densification and pruning (the 3DGS/2DGS strategy)."""
 
-    densify_from: int = opt(200, "first iteration that densifies")
-    densify_until: int = opt(2000, "iteration after which nothing is densified")
-    densify_every: int = opt(100, "iterations between densifications")
-    grad_threshold: float = opt(2e-4, "densify surfels whose mean screen-space centre gradient reaches this (NDC units)")
-    split_size: float = opt(0.01, "split surfels larger than this fraction of the scene radius, clone smaller ones")
+    densify_from: int = opt(200, "first iteration that densifies", lo=0)
+    densify_until: int = opt(2000, "iteration after which nothing is densified", lo=0)
+    densify_every: int = opt(100, "iterations between densifications", lo=1)
+    grad_threshold: float = opt(2e-4, "densify surfels whose mean screen-space centre gradient reaches this (NDC units)", lo=0)
+    split_size: float = opt(0.01, "split surfels larger than this fraction of the scene radius, clone smaller ones", lo=0)
     flat_tolerance: float = opt(0.0, "also split surfels whose rim stands off the curved surface by this "
-                                     "fraction of the radius (0: off)")
-    min_opacity: float = opt(0.005, "prune surfels with opacity below this")
-    max_size: float = opt(0.1, "prune surfels larger than this fraction of the scene radius")
-    opacity_reset_every: int = opt(1000, "reset opacities every this many iterations (0: never)")
-    max_surfels: int = opt(200000, "never grow beyond this many surfels")
+                                     "fraction of the radius (0: off)", lo=0)
+    min_opacity: float = opt(0.005, "prune surfels with opacity below this", lo=0, hi=1, hi_open=True)
+    max_size: float = opt(0.1, "prune surfels larger than this fraction of the scene radius", lo=0, lo_open=True)
+    opacity_reset_every: int = opt(1000, "reset opacities every this many iterations (0: never)", lo=0)
+    max_surfels: int = opt(200000, "never grow beyond this many surfels", lo=1)
     revised_opacity: bool = opt(True, "give a clone and its copy the opacity 1 - sqrt(1 - a) (Rota Bulo et al. 2024)")
 
 
@@ -210,14 +234,14 @@ class RunConfig:
 
     out: str = opt("out/default", "output folder")
     variant: Literal["llvm_ad_rgb", "cuda_ad_rgb"] = opt("llvm_ad_rgb", "Mitsuba variant")
-    seed: int = opt(0, "random seed (view order, initialisation)")
-    checkpoint_every: int = opt(500, "write a checkpoint every this many iterations (0: at the end and on Ctrl-C)")
-    log_every: int = opt(10, "log losses every this many iterations")
-    mesh_every: int = opt(500, "extract a mesh for --visibility mesh every this many iterations")
-    mesh_resolution: int = opt(192, "voxels along the longest side of the output mesh's TSDF grid")
+    seed: int = opt(0, "random seed (view order, initialisation)", lo=0)
+    checkpoint_every: int = opt(500, "write a checkpoint every this many iterations (0: at the end and on Ctrl-C)", lo=0)
+    log_every: int = opt(10, "log losses every this many iterations", lo=1)
+    mesh_every: int = opt(500, "extract a mesh for --visibility mesh every this many iterations", lo=1)
+    mesh_resolution: int = opt(192, "voxels along the longest side of the output mesh's TSDF grid", lo=8)
     mesh_depth: Literal["median", "mean"] = opt("median", "depth fused into the output mesh")
     mesh_supersample: int = opt(0, "render the mesh's depth at this multiple of the training resolution "
-                                   "(0: automatic)")
+                                   "(0: automatic)", lo=0, hi=8)
 
 
 @dataclass
@@ -243,37 +267,15 @@ class Config:
             for f in fields(section):
                 allowed = choices_of(type(section), f.name)
                 value = getattr(section, f.name)
+                flag = "--" + f.name.replace("_", "-")
                 if allowed is not None and value not in allowed:
-                    raise ValueError(f"config: {f.name}={value!r} is not one of {', '.join(allowed)} "
-                                     f"(--{f.name.replace('_', '-')})")
-        positive = [("data", "res"), ("model", "surfels"), ("schedule", "iters"),
-                    ("schedule", "batch_views"), ("render", "spp"),
-                    ("render", "max_hits"), ("model", "env_height"), ("run", "mesh_resolution")]
-        for section, name in positive:
-            if getattr(getattr(self, section), name) < 1:
-                raise ValueError(f"config: {name} must be >= 1 (--{name.replace('_', '-')})")
-        if not 0 <= self.schedule.clay_iters <= self.schedule.iters:
+                    raise ValueError(f"config: {f.name}={value!r} is not one of {', '.join(allowed)} ({flag})")
+                check_range(f, value, flag)
+        if not self.schedule.clay_iters <= self.schedule.iters:
             raise ValueError(f"config: clay_iters={self.schedule.clay_iters} must lie in [0, iters="
                              f"{self.schedule.iters}] (--clay-iters)")
-        for section in (self.loss, self.optim):
-            for f in fields(section):
-                v = getattr(section, f.name)
-                if isinstance(v, float) and not v >= 0:
-                    raise ValueError(f"config: {f.name}={v} must be >= 0 (--{f.name.replace('_', '-')})")
-        if not self.densify.flat_tolerance >= 0:
-            raise ValueError(f"config: flat_tolerance={self.densify.flat_tolerance} must be >= 0 "
-                             f"(0: off) (--flat-tolerance)")
-        if not 0 <= self.run.mesh_supersample <= 8:
-            raise ValueError(f"config: mesh_supersample={self.run.mesh_supersample} must be 0 "
-                             f"(automatic) or 1..8 (--mesh-supersample)")
-        if self.model.ind_degree not in (0, 1, 2, 3):
-            raise ValueError(f"config: ind_degree={self.model.ind_degree} must be 0..3 (--ind-degree)")
         check_init_shell(self.model.init_shell, self.model.init)
         self._check_carve()
-        if not 0 < self.model.init_opacity < 1:
-            raise ValueError(f"config: init_opacity={self.model.init_opacity} must lie in (0, 1)")
-        if self.loss.clay_transfer_every < 1:
-            raise ValueError("config: clay_transfer_every must be >= 1 (--clay-transfer-every)")
         shaded = self.loss.clay_branch == "shaded"
         try:   # which clay options combine: the plugin's rules, in this command line's words
             self.clay_shading_options().validate(

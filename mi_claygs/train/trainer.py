@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
@@ -33,6 +34,9 @@ from .losses import Renders, training_loss
 from .schedule import phase_at, position_lr
 from .strategy import DensifyStrategy, ndc_gradient
 from .views import TrainView, prepare_views
+
+#: Fewer training views than this get a warning.
+FEW_VIEWS = 8
 
 #: Iterations between checks that rays do not run out of the hit budget.
 BUDGET_CHECK_EVERY = 100
@@ -58,6 +62,11 @@ class Trainer:
         self.center, self.radius = dataset.bounding_sphere()
         self.views = prepare_views(dataset, "train", c.data.res, with_clay=c.clay_enabled,
                                    max_views=c.data.max_views)
+        if len(self.views) < FEW_VIEWS:
+            warnings.warn(f"{len(self.views)} training view{'s' if len(self.views) > 1 else ''}: "
+                          f"multi-view reconstruction needs views from many sides (the field's "
+                          f"datasets have 50-100); expect a poor surface"
+                          + (" (--max-views limits them)" if c.data.max_views else ""), stacklevel=2)
         if c.schedule.batch_views > len(self.views):
             raise TrainingError(f"batch_views={c.schedule.batch_views} exceeds the {len(self.views)} "
                                 f"training views; lower --batch-views (or --max-views=0 for all views)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -11,6 +12,9 @@ from ..data.cameras import NEAR_CLIP, Camera
 from ..data.dataset import Dataset
 from ..imageio import resize, srgb
 from .errors import TrainingError
+
+#: Image side (pixels) below which a downscaled training view is warned about.
+MIN_SIDE = 16
 
 
 @dataclass
@@ -63,7 +67,16 @@ def prepare_views(dataset: Dataset, split: str, res: int, *, with_clay: bool,
         views = views[:: max(1, len(views) // max_views)][:max_views]
     out = []
     for v in views:
-        w, h = max(1, v.width // res), max(1, v.height // res)
+        w, h = v.width // res, v.height // res
+        if min(w, h) < 1:
+            raise TrainingError(
+                f"--res {res} is a downscale factor (2 halves the resolution): view {v.name!r}'s "
+                f"{v.width}x{v.height} image would be smaller than a pixel; give --res between 1 and "
+                f"{min(v.width, v.height)} (1: full resolution)")
+        if min(w, h) < MIN_SIDE and min(v.width, v.height) >= MIN_SIDE:
+            warnings.warn(f"--res {res} trains on {w}x{h} images (view {v.name!r} is {v.width}x"
+                          f"{v.height}): below {MIN_SIDE} px a side the losses see little of the "
+                          f"object; --res is a downscale factor, not a size", stacklevel=2)
         cam = v.camera.resized(w, h)
         # Premultiply in linear at full resolution, then area-filter (straight-alpha images).
         full_mask = v.mask()
