@@ -7,7 +7,8 @@ baseline. For each it prints SHA-256 digests of every checkpoint array (surfels,
 densification statistics), of the loss history, of a render of the first training view and of
 the fused mesh. Run it at two commits on the same machine and compare the lines::
 
-    git worktree add /tmp/before HEAD~1
+    git worktree add /tmp/before REV          # the commit before the change
+    cp bench/bench_equivalence.py /tmp/before/bench/   # this script runs there too
     (cd /tmp/before && PYTHONPATH=. python bench/bench_equivalence.py /tmp/eq-before)
     python bench/bench_equivalence.py /tmp/eq-after --data /tmp/eq-before/scene
     diff /tmp/eq-before/digests.json /tmp/eq-after/digests.json
@@ -53,7 +54,12 @@ def main(argv: list[str] | None = None) -> None:
     from mi_claygs.clay.registry import attach_clay
     from mi_claygs.data.loaders import load_dataset
     from mi_claygs.synth.scene import default_scene_config, render_dataset
-    from mi_claygs.train import Trainer, apply_overrides, fuse_mesh, preset
+    try:
+        from mi_claygs.train import Trainer, apply_overrides, fuse_mesh, preset
+    except ImportError:   # a commit from before mi_claygs.train's face (up to 9ed4ea6)
+        from mi_claygs.train.config import apply_overrides, preset
+        from mi_claygs.train.outputs import fuse_mesh
+        from mi_claygs.train.trainer import Trainer
 
     args.out.mkdir(parents=True, exist_ok=True)
     data = args.out / "scene"

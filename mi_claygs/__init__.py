@@ -9,7 +9,10 @@ variant by :func:`register`; call it again after every ``mi.set_variant``::
 
     mi.set_variant("llvm_ad_rgb")
     mi_claygs.register()
-    scene = mi.load_file("scenes/clay_sphere.xml")
+    scene = mi.load_file(str(mi_claygs.resources.scene_path("clay_sphere")))
+
+In a source checkout the top-level ``plugins/`` is ``mi_claygs.plugins``, as in a wheel
+(:func:`mi_claygs.resources.map_source_plugins`).
 """
 
 from __future__ import annotations
@@ -18,8 +21,13 @@ from .runtime import ensure_llvm as _ensure_llvm
 
 _ensure_llvm()
 
-from .runtime import PLUGIN_MODULES, SUPPORTED_VARIANTS, check_variant, register, set_variant  # noqa: E402
+from . import resources  # noqa: E402
+
+resources.map_source_plugins()
+
+from .registration import PLUGIN_MODULES, register, set_variant  # noqa: E402
+from .runtime import SUPPORTED_VARIANTS, check_variant  # noqa: E402
 
 __version__ = "0.1.0"
 
-__all__ = ["register", "set_variant", "check_variant", "SUPPORTED_VARIANTS", "PLUGIN_MODULES", "__version__"]
+__all__ = ["resources", "register", "set_variant", "check_variant", "SUPPORTED_VARIANTS", "PLUGIN_MODULES", "__version__"]

@@ -256,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from .data import DatasetError
     from .imageio import ImageReadError
-    from .runtime import set_variant
+    from .registration import set_variant
 
     set_variant(args.variant)
     try:

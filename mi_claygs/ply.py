@@ -42,9 +42,9 @@ from .parameters import DEFAULTS, PARAMS, black_sh, sh_degree_of
 REQUIRED_2DGS = ("x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
                  "scale_0", "scale_1", "rot_0", "rot_1", "rot_2", "rot_3")
 
-#: Our extra attributes (after the 2DGS ones, before ``ind_*``): the per-surfel parameters that
-#: have a default, since a plain 2DGS file lacks them.
-EXTRAS = tuple(PARAMS[name] for name in DEFAULTS)
+#: Our extra attributes, in file order (after the 2DGS ones, before ``ind_*``); a plain 2DGS file
+#: lacks them and reads as their defaults.
+EXTRAS = tuple(PARAMS[name] for name in ("albedo", "metallic", "roughness", "clay"))
 
 
 class SurfelFileError(ValueError):

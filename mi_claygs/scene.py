@@ -45,7 +45,7 @@ def surfel_scene(surfels: SurfelSet | Any, *, integrator: dict | None = None,
     Args:
         surfels: a :class:`SurfelSet` or an existing ``surfels`` shape.
         integrator: integrator dict (default ``claygs_clay`` with alpha, depth, normal).
-        sensors: sensor dicts (default: one 64x64 view from (0, -4, 1.5)).
+        sensors: sensor dicts (default: one 64x64 view from (0, -4, 1.5); ``()``: none).
         extra: further scene entries (emitters, shapes) by name.
     """
     import mitsuba as mi
@@ -53,7 +53,7 @@ def surfel_scene(surfels: SurfelSet | Any, *, integrator: dict | None = None,
     shape = surfels_shape(surfels, kappa=kappa) if isinstance(surfels, SurfelSet) else surfels
     d: dict = {"type": "scene", "surfels": shape,
                "integrator": integrator or {"type": "claygs_clay", "aovs": "alpha,depth,normal"}}
-    for i, s in enumerate(sensors or [perspective_sensor((0, -4, 1.5))]):
+    for i, s in enumerate(sensors if sensors is not None else [perspective_sensor((0, -4, 1.5))]):
         d[f"sensor_{i}"] = s
     d.update(extra or {})
     return mi.load_dict(d)
@@ -66,6 +66,5 @@ def environment_scene(surfels: SurfelSet, env: np.ndarray, *, integrator: Any,
     (a dict or an integrator); no sensors (pass one to ``mi.render``)."""
     import mitsuba as mi
 
-    return mi.load_dict({"type": "scene", "surfels": surfels_shape(surfels, kappa=kappa),
-                         "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
-                         "integrator": integrator})
+    return surfel_scene(surfels, integrator=integrator, sensors=(), kappa=kappa,
+                        extra={"env": {"type": "envmap", "bitmap": mi.Bitmap(env)}})

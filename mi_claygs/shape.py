@@ -246,7 +246,7 @@ def frame(q: Any) -> tuple[Any, Any, Any]:
     """Tangents t_u, t_v and normal n from quaternions (w, x, y, z) (Dr.Jit Vector4f).
 
     The quaternion is normalised first; the result are the columns of its
-    rotation matrix (same formula as :func:`mi_claygs.surfels.quat_to_matrix`).
+    rotation matrix (same formula as :func:`mi_claygs.rotations.quat_to_matrix`).
     """
     import drjit as dr
     import mitsuba as mi

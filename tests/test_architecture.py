@@ -105,7 +105,14 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def _graph() -> dict[str, set[str]]:
     modules = _modules()
-    return {name: _imports(name, path, modules) for name, path in modules.items()}
+    graph = {name: _imports(name, path, modules) for name, path in modules.items()}
+    # Imports by name at run time (importlib): registering the plugins imports each of them.
+    from mi_claygs.registration import PLUGIN_MODULES
+
+    for name, path in modules.items():
+        if "import_module" in path.read_text() and "mi_claygs.plugins" in path.read_text():
+            graph[name] |= {f"mi_claygs.plugins.{p}" for p in PLUGIN_MODULES}
+    return graph
 
 
 def test_the_import_graph_has_no_circles():
@@ -115,11 +122,15 @@ def test_the_import_graph_has_no_circles():
 
 
 def test_the_circle_finder_finds_circles():
-    """The slow twin: a graph with a known circle, and a lazy import between two real modules."""
+    """The slow twin: a graph with a known circle; an import inside a function, a type-only one
+    and an import by name between real modules."""
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     modules = _modules()
-    src = ROOT / "mi_claygs" / "train" / "views.py"
-    assert "mi_claygs.train.errors" in _imports("mi_claygs.train.views", src, modules)
+    trainer = _imports("mi_claygs.train.trainer", ROOT / "mi_claygs" / "train" / "trainer.py", modules)
+    assert "mi_claygs.render.differentiable" in trainer   # imported inside Trainer.objective
+    losses = _imports("mi_claygs.train.losses", ROOT / "mi_claygs" / "train" / "losses.py", modules)
+    assert "mi_claygs.train.config" not in losses   # only under TYPE_CHECKING
+    assert "mi_claygs.plugins.claygs" in _graph()["mi_claygs.registration"]
 
 
 @pytest.mark.parametrize("name", sorted(_modules()))

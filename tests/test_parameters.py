@@ -22,11 +22,12 @@ def test_the_optimisers_groups_and_lr_fields_derive_from_the_table():
     from mi_claygs.train.config import Config
 
     c = Config()
-    lr_fields = {f.name for f in fields(c.optim)}
-    assert {p.lr_field for p in LEARNED} | {"lr_centers_final", "lr_env"} == lr_fields
-    for p in LEARNED:
-        if p.name != "centers":
-            assert getattr(c.optim, p.lr_field) == p.lr
+    # The learning rates the optimiser has always used (3DGS/2DGS's, positions in scene radii).
+    assert {f.name: getattr(c.optim, f.name) for f in fields(c.optim)} == {
+        "lr_centers": 1.6e-4, "lr_centers_final": 0.01, "lr_quaternions": 1e-3, "lr_log_scales": 5e-3,
+        "lr_opacity": 0.05, "lr_albedo": 5e-3, "lr_metallic": 5e-3, "lr_roughness": 5e-3,
+        "lr_clay": 5e-3, "lr_ind": 2.5e-3, "lr_env": 1e-2}
+    assert {p.lr_field for p in LEARNED} | {"lr_centers_final", "lr_env"} == set(vars(c.optim))
     lrs = learning_rates(c, radius=2.0, clay_params={})
     assert {k.removeprefix("surfels.") for k in lrs if k.startswith("surfels.")} == {p.name for p in LEARNED}
     assert lrs["surfels.centers"] == pytest.approx(PARAMS["centers"].lr * 2.0)
@@ -41,12 +42,14 @@ def test_the_shape_traverses_the_tables_rows(variant):
     params = mi.traverse(surfels_shape(SurfelSet.in_sphere(5)))
     keys = [k for k in params.keys() if not k.startswith(("vertex_", "faces"))]
     assert tuple(keys) == NAMES
+    assert GEOMETRY == ("centers", "quaternions", "log_scales")
     for name in NAMES:
         discontinuous = bool(params.flags(name) & int(mi.ParamFlags.Discontinuous))
         assert discontinuous == (name in GEOMETRY), name
 
 
 def test_defaults_starts_and_ranges():
+    assert DEFAULTS == {"albedo": 0.5, "metallic": 0.0, "roughness": 0.5, "clay": 0.8}
     s = SurfelSet.create(np.zeros((2, 3)), scales=0.1)
     for name, value in DEFAULTS.items():
         assert np.all(getattr(s, name) == np.float32(value)), name

@@ -57,7 +57,7 @@ def test_plugin_classes_come_from_the_factory(variant):
     assert isinstance(mi.load_dict({"type": "claygs"}), before)
 
 
-def test_is_surfels_knows_every_variants_shape(variant):
+def test_is_surfels_tells_the_shape_from_other_objects(variant):
     s = SurfelSet.create(np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.2]]), scales=0.1,
                          normals=np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]))
     scene = surfel_scene(s, integrator={"type": "claygs_clay"})

@@ -4,7 +4,7 @@ For datasets written by :mod:`mi_claygs.synth` the clay images already exist
 (``clay/<split>/<name>.png``, rendered under the same light) and are used as
 they are. Otherwise, if the dataset has a ground-truth mesh, clay images are
 rendered now with Mitsuba's ``path`` integrator: white Lambertian clay
-(:data:`~mi_claygs.synth.materials.CLAY_REFLECTANCE`) under the dataset's own
+(:data:`~mi_claygs.parameters.CLAY_REFLECTANCE`) under the dataset's own
 environment when ``scene.json`` records one, else under uniform white light.
 """
 
@@ -17,6 +17,7 @@ import numpy as np
 
 from ..data.dataset import Dataset, View
 from ..imageio import linear_to_srgb
+from ..parameters import CLAY_REFLECTANCE
 from .registry import ClayError
 
 CLAY_DIR = "clay"
@@ -80,7 +81,7 @@ class RenderedClay:
         rec = dataset.metadata.get("scene", {})
         env = clay_environment(dataset)
         max_depth = int(rec.get("config", {}).get("max_depth", 8))
-        refl = float(rec.get("config", {}).get("clay_reflectance", 0.8))
+        refl = float(rec.get("config", {}).get("clay_reflectance", CLAY_REFLECTANCE))
         scene = mi.load_dict(scene_dict(Path(dataset.mesh_path), clay_bsdf_dict(refl), env,
                                         max_depth))
         out = {}

@@ -22,7 +22,7 @@ DepthRender = Callable[[Camera], tuple[np.ndarray, np.ndarray]]
 def fuse_rendered(cameras: Sequence[Camera], render: DepthRender, *, center: np.ndarray,
                   radius: float, resolution: int, supersample: int = 1,
                   near_clip: float = NEAR_CLIP, masks: Sequence[np.ndarray] | None = None,
-                  advice: str = "") -> Any:
+                  advice: str = "", subject: str = "the rendered depth is") -> Any:
     """TSDF fusion of the depth that ``render`` gives for each camera, on the bounding cube of
     the scene (1.1 ``radius`` about ``center``, ``resolution`` voxels a side).
 
@@ -36,6 +36,7 @@ def fuse_rendered(cameras: Sequence[Camera], render: DepthRender, *, center: np.
         masks: the views' masks ([H, W] coverage); with them, depth that covers far less than
             the masks (transparent surfels) is told apart from a fusion failure.
         advice: what to tell the user in that case (e.g. the options that make surfels opaque).
+        subject: what renders transparent, in that message (``"the surfels render"``).
 
     Returns:
         A ``trimesh.Trimesh``.
@@ -66,6 +67,6 @@ def fuse_rendered(cameras: Sequence[Camera], render: DepthRender, *, center: np.
             raise
         peak = max(float(np.max(a)) for a in alphas)
         raise FusionError(
-            f"no surface to fuse into a mesh: the surfels render nearly transparent ({solid:.1%} "
+            f"no surface to fuse into a mesh: {subject} nearly transparent ({solid:.1%} "
             f"of the pixels reach alpha {MASK_THRESHOLD}, against {inside:.1%} inside the "
-            f"training masks; the most opaque pixel {peak:.2f}). {advice}".rstrip()) from e
+            f"views' masks; the most opaque pixel {peak:.2f}). {advice}".rstrip()) from e

@@ -3,7 +3,7 @@ of a set of cameras (needs a JIT variant)."""
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -38,6 +38,32 @@ def mitsuba_mesh(mesh, name: str = "mesh"):
     params["faces"] = mi.UInt32(f.ravel())
     params.update()
     return out
+
+
+def as_mitsuba_mesh(mesh: Any, what: str, *, name: str = "mesh") -> Any:
+    """``mesh`` as a Mitsuba ``Mesh``: a Mitsuba mesh as it is, a ``trimesh.Trimesh`` converted,
+    a file (any format trimesh reads; resolved by Mitsuba's file resolver) loaded.
+
+    Raises:
+        FileNotFoundError / TypeError / ValueError: naming ``what`` (e.g. ``"claygs:
+            visibility_mesh"``) and what it must be.
+    """
+    import os
+
+    import mitsuba as mi
+    import trimesh
+
+    if isinstance(mesh, mi.Mesh):
+        return mesh
+    if isinstance(mesh, (str, bytes)) or hasattr(mesh, "__fspath__"):
+        path = str(mi.file_resolver().resolve(os.fspath(mesh)))
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"{what} {str(mesh)!r} does not exist")
+        mesh = trimesh.load(path, force="mesh")
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise TypeError(f"{what} must be a Mitsuba mesh, a trimesh.Trimesh or a mesh file, not "
+                        f"{type(mesh).__name__}")
+    return mitsuba_mesh(mesh, name)
 
 
 def raycast_points(mesh, cameras: Sequence[Camera]) -> list[np.ndarray]:

@@ -21,7 +21,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..shading.deferred import blended_surface
-from ..geometry.raycast import mitsuba_mesh
+from ..geometry.raycast import as_mitsuba_mesh
 from ..shading.envlight import EnvironmentLight, check_texels
 from ..shading.ggx import DFG
 from ..shading.splitsum import shade_split_sum
@@ -305,18 +305,8 @@ def reflective_integrator_class() -> type:
 
         def set_visibility_mesh(self, mesh: Any) -> None:
             """Uses ``mesh`` (a Mitsuba mesh, a trimesh mesh or a file) for ``visibility="mesh"``."""
-            if isinstance(mesh, (str, bytes)) or hasattr(mesh, "__fspath__"):
-                import os
-
-                import trimesh
-
-                path = str(mi.file_resolver().resolve(os.fspath(mesh)))
-                if not os.path.isfile(path):
-                    raise FileNotFoundError(f"claygs: visibility_mesh {str(mesh)!r} does not exist")
-                mesh = trimesh.load(path, force="mesh")
-            if not isinstance(mesh, mi.Mesh):
-                mesh = mitsuba_mesh(mesh, "visibility_mesh")
-            self._mesh_scene = mi.load_dict({"type": "scene", "mesh": mesh})
+            self._mesh_scene = mi.load_dict({"type": "scene", "mesh": as_mitsuba_mesh(
+                mesh, "claygs: visibility_mesh", name="visibility_mesh")})
 
         def environment(self, scene: mi.Scene) -> Any:
             """The prefiltered environment of ``scene`` (rebuilt from its current texels)."""

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-#: Clay = white matte. Mitsuba's Lambertian ``diffuse`` with reflectance 0.8 matches
-#: Blender's Principled "metallic 0, roughness 1" clay within ~3 % (DESIGN.md);
-#: Mitsuba's own ``principled`` clay (Burley diffuse) is ~10 % off.
-CLAY_REFLECTANCE = 0.8
+# Clay = white matte: Mitsuba's Lambertian ``diffuse`` of reflectance CLAY_REFLECTANCE (0.8, the
+# one value, in mi_claygs.parameters) matches Blender's Principled "metallic 0, roughness 1" clay
+# within ~3 % (DESIGN.md); Mitsuba's own ``principled`` clay (Burley diffuse) is ~10 % off.
+from ..parameters import CLAY_REFLECTANCE
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from . import adam
 from .errors import TrainingError
 
 
-class Trainer(Protocol):
+class CheckpointedRun(Protocol):
     """What a checkpoint saves and restores of a run (:class:`~mi_claygs.train.trainer.Trainer`
     has it)."""
 
@@ -71,12 +71,12 @@ def checkpoint_meta(path: str | os.PathLike) -> dict[str, Any]:
     return meta
 
 
-def state_arrays(trainer: Trainer) -> dict[str, np.ndarray]:
+def state_arrays(trainer: CheckpointedRun) -> dict[str, np.ndarray]:
     """Everything needed to continue ``trainer`` bit for bit, as NumPy arrays."""
     arrays: dict[str, np.ndarray] = {}
-    for key in trainer.opt.state:
+    for key in trainer.opt.keys():
         state = adam.moments(trainer.opt, key)
-        arrays[f"value/{key}"] = np.array(trainer.opt.state[key][0])
+        arrays[f"value/{key}"] = np.array(trainer.opt[key])
         arrays[f"m/{key}"] = state.m
         arrays[f"v/{key}"] = state.v
         arrays[f"t/{key}"] = state.step
@@ -94,7 +94,7 @@ def state_arrays(trainer: Trainer) -> dict[str, np.ndarray]:
     return arrays
 
 
-def save_checkpoint(trainer: Trainer, path: str | os.PathLike) -> Path:
+def save_checkpoint(trainer: CheckpointedRun, path: str | os.PathLike) -> Path:
     """Writes ``trainer``'s checkpoint to ``path`` atomically (temporary file, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -104,7 +104,7 @@ def save_checkpoint(trainer: Trainer, path: str | os.PathLike) -> Path:
     return path
 
 
-def load_checkpoint(trainer: Trainer, path: str | os.PathLike) -> None:
+def load_checkpoint(trainer: CheckpointedRun, path: str | os.PathLike) -> None:
     """Restores a checkpoint written by :func:`save_checkpoint` into ``trainer`` (built with the
     same configuration)."""
     import mitsuba as mi
@@ -118,7 +118,7 @@ def load_checkpoint(trainer: Trainer, path: str | os.PathLike) -> None:
     del data["meta"]
     opt = trainer.opt
     keys = [k[len("value/"):] for k in data if k.startswith("value/")]
-    missing = set(opt.state) - set(keys)
+    missing = set(opt.keys()) - set(keys)
     if missing:
         raise TrainingError(f"checkpoint {str(path)!r} lacks {sorted(missing)}: it was written by a "
                             f"different configuration")
@@ -131,9 +131,13 @@ def load_checkpoint(trainer: Trainer, path: str | os.PathLike) -> None:
     for key in keys:
         opt[key] = mi.TensorXf(data[f"value/{key}"])
         lr = float(data[f"lr/{key}"])
-        adam.set_moments(opt, key, adam.Moments(
-            step=np.asarray(data[f"t/{key}"]).ravel(), m=data[f"m/{key}"].ravel(),
-            v=data[f"v/{key}"].ravel(), lr=None if math.isnan(lr) else lr))
+        try:
+            adam.set_moments(opt, key, adam.Moments(
+                step=np.asarray(data[f"t/{key}"]).ravel(), m=data[f"m/{key}"].ravel(),
+                v=data[f"v/{key}"].ravel(), lr=None if math.isnan(lr) else lr))
+        except ValueError as e:
+            raise TrainingError(f"checkpoint {str(path)!r} is inconsistent ({e}); delete it or start "
+                                f"without --resume") from None
     trainer.update_params()
     trainer.densify_state = {k[len("densify/"):]: data[k].copy() for k in data if k.startswith("densify/")}
     clay = trainer.clay

@@ -263,7 +263,7 @@ class Config:
 
     def validate(self) -> "Config":
         """Checks values and combinations; raises ``ValueError`` naming the field and the fix."""
-        for sname, section in self.sections():
+        for _, section in self.sections():
             for f in fields(section):
                 allowed = choices_of(type(section), f.name)
                 value = getattr(section, f.name)

@@ -164,7 +164,7 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
         lambda cam: render(cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)),
         center=trainer.center, radius=trainer.radius, resolution=res,
         supersample=supersample or mesh_supersample(trainer, res),
-        masks=[v.mask for v in trainer.views], advice=advice)
+        masks=[v.mask for v in trainer.views], advice=advice, subject="the surfels render")
 
 
 def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float) -> dict[str, Any]:

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from ..parameters import NAMES
-from ..surfels import logit_of, opacity_of, quat_to_matrix
+from ..rotations import quat_to_matrix
+from ..surfels import logit_of, opacity_of
 from . import adam
 from .config import DensifyConfig
 
