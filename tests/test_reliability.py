@@ -150,3 +150,48 @@ def test_few_training_views_are_warned_about(small_dataset, tmp_path):
     c.data.clay, c.model.surfels, c.model.init, c.run.out = "none", 200, "sphere", str(tmp_path)
     with pytest.warns(UserWarning, match="3 training views: multi-view reconstruction needs views"):
         Trainer(c, small_dataset, progress=False)
+
+
+def test_deterministic_runs_and_resumes_give_the_same_bits(small_dataset, tmp_path):
+    """--deterministic: two runs of one seed, and a run stopped, checkpointed and resumed, end
+    with identical surfels, environment and losses (several threads' gradient sums differ in
+    their last bits from run to run)."""
+    import drjit as dr
+
+    from mi_claygs.clay.registry import attach_clay
+    from mi_claygs.train import Trainer, preset
+
+    data = attach_clay(small_dataset, "rendered")
+
+    def config(out):
+        c = preset("fast")
+        c.data.res, c.model.surfels, c.model.env_height, c.render.max_hits = 1, 400, 8, 16
+        c.schedule.iters, c.schedule.clay_iters = 10, 5
+        c.densify = replace(c.densify, densify_from=4, densify_until=8, densify_every=4)
+        c.run.out, c.run.checkpoint_every, c.run.deterministic = str(out), 0, True
+        return c
+
+    threads = dr.thread_count()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # three views
+            runs = [Trainer(config(tmp_path / k), data, progress=False) for k in "ab"]
+            assert dr.thread_count() == 1
+            for t in runs:
+                t.train()
+            half = Trainer(config(tmp_path / "c"), data, progress=False)
+            while half.iteration < 6:
+                half.step()
+            half.save_checkpoint(tmp_path / "c" / "checkpoint.npz")
+            resumed = Trainer(config(tmp_path / "c"), data, progress=False)
+            resumed.load_checkpoint(tmp_path / "c" / "checkpoint.npz")
+            resumed.train()
+    finally:
+        dr.set_thread_count(threads)
+    for other in (runs[1], resumed):
+        for name, arr in runs[0].surfels().as_dict().items():
+            np.testing.assert_array_equal(getattr(other.surfels(), name), arr, err_msg=name)
+        np.testing.assert_array_equal(other.environment(), runs[0].environment())
+    losses = [h["loss"] for h in runs[0].history]
+    assert [h["loss"] for h in runs[1].history] == losses
+    assert [h["loss"] for h in resumed.history] == losses[6:]   # steps by hand leave no history

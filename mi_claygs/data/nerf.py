@@ -67,18 +67,34 @@ def _resolve_image(root: Path, file_path: str, json_path: Path) -> Path:
                        f"restore the image or remove the frame.")
 
 
+def _number(d: dict, key: str, json_path: Path, *, positive: bool = True,
+            below: float | None = None) -> float:
+    """``d[key]`` as a finite float (> 0 with ``positive``, < ``below`` if given), else a
+    DatasetError naming the file, the field and the value."""
+    try:
+        v = float(d[key])
+    except (TypeError, ValueError):
+        raise DatasetError(f"{str(json_path)!r}: {key!r} = {d[key]!r} is not a number") from None
+    if not math.isfinite(v) or (positive and v <= 0) or (below is not None and v >= below):
+        want = f"in (0, {below:g})" if below is not None else ("> 0" if positive else "finite")
+        raise DatasetError(f"{str(json_path)!r}: {key!r} = {d[key]!r} must be {want}"
+                           + (" (radians)" if key == "camera_angle_x" else ""))
+    return v
+
+
 def _intrinsics(meta: dict, frame: dict, width: int, height: int, json_path: Path) -> np.ndarray:
     d = {**meta, **frame}
     if "fl_x" in d:
-        fx = float(d["fl_x"])
-        fy = float(d.get("fl_y", fx))
-        cx = float(d.get("cx", 0.5 * width))
-        cy = float(d.get("cy", 0.5 * height))
+        fx = _number(d, "fl_x", json_path)
+        fy = _number(d, "fl_y", json_path) if "fl_y" in d else fx
+        cx = _number(d, "cx", json_path, positive=False) if "cx" in d else 0.5 * width
+        cy = _number(d, "cy", json_path, positive=False) if "cy" in d else 0.5 * height
         return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
     if "camera_angle_x" not in d:
         raise DatasetError(f"{str(json_path)!r} has neither 'camera_angle_x' nor 'fl_x'; add "
                            f"the horizontal field of view in radians as 'camera_angle_x'.")
-    fx = 0.5 * width / math.tan(0.5 * float(d["camera_angle_x"]))
+    angle = _number(d, "camera_angle_x", json_path, below=math.pi)
+    fx = 0.5 * width / math.tan(0.5 * angle)
     return np.array([[fx, 0, 0.5 * width], [0, fx, 0.5 * height], [0, 0, 1.0]])
 
 
@@ -119,7 +135,11 @@ def load(root: str | os.PathLike, *, background: Sequence[float] | None = (1.0, 
                                    f"'transform_matrix'.")
             image = _resolve_image(root, str(frame["file_path"]), json_path)
             if "w" in frame or "w" in meta:
-                w, h = int(frame.get("w", meta.get("w"))), int(frame.get("h", meta.get("h")))
+                wh = {**meta, **frame}
+                if "h" not in wh:
+                    raise DatasetError(f"{str(json_path)!r}: 'w' is given without 'h'; give both "
+                                       f"image sizes in pixels, or neither")
+                w, h = (int(_number(wh, k, json_path)) for k in ("w", "h"))
             else:
                 if size is None:  # all frames of a split share the first one's size
                     first = read_image(image)

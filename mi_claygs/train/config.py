@@ -235,6 +235,8 @@ class RunConfig:
     out: str = opt("out/default", "output folder")
     variant: Literal["llvm_ad_rgb", "cuda_ad_rgb"] = opt("llvm_ad_rgb", "Mitsuba variant")
     seed: int = opt(0, "random seed (view order, initialisation)", lo=0)
+    deterministic: bool = opt(False, "train on one thread: the same seed, and a resumed run, give the "
+                                     "same bits (slower; see docs/configuration.md)")
     checkpoint_every: int = opt(500, "write a checkpoint every this many iterations (0: at the end and on Ctrl-C)", lo=0)
     log_every: int = opt(10, "log losses every this many iterations", lo=1)
     mesh_every: int = opt(500, "extract a mesh for --visibility mesh every this many iterations", lo=1)

@@ -70,6 +70,11 @@ class Trainer:
         if c.schedule.batch_views > len(self.views):
             raise TrainingError(f"batch_views={c.schedule.batch_views} exceeds the {len(self.views)} "
                                 f"training views; lower --batch-views (or --max-views=0 for all views)")
+        if c.run.deterministic:
+            # The adjoint's gradient sums (atomic adds) are order-dependent with several threads.
+            import drjit as dr
+
+            dr.set_thread_count(1)
         self.rng = np.random.default_rng(c.run.seed)
         self.iteration = 0
         self.history: list[dict[str, float]] = []
