@@ -46,3 +46,19 @@ def prop(props: Any, plugin: str, name: str, kind: type, default: Any = _REQUIRE
         raise ValueError(f'{plugin}: property "{name}" = {value!r} must be {what}, e.g. <{tag} '
                          f'name="{name}" value="{example}"/>')
     return kind(value)
+
+
+def plugin_error_message(exc: BaseException) -> str:
+    """The one line a user needs from an error raised while Mitsuba loads a scene.
+
+    Mitsuba wraps an exception raised in a Python plugin's constructor in a ``RuntimeError``
+    whose text holds the whole Python traceback (15-20 lines); the plugin's own message is its
+    last line (``ValueError: claygs: property ...``). Returns that message without the type, or
+    the exception's first line for any other error.
+    """
+    text = str(exc)
+    if "Traceback (most recent call last)" in text:
+        last = [line for line in text.strip().splitlines() if line.strip()][-1].strip()
+        kind, sep, message = last.partition(": ")
+        return message if sep and kind.replace(".", "").isidentifier() else last
+    return text.strip().splitlines()[0] if text.strip() else type(exc).__name__

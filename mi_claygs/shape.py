@@ -265,6 +265,8 @@ def _surfels_from_props(props: Any) -> SurfelSet:
     if has("filename") and has("mesh_filename"):
         raise ValueError("surfels: give either 'filename' (a surfel PLY) or 'mesh_filename', not both")
     seed = prop(props, "surfels", "seed", int, 0)
+    if not 0 <= seed < 2 ** 32:
+        raise ValueError(f"surfels: seed={seed} must lie in [0, 2^32)")
     sh_degree, ind_degree = (prop(props, "surfels", name, int, 0) for name in ("sh_degree", "ind_degree"))
     for name, d in (("sh_degree", sh_degree), ("ind_degree", ind_degree)):
         if d not in (0, 1, 2, 3):
@@ -274,8 +276,8 @@ def _surfels_from_props(props: Any) -> SurfelSet:
         path = _resolve(name)
         return SurfelSet.load_ply(path)
     count = prop(props, "surfels", "count", int, 10000)
-    if count < 1:
-        raise ValueError(f"surfels: count={count} must be >= 1")
+    if not 1 <= count <= MAX_COUNT:
+        raise ValueError(f"surfels: count={count} must lie in [1, {MAX_COUNT}]")
     common = dict(sh_degree=sh_degree, ind_degree=ind_degree, seed=seed)
     if has("mesh_filename"):
         name = prop(props, "surfels", "mesh_filename", str)
@@ -284,7 +286,13 @@ def _surfels_from_props(props: Any) -> SurfelSet:
             raise FileNotFoundError(f"surfels: mesh_filename {name!r} does not exist (resolved to {str(path)!r})")
         return SurfelSet.on_mesh(path, count, **common)
     radius = prop(props, "surfels", "radius", float, 1.0)
+    if not radius > 0:
+        raise ValueError(f"surfels: radius={radius} must be > 0 (the ball the surfels start in)")
     return SurfelSet.in_sphere(count, radius=radius, **common)
+
+
+#: The most surfels the plugin initialises by itself (``count``).
+MAX_COUNT = 50_000_000
 
 
 def sh_width(degree: int) -> int:

@@ -55,7 +55,11 @@ class CameraError(ValueError):
 
 
 def _as_matrix(m: Any, shape: tuple[int, int], what: str) -> np.ndarray:
-    a = np.asarray(m, dtype=np.float64)
+    try:
+        a = np.asarray(m, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CameraError(f"{what}: expected a {shape[0]}x{shape[1]} matrix of numbers, got "
+                          f"{str(m)[:60]!r}") from None
     if a.shape == (3, 4) and shape == (4, 4):
         a = np.vstack([a, [0.0, 0.0, 0.0, 1.0]])
     if a.shape != shape:

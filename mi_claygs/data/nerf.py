@@ -54,7 +54,10 @@ def _read_json(path: Path) -> dict:
     return data
 
 
-def _resolve_image(root: Path, file_path: str, json_path: Path) -> Path:
+def _resolve_image(root: Path, file_path: object, json_path: Path) -> Path:
+    if not isinstance(file_path, str) or not file_path.strip() or "\x00" in file_path:
+        raise DatasetError(f"{str(json_path)!r}: frame file_path {file_path!r} is not a path; give "
+                           f"the image's path relative to the dataset folder (e.g. './train/r_0')")
     p = (root / file_path).resolve() if not os.path.isabs(file_path) else Path(file_path)
     if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file():
         return p
@@ -130,10 +133,10 @@ def load(root: str | os.PathLike, *, background: Sequence[float] | None = (1.0, 
         meta = _read_json(json_path)
         size: tuple[int, int] | None = None
         for i, frame in enumerate(meta["frames"]):
-            if "file_path" not in frame or "transform_matrix" not in frame:
+            if not isinstance(frame, dict) or "file_path" not in frame or "transform_matrix" not in frame:
                 raise DatasetError(f"{str(json_path)!r}: frames[{i}] lacks 'file_path' or "
                                    f"'transform_matrix'.")
-            image = _resolve_image(root, str(frame["file_path"]), json_path)
+            image = _resolve_image(root, frame["file_path"], json_path)
             if "w" in frame or "w" in meta:
                 wh = {**meta, **frame}
                 if "h" not in wh:
