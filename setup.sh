@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs everything mi_claygs needs on a fresh Debian/Ubuntu machine (idempotent):
 # Debian's libLLVM 19 (Dr.Jit 1.5 aborts on the default LLVM 14/15) and the package
-# with its test extras, editable, into the current Python.
+# with its test and plotting extras, editable, into the current Python (the console scripts
+# mi-claygs-optimize, -evaluate, -synth and -render with it).
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -14,5 +15,5 @@ if ! ls /usr/lib/*-linux-gnu/libLLVM*.so* 2>/dev/null | grep -Eq 'libLLVM(-|\.so
 fi
 
 PYTHON="${PYTHON:-python3}"
-"$PYTHON" -m pip install -q --disable-pip-version-check -e ".[test]"
+"$PYTHON" -m pip install -q --disable-pip-version-check -e ".[test,plots]"
 "$PYTHON" -c "import mi_claygs, os; print('setup.sh: mi_claygs', mi_claygs.__version__, 'with', os.environ['DRJIT_LIBLLVM_PATH'])"

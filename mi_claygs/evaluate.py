@@ -1,4 +1,5 @@
-"""``python -m mi_claygs.evaluate OUT DATASET``: metrics of a reconstruction.
+"""``mi-claygs-evaluate OUT DATASET`` (also ``python -m mi_claygs.evaluate``): metrics of a
+reconstruction.
 
 Reads an output folder written by the optimiser and the dataset it was trained
 on, computes what can be computed, merges the numbers into ``OUT/metrics.json``
@@ -242,16 +243,21 @@ def format_table(metrics: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(
-        prog="python -m mi_claygs.evaluate",
+    from .cli import Parser, add_quiet, prog
+    from .runtime import SUPPORTED_VARIANTS
+
+    parser = Parser(
+        prog=prog("evaluate"),
         description="Metrics of a reconstruction (PSNR, SSIM, normal MAE, Chamfer) merged "
-                    "into OUT/metrics.json.")
-    parser.add_argument("out", help="output folder of the optimiser (holds mesh.ply)")
-    parser.add_argument("dataset", help="dataset folder (any format load_dataset reads)")
-    parser.add_argument("--gt-points", default=None,
+                    "into OUT/metrics.json and printed as a table.")
+    parser.add_argument("out", metavar="OUT", help="output folder of the optimiser (holds mesh.ply)")
+    parser.add_argument("dataset", metavar="DATASET",
+                        help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP)")
+    parser.add_argument("--gt-points", default=None, metavar="FILE",
                         help="GT point cloud for the Chamfer (DTU: stl<scan>_total.ply)")
-    parser.add_argument("--variant", default="llvm_ad_rgb",
-                        help="Mitsuba variant used for ray casting (default llvm_ad_rgb)")
+    parser.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
+                        help="Mitsuba variant used for ray casting (default: llvm_ad_rgb)")
+    add_quiet(parser, "print nothing but errors (metrics.json is still written)")
     args = parser.parse_args(argv)
 
     from .data import DatasetError
@@ -262,10 +268,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         metrics = evaluate(args.out, args.dataset, gt_points=args.gt_points)
     except (EvaluationError, DatasetError, ImageReadError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{parser.prog}: error: {err}", file=sys.stderr)
         return 2
-    print(format_table(metrics))
-    print(f"written to {Path(args.out) / METRICS_FILE}")
+    if not args.quiet:
+        print(format_table(metrics))
+        print(f"written to {Path(args.out) / METRICS_FILE}")
     return 0
 
 

@@ -1,8 +1,11 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- Clay, alpha, depth and normal AOVs of 20k surfels initialised on a unit sphere.
-     python -m mi_claygs.render scenes/clay_sphere.xml -o out/clay_sphere -->
+     mi-claygs-render scenes/clay_sphere.xml -D res=256 -o out/clay_sphere -->
 <scene version="3.0.0">
-    <integrator type="claygs_clay">
+    <default name="res" value="128"/>
+    <default name="spp" value="1"/>
+
+    <integrator type="claygs_clay" id="integrator">
         <string name="aovs" value="alpha,depth,median_depth,normal,distortion"/>
     </integrator>
 
@@ -12,17 +15,17 @@
         <float name="kappa" value="3"/>
     </shape>
 
-    <sensor type="perspective">
+    <sensor type="perspective" id="front">
         <float name="fov" value="35"/>
         <transform name="to_world">
             <lookat origin="0, -4, 1.5" target="0, 0, 0" up="0, 0, 1"/>
         </transform>
-        <sampler type="independent">
-            <integer name="sample_count" value="1"/>
+        <sampler type="independent" id="sampler">
+            <integer name="sample_count" value="$spp"/>
         </sampler>
-        <film type="hdrfilm">
-            <integer name="width" value="128"/>
-            <integer name="height" value="128"/>
+        <film type="hdrfilm" id="film">
+            <integer name="width" value="$res"/>
+            <integer name="height" value="$res"/>
             <string name="pixel_format" value="rgb"/>
             <rfilter type="box"/>
         </film>

@@ -1,12 +1,15 @@
-"""``python -m mi_claygs.synth``: render a synthetic reflective dataset.
+"""Renders a synthetic reflective dataset: photos, masks, normals, depth and exact clay images
+of a mesh under an environment, in the NeRF-synthetic layout the optimiser reads.
 
-Examples::
+Examples:
 
-    python -m mi_claygs.synth --out data/default                 # the built-in default scene
-    python -m mi_claygs.synth --mesh knot --material chrome --env sunsky --out data/knot
-    python -m mi_claygs.synth --mesh armadillo --env courtyard --out data/arma   # Debian assets
-    python -m mi_claygs.synth --mesh my.obj --base-color 0.9,0.9,0.9 --metallic 1 \\
+    mi-claygs-synth --out data/default                 # the built-in default scene
+    mi-claygs-synth --mesh knot --material chrome --env sunsky --out data/knot
+    mi-claygs-synth --mesh armadillo --env courtyard --out data/arma   # Debian assets
+    mi-claygs-synth --mesh my.obj --base-color 0.9,0.9,0.9 --metallic 1 \\
         --roughness 0.2 --env my.exr --views 100 --test-views 20 --res 256 --out data/mine
+
+(also python -m mi_claygs.synth, with the same options)
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import argparse
 import sys
 from dataclasses import replace
 
+from ..cli import Parser, add_quiet, prog
+from ..runtime import SUPPORTED_VARIANTS
 from .environments import BUILTIN
 from .materials import PRESETS, resolve_material
 from .meshes import PROCEDURAL, MeshError
@@ -45,8 +50,8 @@ def _resolution(text: str) -> tuple[int, int]:
 
 def build_parser() -> argparse.ArgumentParser:
     d = default_scene_config()
-    p = argparse.ArgumentParser(prog="python -m mi_claygs.synth", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog=prog("synth"), description=__doc__,
+               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="output dataset folder")
     p.add_argument("--mesh", default=d.mesh,
                    help=f"procedural {sorted(PROCEDURAL)}, a mesh file, or an asset name "
@@ -74,9 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--assets", action="append", default=[],
                    help="extra folder with extracted Debian assets (repeatable)")
-    p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant [llvm_ad_rgb]")
+    p.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
+                   help="Mitsuba variant [llvm_ad_rgb]")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet(p, "no progress bar, and no report of the folder written")
     return p
 
 
@@ -101,9 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         set_variant(args.variant)
         out = render_dataset(config, args.out, force=args.force, progress=not args.quiet)
     except (DatasetExistsError, MeshError, ValueError) as err:
-        print(f"mi_claygs.synth: error: {err}", file=sys.stderr)
+        print(f"{prog('synth')}: error: {err}", file=sys.stderr)
         return 2
-    print(out)
+    if not args.quiet:
+        print(out)
     return 0
 
 

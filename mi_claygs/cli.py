@@ -1,0 +1,54 @@
+"""What the command lines share: their name, one way to fail, one way to be quiet.
+
+Every command runs both as ``python -m mi_claygs.<command>`` and as the console script
+``mi-claygs-<command>`` (``pyproject.toml``'s ``[project.scripts]``), with the same flags;
+:func:`prog` names it the way it was started. An error is one line, ``<prog>: error: <what and
+the fix>`` (argparse's own, such as an unknown choice, end with where to look: ``--help``), and
+exits with status 2. ``--quiet`` (``-q``) is the one spelling of "no progress bars, no report".
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import NoReturn, Sequence
+
+#: The commands and their modules: ``mi-claygs-<name>`` runs ``<module>:main``.
+COMMANDS: dict[str, str] = {
+    "optimize": "mi_claygs.optimize",
+    "evaluate": "mi_claygs.evaluate",
+    "synth": "mi_claygs.synth.__main__",
+    "render": "mi_claygs.render.__main__",
+}
+
+
+def prog(command: str) -> str:
+    """``mi-claygs-<command>`` when started as the console script, else ``python -m ...``."""
+    started = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    script = f"mi-claygs-{command}"
+    if started == script:
+        return script
+    module = COMMANDS[command].removesuffix(".__main__")
+    return f"python -m {module}"
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line (no usage block first)."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(self.prog, f"{message} (see {self.prog} --help)")
+
+
+def fail(name: str, message: str) -> NoReturn:
+    """Prints ``<name>: error: <message>`` to stderr and exits with status 2."""
+    print(f"{name}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def add_quiet(parser: argparse.ArgumentParser, what: str, *,
+              aliases: Sequence[str] = ()) -> None:
+    """Adds ``-q/--quiet`` (help: ``what``) and, hidden from ``--help``, older spellings of it."""
+    parser.add_argument("-q", "--quiet", action="store_true", help=what)
+    for alias in aliases:
+        parser.add_argument(alias, dest="quiet", action="store_true", help=argparse.SUPPRESS)
