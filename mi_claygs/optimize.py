@@ -1,4 +1,5 @@
-"""``python -m mi_claygs.optimize [DATASET] [--out DIR] [options]``: clay-guided reconstruction.
+"""``mi-claygs-optimize [DATASET] [--out DIR] [options]`` (also ``python -m mi_claygs.optimize``):
+clay-guided reconstruction.
 
 With no dataset, builds the bundled default scene once (cached) and
 reconstructs it. Every configuration field is an option (``--help``); a TOML
@@ -9,11 +10,13 @@ base. The resolved configuration is written to ``OUT/config.toml``.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .cli import Parser, add_quiet, fail, prog
 from .train.config import Config
 from .train.presets import PRESETS, preset
 from .train.config_io import add_arguments, apply_overrides, load_toml, to_toml
@@ -25,18 +28,35 @@ if TYPE_CHECKING:
 RESULT_FILES = ("surfels.ply", "metrics.json", "checkpoint.npz", "config.toml")
 
 
+DESCRIPTION = """\
+Reconstructs a reflective object from its photos with 2D Gaussian surfels, guided by clay
+images. With no DATASET it builds the bundled default scene once (cached in data/default)
+and reconstructs it. Options set the fields of the configuration, grouped by its sections;
+a preset (--preset) and a TOML file (--config) set the base. The resolved configuration is
+written to OUT/config.toml."""
+
+EPILOG = """\
+Each default shown is what a plain run uses (the default preset). Why each default is what
+it is: docs/configuration.md. The files a run writes: README.md, "What a run writes"."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m mi_claygs.optimize", description=__doc__.split("\n")[0],
-                                usage="%(prog)s [DATASET] [--out DIR] [--preset NAME] [--config FILE] [options]")
+    p = Parser(prog=prog("optimize"), description=DESCRIPTION, epilog=EPILOG,
+               formatter_class=argparse.RawDescriptionHelpFormatter,
+               usage="%(prog)s [DATASET] [--out DIR] [--preset NAME] [--config FILE] [options]")
     p.add_argument("dataset_path", nargs="?", default=None, metavar="DATASET",
                    help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP); default: the bundled scene")
     p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="base configuration (default: default)")
-    p.add_argument("--config", default=None, help="TOML file applied on top of the preset")
+    p.add_argument("--config", default=None, metavar="FILE", help="TOML file applied on top of the preset")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     p.add_argument("--force", action="store_true", help="overwrite the results already in OUT")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_quiet(p, "print nothing but warnings and errors (no progress bars)", aliases=("--no-progress",))
     add_arguments(p)
     return p
+
+
+#: Options of the command itself, not fields of the configuration.
+COMMAND_OPTIONS = ("dataset_path", "preset", "config", "resume", "force", "quiet")
 
 
 def resolve_config(args: argparse.Namespace) -> Config:
@@ -48,7 +68,7 @@ def resolve_config(args: argparse.Namespace) -> Config:
     if args.dataset_path is not None:
         config.data.dataset = args.dataset_path
     given = {k: v for k, v in vars(args).items()
-             if v is not None and k not in ("dataset_path", "preset", "config", "resume", "force", "no_progress")}
+             if v is not None and k not in COMMAND_OPTIONS}
     apply_overrides(config, given, source="command line")
     return config.validate()
 
@@ -104,19 +124,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = resolve_config(args)
-    except (ValueError, FileNotFoundError) as e:
-        parser.error(str(e))
+    except (ValueError, FileNotFoundError) as e:   # one line naming the field and the fix
+        fail(parser.prog, str(e))
     out = Path(config.run.out)
     existing = [f for f in RESULT_FILES if (out / f).exists()]
     if existing and not (args.force or args.resume):
-        parser.error(f"{str(out)!r} already holds results ({', '.join(existing)}); pass --resume to "
-                     f"continue, --force to overwrite, or choose another --out")
+        fail(parser.prog, f"{str(out)!r} already holds results ({', '.join(existing)}); pass "
+                          f"--resume to continue, --force to overwrite, or choose another --out")
     if args.resume and not (out / "checkpoint.npz").is_file():
-        parser.error(f"--resume: {str(out / 'checkpoint.npz')!r} does not exist")
+        fail(parser.prog, f"--resume: {str(out / 'checkpoint.npz')!r} does not exist; start anew "
+                          f"without --resume")
 
     from .train.checkpoint import checkpoint_meta
     from .train.errors import TrainingError
     from .train.inputs import load_data
+    from .train.monitor import CheckpointMetrics
     from .train.outputs import write_outputs
     from .train.trainer import Trainer
 
@@ -124,32 +146,38 @@ def main(argv: list[str] | None = None) -> int:
         try:
             checkpoint_meta(out / "checkpoint.npz")
         except TrainingError as e:
-            parser.error(f"--resume: {e}")
+            fail(parser.prog, f"--resume: {e}")
         changed = resume_changes(config, out / "config.toml")
         if changed:
-            parser.error(f"--resume: {str(out / 'config.toml')!r} began this run with other settings "
-                         f"({'; '.join(changed)}); add --config {str(out / 'config.toml')!r} to go on "
-                         f"as it began, or start anew with --force")
+            fail(parser.prog, f"--resume: {str(out / 'config.toml')!r} began this run with other "
+                              f"settings ({'; '.join(changed)}); add --config "
+                              f"{str(out / 'config.toml')!r} to go on as it began, or start anew "
+                              f"with --force")
 
+    say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
     t0 = time.perf_counter()
     try:
-        dataset = load_data(config, progress=not args.no_progress)
-        trainer = Trainer(config, dataset, progress=not args.no_progress)
-        print(start_line(config, trainer), flush=True)
+        dataset = load_data(config, progress=not args.quiet)
+        trainer = Trainer(config, dataset, progress=not args.quiet)
+        say(start_line(config, trainer))
         out.mkdir(parents=True, exist_ok=True)
-        (out / "config.toml").write_text(to_toml(config))
+        tmp = out / "config.toml.tmp"
+        tmp.write_text(to_toml(config))
+        os.replace(tmp, out / "config.toml")
         if args.resume:
             trainer.load_checkpoint(out / "checkpoint.npz")
-        trainer.train(checkpoint_dir=out)
+        # The test views' PSNR and normal error at every checkpoint, for curves.png.
+        trainer.train(checkpoint_dir=out, callback=CheckpointMetrics(trainer))
         trainer.save_checkpoint(out / "checkpoint.npz")
-        metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0)
+        metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0,
+                                progress=not args.quiet)
     except KeyboardInterrupt:
         return 130
     except (TrainingError, ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"{parser.prog}: error: {e}", file=sys.stderr)
         return 2
     shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float))
-    print(f"done in {time.perf_counter() - t0:.0f} s -> {out}/ ({shown})")
+    say(f"done in {time.perf_counter() - t0:.0f} s -> {out}/ ({shown}); the summary: {out / 'summary.png'}")
     return 0
 
 

@@ -543,8 +543,8 @@ def test_cli_help_lists_every_option(capsys, monkeypatch):
     # What a plain run uses, not what argparse holds (None: not given).
     flat = " ".join(out.split())
     assert "(default: None)" not in flat
-    assert "[model; default 20000, the default preset 10000]" in flat
-    assert "--no-learn-clay turns it off" in flat
+    assert "initial number of surfels (default: 10000)" in flat   # the default preset's
+    assert "--learn-clay, --no-learn-clay" in flat
 
 
 def test_cli_rejects_bad_input_before_work(tmp_path, capsys):
@@ -692,17 +692,19 @@ def test_targets_are_premultiplied_in_linear_and_take_the_background(tiny_datase
 def test_renders_without_a_test_split_compare_against_the_training_image(tiny_dataset, tmp_path):
     """With no test views, write_renders uses four training views; the ground-truth panel of the
     comparison is the training image over the dataset's background (sRGB once, not twice)."""
-    from mi_claygs.imageio import read_image
     from mi_claygs.train.outputs import write_renders
+    from mi_claygs.train.report import compare_panels, evaluation_views, render_result
     from mi_claygs.train.trainer import Trainer
 
     ds = replace(tiny_dataset, test=())
     tr = Trainer(tiny_config(tmp_path, iters=1, clay_iters=0), ds, progress=False)
     assert write_renders(tr, tmp_path) == 4
-    cmp = read_image(tmp_path / "renders" / "test_0_compare.png", channels=3)[..., :3]
-    gt = cmp[:, :32]
+    assert (tmp_path / "renders" / "test_3_compare.png").is_file()
+    r = render_result(tr, *evaluation_views(tr)[0])
+    panel = compare_panels(r)[0][0]
+    assert panel.title == "ground truth" and panel.image is r.gt
     expect = tiny_dataset.train[0].rgb(linear=False, background=tiny_dataset.background)
-    assert np.abs(gt - expect).mean() < 0.01, np.abs(gt - expect).mean()
+    assert np.abs(r.gt - expect).mean() < 0.01, np.abs(r.gt - expect).mean()
 
 
 def test_warns_when_rays_run_out_of_the_hit_budget(tiny_dataset, tmp_path):

@@ -118,33 +118,44 @@ def _toml_value(v: Any) -> str:
     return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+#: Metavars of the free-form text fields (the enumerated ones show their choices instead).
+METAVARS = {"dataset": "DIR", "clay": "SOURCE", "normal_scales": "LIST", "out": "DIR"}
+
+
+def section_title(section: type) -> str:
+    """A section's argument-group description: the first sentence of its docstring, without
+    its remarks in parentheses."""
+    import re
+
+    text = " ".join((section.__doc__ or "").split())
+    first = text.split(". ")[0].rstrip(".")
+    return re.sub(r"\s*\([^()]*\)", "", first).strip()
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds ``--<field-name>`` for every field, in one argument group per section (defaults None:
-    only given ones override). Enumerated fields list their ``choices``; each help line ends with
-    the field's default and, where the ``default`` preset (the one a plain ``python -m
-    mi_claygs.optimize`` runs) sets it otherwise, that preset's value."""
+    only given ones override). Enumerated fields list their ``choices``, a boolean field is
+    ``--<name>`` / ``--no-<name>``, and each help line ends with the value a plain ``python -m
+    mi_claygs.optimize`` uses (the ``default`` preset's)."""
     base = preset("default")
     groups: dict[str, argparse._ArgumentGroup] = {}
     for name, (sname, f) in field_index(Config()).items():
         section = getattr(base, sname)
         if sname not in groups:
-            groups[sname] = parser.add_argument_group(f"{sname} ({type(section).__doc__.splitlines()[0].rstrip('.')})")
+            groups[sname] = parser.add_argument_group(sname, section_title(type(section)))
         group = groups[sname]
-        default = f.default if f.default is not MISSING else None
-        used = getattr(section, name)
         # argparse %-formats help texts: a help's "3% of" must not read as a format.
-        value = (f"default {default!r}" + ("" if used == default else f", the default preset {used!r}")
-                 ).replace("%", "%%")
-        flag = "--" + name.replace("_", "-")
         doc = help_of(f).replace("%", "%%")
-        if isinstance(default, bool):
-            off = "--no-" + name.replace("_", "-")
-            group.add_argument(flag, dest=name, action="store_true", default=None,
-                               help=f"{doc} [{sname}; {value}; {off} turns it off]")
-            group.add_argument(off, dest=name, action="store_false", default=None, help=argparse.SUPPRESS)
+        used = getattr(section, name)
+        shown = ("on" if used else "off") if isinstance(used, bool) else (repr(used) if used == "" else used)
+        text = f"{doc} (default: {str(shown).replace('%', '%%')})"
+        flag = "--" + name.replace("_", "-")
+        if isinstance(used, bool):
+            group.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None,
+                               help=text)
             continue
         choices = choices_of(type(section), name)
-        kind = type(default) if default is not None else str
+        kind = type(f.default) if f.default is not MISSING else type(used)
         group.add_argument(flag, dest=name, type=kind, default=None, choices=choices,
-                           metavar=None if choices else kind.__name__.upper(),
-                           help=f"{doc} [{sname}; {value}]")
+                           metavar=None if choices else METAVARS.get(name, kind.__name__.upper()),
+                           help=text)

@@ -1,9 +1,10 @@
 """What a finished run writes to its output folder.
 
-``surfels.ply`` (2DGS-compatible), ``env.exr``, ``mesh.ply`` (TSDF fusion of
-rendered depth + marching cubes), ``renders/`` (test views: RGB, normal,
-clay and a side-by-side with the ground truth), ``curves.png``,
-``config.toml`` (written at the start) and ``metrics.json``.
+``surfels.ply`` (2DGS-compatible), ``env.exr``, ``mesh.ply`` (TSDF fusion of rendered depth +
+marching cubes), ``renders/`` (per test view: RGB, normals, clay, alpha, depth, and a labelled
+comparison grid), ``curves.png`` and ``history.csv`` (the training history), ``summary.png`` (the
+metrics beside a turntable of the mesh and of the normals), ``config.toml`` (written at the
+start) and ``metrics.json``. Every file is written atomically (a temporary name, then a rename).
 """
 
 from __future__ import annotations
@@ -17,106 +18,42 @@ import numpy as np
 
 from ..data.cameras import NEAR_CLIP
 from ..geometry.fusion import fuse_rendered
-from ..imageio import linear_to_srgb, write_exr, write_png
-from .views import prepare_views
+from ..imageio import write_exr, write_png
+from .plots import plot_curves, write_history_csv
+from .report import compare_picture, evaluation_views, normal_picture, render_result
+
+__all__ = ["write_outputs", "write_renders", "fuse_mesh", "mesh_supersample", "plot_curves",
+           "OUTPUT_STAGES"]
+
+#: The stages of :func:`write_outputs`, in order (its progress bar counts them, and each view).
+OUTPUT_STAGES = ("surfels and light", "mesh", "renders", "metrics", "curves", "summary")
 
 
-def plot_curves(history: list[dict[str, float]], path: str | os.PathLike, *,
-                keys: tuple[str, ...] = ("rgb", "clay", "mask", "normal"),
-                size: tuple[int, int] = (720, 300)) -> Path:
-    """Loss terms (log scale) and training PSNR over iterations, as a PNG."""
-    import cv2
-
-    w, h = size
-    img = np.full((h, 2 * w, 3), 255, np.uint8)
-    colours = {"rgb": (200, 60, 40), "clay": (40, 120, 220), "mask": (60, 170, 60),
-               "normal": (150, 80, 170), "psnr": (30, 30, 30)}
-    its = np.array([r["it"] for r in history]) if history else np.zeros(0)
-
-    def panel(x0: int, series: dict[str, np.ndarray], title: str, log: bool) -> None:
-        m = 40
-        cv2.rectangle(img, (x0 + m, 20), (x0 + w - 10, h - m), (0, 0, 0), 1)
-        cv2.putText(img, title, (x0 + m, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        vals = [v for v in series.values() if v.size]
-        if not vals or its.size < 2:
-            return
-        allv = np.concatenate(vals)
-        allv = allv[np.isfinite(allv) & ((allv > 0) if log else True)]
-        if not allv.size:
-            return
-        tr = (lambda v: np.log10(np.maximum(v, 1e-12))) if log else (lambda v: v)
-        lo, hi = tr(allv).min(), tr(allv).max()
-        hi = hi if hi > lo else lo + 1
-        for k, (name, v) in enumerate(series.items()):
-            ok = np.isfinite(v)
-            if ok.sum() < 2:
-                continue
-            # Smooth for legibility (running mean over ~1% of the run).
-            win = max(1, len(v) // 100)
-            filled = np.where(ok, v, np.nan_to_num(v[ok].mean()))
-            padded = np.pad(filled, (win // 2, win - 1 - win // 2), mode="edge")
-            vs = np.convolve(padded, np.ones(win) / win, mode="valid")
-            x = x0 + m + (its - its.min()) / max(its.max() - its.min(), 1) * (w - m - 10)
-            y = (h - m) - (tr(vs) - lo) / (hi - lo) * (h - m - 20)
-            pts = np.stack([x, y], 1).astype(np.int32)[ok]
-            # The canvas is RGB (write_png converts): colours as RGB.
-            cv2.polylines(img, [pts], False, colours.get(name, (0, 0, 0)), 1, cv2.LINE_AA)
-            cv2.putText(img, name, (x0 + w - 80, 35 + 15 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                        colours.get(name, (0, 0, 0)), 1, cv2.LINE_AA)
-        for frac, label in ((0, lo), (1, hi)):
-            text = f"1e{label:.1f}" if log else f"{label:.1f}"
-            cv2.putText(img, text, (x0 + 2, int((h - m) - frac * (h - m - 20)) + 4),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(img, f"iteration {int(its.min())}..{int(its.max())}", (x0 + m, h - 15),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-
-    loss_series = {k: np.array([r.get(k, np.nan) for r in history]) for k in keys
-                   if any(k in r for r in history)}
-    panel(0, loss_series, "losses (log10)", True)
-    panel(w, {"psnr": np.array([r.get("psnr", np.nan) for r in history])}, "training PSNR (dB)", False)
-    return write_png(path, img.astype(np.float32) / 255.0)
-
-
-def _normal_picture(n: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    nn = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-8)
-    return np.where(alpha[..., None] > 0.5, 0.5 * (nn + 1), 1.0)
-
-
-def write_renders(trainer: Any, out: Path) -> int:
+def write_renders(trainer: Any, out: Path, *, on_view: Callable[[], None] | None = None) -> int:
     """Renders the test views (or four training views) into ``out/renders``, full resolution.
 
     The RGB renders and world-space normals use the names :mod:`mi_claygs.evaluate`
     reads; next to them ``test_<i>_normal.png``, ``test_<i>_clay.png``,
     ``test_<i>_alpha.png``, ``test_<i>_depth.exr`` and ``test_<i>_compare.png``
-    (ground truth | RGB | normal | clay).
+    (the labelled grid of :func:`mi_claygs.train.report.compare_picture`). ``on_view`` is
+    called after each view (a progress bar's tick).
     """
-    import mitsuba as mi
-
     from ..evaluate import normal_render_path, rgb_render_path
-    from ..imageio import srgb_to_linear
 
-    ds = trainer.dataset
-    views = prepare_views(ds, "test", 1, with_clay=False) if ds.test else trainer.views[:4]
     folder = out / "renders"
     folder.mkdir(parents=True, exist_ok=True)
-    bg = np.zeros(3) if ds.background is None else srgb_to_linear(np.asarray(ds.background, np.float64))
-    for i, view in enumerate(views):
-        r = trainer.render_view(view)
-        alpha = np.clip(r["alpha"], 0, 1)[..., None]
-        rgb = linear_to_srgb(np.clip(r["rgb"] + (1 - alpha) * bg, 0, 1))
-        if ds.test:
-            gt = ds.test[i].rgb(linear=False, background=ds.background)
-        else:   # a training view's target over the dataset's background, as the render
-            gt = np.array(view.target("rgb", mi.TensorXf(bg.reshape(1, 1, 3).astype(np.float32))))
-        normal = _normal_picture(r["normal"], r["alpha"])
-        clay = linear_to_srgb(np.clip(r["clay"], 0, 1))
-        write_png(rgb_render_path(out, i), rgb)
-        write_exr(normal_render_path(out, i), r["normal"].astype(np.float32))
-        write_exr(folder / f"test_{i}_depth.exr", r["depth"].astype(np.float32))
-        write_png(folder / f"test_{i}_normal.png", normal)
-        write_png(folder / f"test_{i}_clay.png", clay)
-        write_png(folder / f"test_{i}_alpha.png", np.repeat(alpha, 3, -1))
-        write_png(folder / f"test_{i}_compare.png", np.concatenate([gt[..., :3], rgb, normal, clay], axis=1))
+    views = evaluation_views(trainer)
+    for i, (view, source) in enumerate(views):
+        r = render_result(trainer, view, source)
+        write_png(rgb_render_path(out, i), r.rgb)
+        write_exr(normal_render_path(out, i), r.normal.astype(np.float32))
+        write_exr(folder / f"test_{i}_depth.exr", r.depth.astype(np.float32))
+        write_png(folder / f"test_{i}_normal.png", normal_picture(r.normal, r.alpha))
+        write_png(folder / f"test_{i}_clay.png", r.clay)
+        write_png(folder / f"test_{i}_alpha.png", np.repeat(r.alpha[..., None], 3, -1))
+        write_png(folder / f"test_{i}_compare.png", compare_picture(r))
+        if on_view is not None:
+            on_view()
     return len(views)
 
 
@@ -167,31 +104,65 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
         masks=[v.mask for v in trainer.views], advice=advice, subject="the surfels render")
 
 
-def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float) -> dict[str, Any]:
-    """Writes every result file; returns the metrics (also in ``metrics.json``)."""
+def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
+                  progress: bool = False) -> dict[str, Any]:
+    """Writes every result file (see the module doc); returns the metrics (also in
+    ``metrics.json``). ``progress``: a progress bar over :data:`OUTPUT_STAGES` and the views."""
+    from tqdm.auto import tqdm
+
     from ..evaluate import evaluate
+    from .report import summary_picture, turntable
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    trainer.surfels().save_ply(out / "surfels.ply")
-    write_exr(out / "env.exr", trainer.environment())
-    clay_light = trainer.clay_light()
-    if clay_light is not None:   # the shaded clay's own light, when it has one
-        write_exr(out / "clay_light.exr", clay_light)
-    else:   # a run without one must not leave an earlier (--force'd) run's light beside its results
-        (out / "clay_light.exr").unlink(missing_ok=True)
-    mesh = fuse_mesh(trainer)
-    tmp = out / "mesh.tmp.ply"
-    mesh.export(tmp)
-    os.replace(tmp, out / "mesh.ply")
-    plot_curves(trainer.history, out / "curves.png")
-    write_renders(trainer, out)
-    result: dict[str, Any] = {"psnr": None, "ssim": None, "normal_mae_deg": None, "chamfer": None}
-    if trainer.dataset.test:
-        result.update(evaluate(out, trainer.dataset, write=False))
-    result.update(iterations=trainer.iteration, surfels=trainer.surfel_count,
-                  wall_seconds=round(wall_seconds, 1))
-    tmp = out / "metrics.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2, default=str))
-    os.replace(tmp, out / "metrics.json")
+    n_views = len(trainer.dataset.test) or min(4, len(trainer.views))
+    bar = tqdm(total=len(OUTPUT_STAGES) - 1 + n_views, disable=not progress, desc="outputs",
+               unit="step", dynamic_ncols=True, leave=False)
+
+    def stage(name: str) -> None:
+        bar.set_postfix_str(name, refresh=True)
+
+    try:
+        stage(OUTPUT_STAGES[0])
+        trainer.surfels().save_ply(out / "surfels.ply")
+        write_exr(out / "env.exr", trainer.environment())
+        clay_light = trainer.clay_light()
+        if clay_light is not None:   # the shaded clay's own light, when it has one
+            write_exr(out / "clay_light.exr", clay_light)
+        else:   # a run without one must not leave an earlier (--force'd) run's light beside its results
+            (out / "clay_light.exr").unlink(missing_ok=True)
+        bar.update(1)
+        stage(OUTPUT_STAGES[1])
+        mesh = fuse_mesh(trainer)
+        tmp = out / "mesh.tmp.ply"
+        mesh.export(tmp)
+        os.replace(tmp, out / "mesh.ply")
+        bar.update(1)
+        stage(OUTPUT_STAGES[2])
+        write_renders(trainer, out, on_view=lambda: bar.update(1))
+        stage(OUTPUT_STAGES[3])
+        result: dict[str, Any] = {"psnr": None, "ssim": None, "normal_mae_deg": None, "chamfer": None}
+        if trainer.dataset.test:
+            result.update(evaluate(out, trainer.dataset, write=False))
+        result.update(iterations=trainer.iteration, surfels=trainer.surfel_count,
+                      wall_seconds=round(wall_seconds, 1))
+        tmp = out / "metrics.json.tmp"
+        tmp.write_text(json.dumps(result, indent=2, default=str))
+        os.replace(tmp, out / "metrics.json")
+        bar.update(1)
+        stage(OUTPUT_STAGES[4])
+        write_history_csv(trainer.history, out / "history.csv")
+        plot_curves(trainer.history, out / "curves.png", final=result)
+        bar.update(1)
+        stage(OUTPUT_STAGES[5])
+        c = trainer.config
+        notes = [f"dataset: {Path(c.data.dataset).name if c.data.dataset else 'the bundled default scene'}",
+                 f"clay: {c.data.clay if c.clay_enabled else 'none (RGS baseline)'}",
+                 f"{c.schedule.iters} iterations, clay for {c.schedule.clay_iters if c.clay_enabled else 0}"]
+        picture = summary_picture(result, turntable(trainer, mesh), title=f"mi_claygs: {out.resolve().name}",
+                                  notes=notes)
+        write_png(out / "summary.png", picture)
+        bar.update(1)
+    finally:
+        bar.close()
     return result
