@@ -158,7 +158,12 @@ def _load_mesh(path: Path, what: str):
         raise EvaluationError(f"evaluate: no {what} at {str(path)!r}; the optimiser writes "
                               f"{MESH_FILE} at the end of training (or run the mesh "
                               f"extraction again)")
-    mesh = trimesh.load(path, force="mesh", process=False)
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as e:   # trimesh raises several types for unreadable files
+        raise EvaluationError(f"evaluate: {what} {str(path)!r} is not a readable mesh ({e}); it is "
+                              f"empty or truncated: run the optimiser's output phase again "
+                              f"(--resume) or give another mesh") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise EvaluationError(f"evaluate: {what} {str(path)!r} has no triangles; it is empty "
                               f"or a point cloud")
@@ -170,7 +175,10 @@ def _read_points(path: Path) -> np.ndarray:
 
     if not path.is_file():
         raise EvaluationError(f"evaluate: no point file {str(path)!r}")
-    obj = trimesh.load(path, process=False)
+    try:
+        obj = trimesh.load(path, process=False)
+    except Exception as e:   # trimesh raises several types for unreadable files
+        raise EvaluationError(f"evaluate: point file {str(path)!r} is not readable ({e})") from None
     pts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise EvaluationError(f"evaluate: {str(path)!r} holds no 3-D points")

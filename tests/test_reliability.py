@@ -195,3 +195,12 @@ def test_deterministic_runs_and_resumes_give_the_same_bits(small_dataset, tmp_pa
     losses = [h["loss"] for h in runs[0].history]
     assert [h["loss"] for h in runs[1].history] == losses
     assert [h["loss"] for h in resumed.history] == losses[6:]   # steps by hand leave no history
+
+
+@pytest.mark.parametrize("content", [b"", b"garbage", b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"])
+def test_evaluate_names_an_empty_or_broken_mesh(tmp_path, content):
+    from mi_claygs.evaluate import EvaluationError, _load_mesh
+
+    (tmp_path / "mesh.ply").write_bytes(content)
+    with pytest.raises(EvaluationError, match=r"mesh\.ply' (is not a readable mesh|has no triangles)"):
+        _load_mesh(tmp_path / "mesh.ply", "mesh")
