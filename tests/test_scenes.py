@@ -93,3 +93,18 @@ def test_the_shipped_example_assets_are_what_the_recipe_writes(tmp_path, variant
             a, b = SurfelSet.load_ply(p), SurfelSet.load_ply(shipped)
             np.testing.assert_allclose(a.centers, b.centers, atol=1e-6)
             np.testing.assert_allclose(a.quaternions, b.quaternions, atol=1e-6)
+
+
+def test_the_notebook_finds_its_scene_from_any_folder(tmp_path, monkeypatch, variant):
+    """notebooks/01_surfel_aovs.ipynb's scene comes from the package, not from a path relative
+    to the checkout: its first code cell runs from an unrelated folder."""
+    import json
+
+    pytest.importorskip("matplotlib", reason="the notebook plots: pip install 'mi-claygs[notebooks]'")
+    nb = json.loads((ROOT / "notebooks" / "01_surfel_aovs.ipynb").read_text())
+    cell = next("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code")
+    assert "scenes/" not in cell
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(cell.replace("res=128", "res=16"), "notebook", "exec"), scope)
+    assert {"alpha", "depth", "normal"} <= set(scope["aovs"])

@@ -18,6 +18,9 @@ Where each concept lives:
 ``trainer``         the loop: one iteration's renders, backward pass, step, constraints
 ``checkpoint``      bit-exact checkpoints and ``--resume``
 ``outputs``         the result files of a run (surfels, mesh, renders, metrics)
+``report``          the comparison grids and ``summary.png`` of a run
+``plots``           ``curves.png`` and ``history.csv``
+``monitor``         the test views' metrics at the checkpoints
 ``errors``          :class:`TrainingError`
 ==================  ===========================================================
 
