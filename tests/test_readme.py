@@ -74,3 +74,20 @@ def test_the_readmes_training_snippet_names_the_public_api():
     assert {"wall_seconds", "progress"} <= set(params)
     config = train.preset("fast")
     config.data.dataset = "data/default"   # the field the snippet sets exists
+
+
+def test_the_readme_lists_every_plugin_parameter():
+    """Each property in the plugins' pluginparameters tables is named in the README's."""
+    import mi_claygs.render.base as base
+    import mi_claygs.render.clay as clay
+    import mi_claygs.render.reflective as reflective
+    import mi_claygs.shape as shape
+
+    plugins = README[README.index("## The plugins"):README.index("## Python")]
+    for module in (shape, reflective, clay):
+        names = re.findall(r"^ \* - (\w+)$", module._DOC, re.MULTILINE)
+        assert names, module.__name__
+        missing = [n for n in names if f"`{n}`" not in plugins]
+        assert not missing, f"{module.__name__}: {missing}"
+    for name in ("max_hits", "min_transmittance", "alpha_max"):
+        assert f"`{name}`" in plugins and name in inspect.getsource(base)

@@ -5,6 +5,7 @@ progress. Sizes and panels, not pixels."""
 from __future__ import annotations
 
 import csv
+import re
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -197,3 +198,38 @@ def test_the_output_phase_shows_its_stages(run, tmp_path, capsys):
     for stage in OUTPUT_STAGES:
         assert stage in err, stage
     assert "outputs: 100%" in err and f"{len(OUTPUT_STAGES) - 1 + 2}/{len(OUTPUT_STAGES) - 1 + 2}" in err
+
+
+def test_the_readme_names_every_file_a_run_writes(run):
+    """README's "What a run writes" table covers the folder write_outputs fills."""
+    _, out, _ = run
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    table = readme[readme.index("## What a run writes"):readme.index("## Options")]
+    names = {p.name for p in out.iterdir() if p.is_file()}
+    assert {"summary.png", "history.csv", "curves.png", "mesh.ply", "metrics.json"} <= names
+    for name in names:
+        assert f"`{name}`" in table or (name == "clay_light.exr" and "`clay_light.exr`" in table), name
+    kinds = {re.sub(r"test_\d+_", "", p.name) for p in (out / "renders").iterdir()}
+    for kind in kinds:   # compare.png, rgb.png, normal.png, normal.exr, depth.exr, ...
+        stem, ext = kind.rsplit(".", 1)
+        assert stem in table and ext in table, kind
+
+
+def test_optimize_quietly_writes_the_pictures_and_evaluates_at_checkpoints(dataset, tmp_path, capsys):
+    """The command end to end: -q prints nothing, the run's folder holds the pictures, and
+    history.csv has the test metrics at the checkpoint the callback evaluated."""
+    from mi_claygs.optimize import main
+
+    out = tmp_path / "o"
+    rc = main([str(dataset.root), "--out", str(out), "--preset", "fast", "--res", "1", "--iters", "4",
+               "--clay-iters", "2", "--surfels", "600", "--env-height", "8", "--max-hits", "24",
+               "--densify-from", "100", "--densify-until", "100", "--checkpoint-every", "2",
+               "--mesh-resolution", "48", "-q"])
+    assert rc == 0
+    captured = capsys.readouterr()
+    assert captured.out == "", captured.out
+    for name in ("summary.png", "curves.png", "history.csv", "config.toml", "checkpoint.npz",
+                 "renders/test_0_compare.png"):
+        assert (out / name).is_file(), name
+    rows = list(csv.DictReader(open(out / "history.csv")))
+    assert [r["it"] for r in rows if r[TEST_PSNR]] == ["2"]
