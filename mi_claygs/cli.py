@@ -52,3 +52,19 @@ def add_quiet(parser: argparse.ArgumentParser, what: str, *,
     parser.add_argument("-q", "--quiet", action="store_true", help=what)
     for alias in aliases:
         parser.add_argument(alias, dest="quiet", action="store_true", help=argparse.SUPPRESS)
+
+
+def add_debug(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--debug``: show the traceback of an unexpected error instead of its one line."""
+    parser.add_argument("--debug", action="store_true",
+                        help="on an unexpected error, show the traceback (for a bug report)")
+
+
+def unexpected(name: str, exc: BaseException, debug: bool) -> NoReturn:
+    """The one line of an error the command did not foresee (a Mitsuba plugin's message taken out
+    of the traceback Mitsuba wraps it in), or, with ``--debug``, the error itself."""
+    if debug:
+        raise exc
+    from .properties import plugin_error_message
+
+    fail(name, f"{plugin_error_message(exc)} ({type(exc).__name__}; --debug shows where)")

@@ -30,7 +30,6 @@ Metrics (``null`` when they cannot be computed):
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -186,7 +185,7 @@ def _read_points(path: Path) -> np.ndarray:
 
 
 def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | None = None,
-             write: bool = True) -> dict[str, Any]:
+             write: bool = True, check_run: bool = True) -> dict[str, Any]:
     """Computes the metrics of ``out`` and merges them into ``out/metrics.json``.
 
     Args:
@@ -194,6 +193,9 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
         dataset: a :class:`~mi_claygs.data.Dataset` or a dataset folder.
         gt_points: DTU ``stl<scan>_total.ply`` (or any GT point file) for the Chamfer.
         write: merge the result into ``out/metrics.json``.
+        check_run: refuse a folder whose outputs are half-written or come from two runs (its
+            ``run.json``, :func:`mi_claygs.train.run_folder.check_complete`); the optimiser's
+            own output phase, which evaluates before it has finished, turns it off.
 
     Returns:
         The merged metrics dictionary (keys :data:`METRIC_KEYS`, ``None`` where not
@@ -205,6 +207,13 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
     if not out.is_dir():
         raise EvaluationError(f"evaluate: output folder {str(out)!r} does not exist; pass the "
                               f"folder the optimiser wrote (it holds {MESH_FILE})")
+    if check_run:
+        from .train.run_folder import RunFolderError, check_complete
+
+        try:
+            check_complete(out)
+        except RunFolderError as e:
+            raise EvaluationError(f"evaluate: {e}") from None
     if not hasattr(dataset, "train"):
         dataset = load_dataset(dataset)
     mesh = _load_mesh(out / MESH_FILE, "mesh")
@@ -251,7 +260,7 @@ def format_table(metrics: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
-    from .cli import Parser, add_quiet, prog
+    from .cli import Parser, add_debug, add_quiet, prog, unexpected
     from .runtime import SUPPORTED_VARIANTS
 
     parser = Parser(
@@ -266,18 +275,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
                         help="Mitsuba variant used for ray casting (default: llvm_ad_rgb)")
     add_quiet(parser, "print nothing but errors (metrics.json is still written)")
+    add_debug(parser)
     args = parser.parse_args(argv)
 
     from .data import DatasetError
     from .imageio import ImageReadError
     from .registration import set_variant
 
-    set_variant(args.variant)
     try:
+        set_variant(args.variant)
         metrics = evaluate(args.out, args.dataset, gt_points=args.gt_points)
-    except (EvaluationError, DatasetError, ImageReadError) as err:
+    except (EvaluationError, DatasetError, ImageReadError, ValueError) as err:
         print(f"{parser.prog}: error: {err}", file=sys.stderr)
         return 2
+    except Exception as err:   # noqa: BLE001 - one line, or the traceback with --debug
+        unexpected(parser.prog, err, args.debug)
     if not args.quiet:
         print(format_table(metrics))
         print(f"written to {Path(args.out) / METRICS_FILE}")

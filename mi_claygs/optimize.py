@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .cli import Parser, add_quiet, fail, prog
+from .cli import Parser, add_debug, add_quiet, fail, prog, unexpected
 from .train.config import Config
 from .train.presets import PRESETS, preset
 from .train.config_io import add_arguments, apply_overrides, load_toml, to_toml
@@ -49,14 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="base configuration (default: default)")
     p.add_argument("--config", default=None, metavar="FILE", help="TOML file applied on top of the preset")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
-    p.add_argument("--force", action="store_true", help="overwrite the results already in OUT")
+    p.add_argument("--force", action="store_true", help="overwrite the results already in OUT (removed first)")
+    add_debug(p)
     add_quiet(p, "print nothing but warnings and errors (no progress bars)", aliases=("--no-progress",))
     add_arguments(p)
     return p
 
 
 #: Options of the command itself, not fields of the configuration.
-COMMAND_OPTIONS = ("dataset_path", "preset", "config", "resume", "force", "quiet")
+COMMAND_OPTIONS = ("dataset_path", "preset", "config", "resume", "force", "quiet", "debug")
 
 
 def resolve_config(args: argparse.Namespace) -> Config:
@@ -127,6 +128,12 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:   # one line naming the field and the fix
         fail(parser.prog, str(e))
     out = Path(config.run.out)
+    from .train import run_folder
+
+    try:   # a file or an unwritable place fails now, not after the training
+        run_folder.check_writable(out)
+    except run_folder.RunFolderError as e:
+        fail(parser.prog, str(e))
     existing = [f for f in RESULT_FILES if (out / f).exists()]
     if existing and not (args.force or args.resume):
         fail(parser.prog, f"{str(out)!r} already holds results ({', '.join(existing)}); pass "
@@ -156,26 +163,42 @@ def main(argv: list[str] | None = None) -> int:
 
     say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
     t0 = time.perf_counter()
+    phase = "set-up"
     try:
         dataset = load_data(config, progress=not args.quiet)
         trainer = Trainer(config, dataset, progress=not args.quiet)
         say(start_line(config, trainer))
         out.mkdir(parents=True, exist_ok=True)
+        if args.force and not args.resume:   # no file of the earlier run may stand beside this one's
+            run_folder.clear(out)
+        run_folder.start(out, resume=args.resume)
         tmp = out / "config.toml.tmp"
         tmp.write_text(to_toml(config))
         os.replace(tmp, out / "config.toml")
         if args.resume:
             trainer.load_checkpoint(out / "checkpoint.npz")
         # The test views' PSNR and normal error at every checkpoint, for curves.png.
+        phase = "training"
         trainer.train(checkpoint_dir=out, callback=CheckpointMetrics(trainer))
         trainer.save_checkpoint(out / "checkpoint.npz")
+        phase = "outputs"
         metrics = write_outputs(trainer, out, wall_seconds=time.perf_counter() - t0,
                                 progress=not args.quiet)
     except KeyboardInterrupt:
+        if phase == "outputs":
+            print(f"{parser.prog}: interrupted while writing the outputs; missing: "
+                  f"{', '.join(run_folder.missing(out)) or 'none, but some may be half-written'}. "
+                  f"The training is done: run the same command with --resume to write them",
+                  file=sys.stderr)
+        elif phase == "set-up":
+            print(f"{parser.prog}: interrupted before the training began", file=sys.stderr)
+        # (in the training, Trainer.train has written its checkpoint and said how to go on)
         return 130
     except (TrainingError, ValueError, FileNotFoundError) as e:
         print(f"{parser.prog}: error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:   # noqa: BLE001 - one line, or the traceback with --debug
+        unexpected(parser.prog, e, args.debug)
     shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float))
     say(f"done in {time.perf_counter() - t0:.0f} s -> {out}/ ({shown}); the summary: {out / 'summary.png'}")
     return 0

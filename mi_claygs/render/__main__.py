@@ -101,8 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scene = mi.load_file(str(scene_path), **defines)
     except Exception as e:   # Mitsuba reports XML, plugin and file errors as RuntimeError/ValueError
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        print(f"{parser.prog}: error: {scene_path}: {first}", file=sys.stderr)
+        from ..properties import plugin_error_message
+
+        print(f"{parser.prog}: error: {scene_path}: {plugin_error_message(e)}", file=sys.stderr)
         return 2
     sensors = {s.id(): s for s in scene.sensors()}
     if args.sensor is not None and args.sensor not in sensors:

@@ -19,6 +19,7 @@ import numpy as np
 from ..data.cameras import NEAR_CLIP
 from ..geometry.fusion import fuse_rendered
 from ..imageio import write_exr, write_png
+from . import run_folder
 from .plots import plot_curves, write_history_csv
 from .report import compare_picture, evaluation_views, normal_picture, render_result
 
@@ -143,7 +144,7 @@ def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
         stage(OUTPUT_STAGES[3])
         result: dict[str, Any] = {"psnr": None, "ssim": None, "normal_mae_deg": None, "chamfer": None}
         if trainer.dataset.test:
-            result.update(evaluate(out, trainer.dataset, write=False))
+            result.update(evaluate(out, trainer.dataset, write=False, check_run=False))
         result.update(iterations=trainer.iteration, surfels=trainer.surfel_count,
                       wall_seconds=round(wall_seconds, 1))
         tmp = out / "metrics.json.tmp"
@@ -162,6 +163,7 @@ def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
         picture = summary_picture(result, turntable(trainer, mesh), title=f"mi_claygs: {out.resolve().name}",
                                   notes=notes)
         write_png(out / "summary.png", picture)
+        run_folder.finish(out)   # run.json: the outputs are all there, and all this run's
         bar.update(1)
     finally:
         bar.close()

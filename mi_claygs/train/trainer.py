@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 import warnings
 from dataclasses import replace
@@ -314,7 +315,7 @@ class Trainer:
             if ckpt is not None:
                 self.save_checkpoint(ckpt / CHECKPOINT)
                 bar.write(f"interrupted at iteration {self.iteration}: checkpoint written to "
-                          f"{ckpt / CHECKPOINT}; continue with --resume")
+                          f"{ckpt / CHECKPOINT}; continue with --resume", file=sys.stderr)
             raise
         finally:
             bar.close()
