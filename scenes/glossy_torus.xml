@@ -19,7 +19,7 @@
     </shape>
 
     <emitter type="envmap" id="env">
-        <string name="filename" value="envs/studio.exr"/>
+        <string name="filename" value="envs/studio.hdr"/>
         <transform name="to_world">
             <rotate x="1" angle="90"/>
             <rotate z="1" angle="90"/>

@@ -16,7 +16,7 @@
     </shape>
 
     <emitter type="envmap" id="env">
-        <string name="filename" value="envs/studio.exr"/>
+        <string name="filename" value="envs/studio.hdr"/>
         <!-- Z up: the map's +Y (its top row) to the world's +Z, as mi_claygs.synth orients it -->
         <transform name="to_world">
             <rotate x="1" angle="90"/>

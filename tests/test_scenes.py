@@ -79,16 +79,17 @@ def test_reflective_examples_use_claygs_under_an_environment_with_their_recipes_
 def test_the_shipped_example_assets_are_what_the_recipe_writes(tmp_path, variant):
     """resources.write_example_assets() regenerates scenes/surfels and scenes/envs: the files
     in the checkout are its output (same surfels, same environment)."""
-    from mi_claygs.imageio import read_image
     from mi_claygs.surfels import SurfelSet
 
     written = resources.write_example_assets(tmp_path)
+    import mitsuba as mi
+
     assert sorted(p.relative_to(tmp_path).as_posix() for p in written) == [
-        "envs/studio.exr", "surfels/glossy_torus.ply", "surfels/metal_sphere.ply"]
+        "envs/studio.hdr", "surfels/glossy_torus.ply", "surfels/metal_sphere.ply"]
     for p in written:
         shipped = resources.scenes_dir() / p.relative_to(tmp_path)
-        if p.suffix == ".exr":
-            np.testing.assert_allclose(read_image(p), read_image(shipped), atol=1e-6)
+        if p.suffix == ".hdr":
+            np.testing.assert_array_equal(np.array(mi.Bitmap(str(p))), np.array(mi.Bitmap(str(shipped))))
         else:
             a, b = SurfelSet.load_ply(p), SurfelSet.load_ply(shipped)
             np.testing.assert_allclose(a.centers, b.centers, atol=1e-6)

@@ -99,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t0 = time.perf_counter()
     try:
-        scene = mi.load_file(str(scene_path), **defines)
+        # Not in parallel: a Python plugin's constructor (the surfels shape evaluates its proxy
+        # there) can starve Mitsuba's pool while another object decodes an EXR on it.
+        scene = mi.load_file(str(scene_path), parallel=False, **defines)
     except Exception as e:   # Mitsuba reports XML, plugin and file errors as RuntimeError/ValueError
         from ..properties import plugin_error_message
 
