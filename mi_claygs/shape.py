@@ -230,6 +230,13 @@ def surfels_class() -> type:
                             dr.scatter(faces, mi.Vector3u(4 * idx + tri[0], 4 * idx + tri[1],
                                                           4 * idx + tri[2]), 2 * idx + k)
                         params["faces"] = faces
+                    # Evaluated and waited for here, where Dr.Jit lets go of the GIL while it waits:
+                    # Mesh's parameters_changed waits for them holding the GIL, and a scene loading
+                    # in parallel (mi.load_file) may need that GIL for another Python plugin on the
+                    # thread pool the kernels wait for (seen: a claygs integrator built meanwhile
+                    # deadlocked about one load in six).
+                    dr.eval(verts, *([faces] if self._faces_for != n else []))
+                    dr.sync_thread()
                     params.update()
                 finally:
                     self._in_rebuild = False
