@@ -120,7 +120,7 @@ def test_a_killed_run_resumes_to_the_end(dataset_root, tmp_path):
 
     out = tmp_path / "killed"
     args = tiny(dataset_root, out, "--checkpoint-every", "2")
-    args[args.index("--iters") + 1] = "60"
+    args[args.index("--iters") + 1] = "300"   # long enough not to end before the signal, under load
     cmd = [sys.executable, "-m", "mi_claygs.optimize", *args]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:

@@ -12,7 +12,7 @@ moves with the view.
 depth at which the views that see the hull point agree best on the clay colour (classic
 photo-consistency, Seitz and Dyer's voxel colouring on the clay), and keeps the hull where no
 depth agrees clearly better than the hull itself. Measured on the bench's three scenes (64²,
-32 views; :mod:`bench.bench_concavity` bands): see ``bench/optimiser.md`` (stop of 22 December).
+32 views; :mod:`bench.bench_concavity` bands): see ``docs/experiments/optimiser.md`` (stop of 22 December).
 """
 
 from __future__ import annotations

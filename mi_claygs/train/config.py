@@ -108,7 +108,7 @@ class RenderConfig:
 @dataclass
 class LossConfig:
     """Loss weights (the paper's values, except the clay model and the normal consistency: the
-    evidence's setting, bench/optimiser.md)."""
+    evidence's setting, docs/experiments/optimiser.md)."""
 
     lambda_clay: float = opt(1.0, "weight of the clay loss in the clay phase (0 with --init-carve 0: the RGS baseline)", lo=0)
     dssim_rgb: float = opt(0.2, "SSIM weight l of the RGB loss (1 - l) L1 + l (1 - SSIM)", lo=0, hi=1)
