@@ -16,7 +16,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -59,3 +59,20 @@ def lobe_env(h: int, w: int, *, seed: int, ambient: float, strength: tuple[float
         c /= np.linalg.norm(c)
         img += rng.uniform(*strength, 3) * np.exp(sharpness * (d @ c - 1.0))[..., None]
     return img.astype(np.float32)
+
+
+def synthetic_dataset(folder, *, views: int, test_views: int, size: int, spp: int, max_depth: int,
+                      clay: bool = True):
+    """The default synthetic scene rendered into ``folder`` (``views`` + ``test_views`` views of
+    ``size``² at ``spp``), loaded; with its exact clay attached when ``clay``."""
+    from dataclasses import replace
+
+    from mi_claygs.clay.registry import attach_clay
+    from mi_claygs.data.loaders import load_dataset
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+
+    cfg = replace(default_scene_config(), views=views, test_views=test_views, width=size, height=size,
+                  spp=spp, clay_spp=spp, max_depth=max_depth)
+    render_dataset(cfg, folder, progress=False)
+    data = load_dataset(folder)
+    return attach_clay(data, "rendered") if clay else data

@@ -13,7 +13,6 @@ import os
 import shutil
 import site
 import subprocess
-import sys
 import tomllib
 import venv
 from pathlib import Path

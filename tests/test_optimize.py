@@ -11,6 +11,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from gradcheck import synthetic_dataset
 from mi_claygs.train.config import Config
 from mi_claygs.train.presets import preset
 from mi_claygs.train.config_io import apply_overrides, load_toml, to_toml
@@ -19,15 +20,8 @@ from mi_claygs.train.config_io import apply_overrides, load_toml, to_toml
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory, variant):
     """16 + 2 views of a gold dimpled sphere at 32 x 32, with exact clay."""
-    from mi_claygs.clay.registry import attach_clay
-    from mi_claygs.data.loaders import load_dataset
-    from mi_claygs.synth.scene import default_scene_config, render_dataset
-
-    out = tmp_path_factory.mktemp("tiny") / "scene"
-    cfg = replace(default_scene_config(), views=16, test_views=2, width=32, height=32, spp=8,
-                  clay_spp=8, max_depth=3)
-    render_dataset(cfg, out, progress=False)
-    return attach_clay(load_dataset(out), "rendered")
+    return synthetic_dataset(tmp_path_factory.mktemp("tiny") / "scene", views=16, test_views=2, size=32,
+                             spp=8, max_depth=3)
 
 
 def tiny_config(out: Path, **overrides) -> Config:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gradcheck import synthetic_dataset
 from mi_claygs import figures
 from mi_claygs.imageio import read_image
 from mi_claygs.train import apply_overrides, preset
@@ -22,15 +23,8 @@ from mi_claygs.train.plots import TEST_NORMAL, TEST_PSNR, history_columns, plot_
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory, variant):
     """8 + 2 views of the default scene at 24 x 24, with exact clay and true normals."""
-    from mi_claygs.clay.registry import attach_clay
-    from mi_claygs.data.loaders import load_dataset
-    from mi_claygs.synth.scene import default_scene_config, render_dataset
-
-    out = tmp_path_factory.mktemp("pictures") / "scene"
-    cfg = replace(default_scene_config(), views=8, test_views=2, width=24, height=24, spp=4,
-                  clay_spp=4, max_depth=2)
-    render_dataset(cfg, out, progress=False)
-    return attach_clay(load_dataset(out), "rendered")
+    return synthetic_dataset(tmp_path_factory.mktemp("pictures") / "scene", views=8, test_views=2,
+                             size=24, spp=4, max_depth=2)
 
 
 def small_config(out: Path, **overrides):
