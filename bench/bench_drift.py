@@ -165,7 +165,7 @@ def main() -> None:
             p = np.array(trainer.opt["surfels.centers"])
             opaque = np.asarray(trainer.surfels().opacities).ravel() > 0.5
             signed, normals = ref.signed_offsets(p)
-            row = {"iteration": it, "phase": "clay" if trainer.phase(it)[0] else "rgb",
+            row = {"iteration": it, "phase": "clay" if trainer.phase(it).clay else "rgb",
                    "surfels": int(len(p)), "opaque_fraction": float(opaque.mean())}
             if opaque.any():
                 row.update(signed=float(np.median(signed[opaque])),

@@ -10,6 +10,7 @@ section, and from Python. Why each default is what it is, with the measurements 
 
 from __future__ import annotations
 
+import functools
 import math
 import typing
 from dataclasses import dataclass, field, fields, make_dataclass
@@ -51,9 +52,15 @@ def help_of(f: Any) -> str:
     return f.metadata.get("help", f.name.replace("_", " "))
 
 
+@functools.lru_cache(maxsize=None)
+def _hints(section: type) -> dict[str, Any]:
+    """A section's resolved field types (its annotations are strings: ``from __future__``)."""
+    return typing.get_type_hints(section)
+
+
 def choices_of(section: type, name: str) -> tuple[str, ...] | None:
     """The values of an enumerated field (its ``Literal`` type), or ``None``."""
-    hint = typing.get_type_hints(section)[name]
+    hint = _hints(section)[name]
     return typing.get_args(hint) if typing.get_origin(hint) is Literal else None
 
 

@@ -32,7 +32,7 @@ from .checkpoint import CHECKPOINT
 from .config import Config
 from .errors import TrainingError
 from .losses import Renders, training_loss
-from .schedule import phase_at, position_lr
+from .schedule import Phase, phase_at, position_lr
 from .strategy import DensifyStrategy, ndc_gradient
 from .views import TrainView, prepare_views
 
@@ -128,18 +128,17 @@ class Trainer:
 
     # -------------------------------------------------------------- one step
 
-    def phase(self, it: int) -> tuple[bool, float, frozenset]:
-        """(clay phase?, lambda of N_smooth, detached geometry) at iteration ``it``
-        (:func:`~mi_claygs.train.schedule.phase_at`)."""
-        p = phase_at(self.config, it)
-        return p.clay, p.smooth_normal, p.detach
+    def phase(self, it: int) -> Phase:
+        """What iteration ``it`` trains (:func:`~mi_claygs.train.schedule.phase_at`)."""
+        return phase_at(self.config, it)
 
-    def _set_phase(self, it: int) -> tuple[bool, float, frozenset]:
-        in_clay, lam, detach = self.phase(it)
-        self.refl.smooth_normal = lam
-        if self.refl.options.detach != detach:
-            self.refl.options = replace(self.refl.options, detach=detach)
-        return in_clay, lam, detach
+    def _set_phase(self, it: int) -> Phase:
+        """Gives the reflective branch iteration ``it``'s N_smooth weight and detach set."""
+        p = self.phase(it)
+        self.refl.smooth_normal = p.smooth_normal
+        if self.refl.options.detach != p.detach:
+            self.refl.options = replace(self.refl.options, detach=p.detach)
+        return p
 
     def objective(self, it: int, view: TrainView, seed: int,
                   background: Any | None = None) -> tuple[Any, dict[str, Any], Any, Any]:
@@ -152,7 +151,7 @@ class Trainer:
         from ..render.differentiable import render
 
         c = self.config
-        in_clay, _, _ = self._set_phase(it)
+        in_clay = self._set_phase(it).clay
         # Not mi.render: its adjoint pass re-jitters the rays (see render.differentiable).
         img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
         cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp) if in_clay else None
