@@ -20,11 +20,11 @@ while [ $# -gt 0 ]; do
     esac
 done
 if [ "$EXTRAS" = all ]; then
-    EXTRAS="$(ls setup.d/*.sh 2>/dev/null | xargs -r -n1 basename | sed 's/\.sh$//' | paste -sd, -)"
+    EXTRAS="$(cd setup.d 2>/dev/null && for f in *.sh; do [ -f "$f" ] && printf "%s," "${f%.sh}"; done || true)"
 fi
 for name in ${EXTRAS//,/ }; do
     if [ ! -f "setup.d/$name.sh" ]; then
-        echo "setup.sh: unknown extra '$name' (known: $(ls setup.d 2>/dev/null | sed 's/\.sh$//' | paste -sd' ' -))" >&2
+        echo "setup.sh: unknown extra '$name' (known: $(cd setup.d 2>/dev/null && ls *.sh 2>/dev/null | sed "s/\.sh$//" | paste -sd" " - || true))" >&2
         exit 2
     fi
 done
