@@ -1,5 +1,6 @@
 """``mi-claygs-evaluate OUT DATASET`` (also ``python -m mi_claygs.evaluate``): metrics of a
-reconstruction.
+reconstruction. ``mi-claygs-evaluate clay PRED_DIR TRUE_DIR``: a translator's clay images against
+exact clay (:mod:`mi_claygs.fidelity`).
 
 Reads an output folder written by the optimiser and the dataset it was trained
 on, computes what can be computed, merges the numbers into ``OUT/metrics.json``
@@ -259,14 +260,20 @@ def format_table(metrics: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point."""
+    """Command-line entry point (``clay PRED_DIR TRUE_DIR ...``: :func:`mi_claygs.fidelity.main`)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "clay" and not (len(argv) == 2 and not argv[1].startswith("-")):
+        from .fidelity import main as clay_main   # the translation-fidelity subcommand
+
+        return clay_main(argv[1:])
     from .cli import Parser, add_debug, add_quiet, prog, unexpected
     from .runtime import SUPPORTED_VARIANTS
 
     parser = Parser(
         prog=prog("evaluate"),
         description="Metrics of a reconstruction (PSNR, SSIM, normal MAE, Chamfer) merged "
-                    "into OUT/metrics.json and printed as a table.")
+                    "into OUT/metrics.json and printed as a table. `clay PRED_DIR TRUE_DIR` "
+                    "instead: the fidelity of a translator's clay images (--help after it).")
     parser.add_argument("out", metavar="OUT", help="output folder of the optimiser (holds mesh.ply)")
     parser.add_argument("dataset", metavar="DATASET",
                         help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP)")
