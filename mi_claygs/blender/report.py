@@ -1,0 +1,71 @@
+"""``report.md``: the validation's numbers as tables a person reads, with the pictures."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+#: How each compared pair is named in the tables.
+PAIRS = {"mitsuba_vs_blender": "Mitsuba vs Blender",
+         "noise_floor": "noise floor (Blender vs Blender, other seed)",
+         "mitsuba_noise_floor": "Mitsuba vs Mitsuba, other seed",
+         "expected": "expected if only noise differs",
+         "principled_clay_vs_blender": "Mitsuba principled clay (Burley) vs Blender",
+         "blender_vs_ground_truth": "Blender vs ground truth",
+         "mitsuba_vs_ground_truth": "Mitsuba vs ground truth"}
+
+
+def _fmt(d: dict[str, float] | None, key: str) -> str:
+    if not d or key not in d:
+        return ""
+    v = d[key]
+    return "inf" if v == float("inf") else f"{v:.4g}" if key != "psnr" else f"{v:.2f}"
+
+
+def verdict(entry: dict[str, Any], margin_db: float = 1.5) -> str:
+    """'at the noise floor' when Mitsuba vs Blender is within ``margin_db`` of what noise alone
+    gives (``expected``: both renderers' floors combined; else Blender's floor)."""
+    a, b = entry.get("mitsuba_vs_blender"), entry.get("expected") or entry.get("noise_floor")
+    if not a or not b:
+        return ""
+    gap = b["psnr"] - a["psnr"]
+    return ("at the noise floor" if gap <= margin_db
+            else f"{gap:.1f} dB below the noise floor: a real difference")
+
+
+def write_markdown(path: str | os.PathLike, report: dict[str, Any]) -> Path:
+    """Writes ``report.md`` for a report dictionary (``validation.validate``'s)."""
+    path = Path(path)
+    s, sc = report["settings"], report["scene"]
+    lines = [f"# Blender vs Mitsuba: {Path(sc['source']).name or sc['source']}", "",
+             f"Scene `{sc['source']}` ({sc['kind']}); Blender {report['blender']['version']} "
+             f"(Cycles, CPU) against Mitsuba `path` (max_depth {sc['max_depth']}); "
+             f"{s['views']} views at {s['width']}x{s['height']}, {s['spp']} spp each; "
+             f"Cycles {report['seconds']['cycles']:.1f} s, Mitsuba {report['seconds']['mitsuba']:.1f} s.",
+             "", "Objects: " + "; ".join(f"{o['name']}: {o['material']}" for o in sc["objects"]), "",
+             "PSNR in dB (sRGB of premultiplied colour; normals as (n+1)/2; depth over its range), "
+             "SSIM, mean normal angle in degrees, mean depth difference in scene units. The noise "
+             "floor compares two Cycles renders with different seeds: a Mitsuba render that "
+             "reaches it differs only by noise.", "", "## Summary (mean over views)", "",
+             "| channel | pair | PSNR | SSIM | angle ° | depth | |", "|---|---|---|---|---|---|---|"]
+    for ch, entry in report["summary"].items():
+        first = True
+        for key, name in PAIRS.items():
+            if key not in entry:
+                continue
+            d = entry[key]
+            lines.append(f"| {ch if first else ''} | {name} | {_fmt(d, 'psnr')} | {_fmt(d, 'ssim')} "
+                         f"| {_fmt(d, 'mean_angle_deg')} | {_fmt(d, 'mean_abs')} | "
+                         f"{verdict(entry) if key == 'mitsuba_vs_blender' else ''} |")
+            first = False
+    lines += ["", "## Views", ""]
+    for v in report["views"]:
+        cells = [f"{ch}: {_fmt(c['mitsuba_vs_blender'], 'psnr')} dB (floor "
+                 f"{_fmt(c['noise_floor'], 'psnr')})" for ch, c in v["channels"].items()]
+        lines += [f"### View {v['view']}", "", "; ".join(cells), "",
+                  f"![view {v['view']}: Blender, Mitsuba, difference]({v['picture']})", ""]
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
