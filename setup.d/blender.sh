@@ -12,7 +12,6 @@
 set -euo pipefail
 
 VENV="${MI_CLAYGS_BLENDER_VENV:-$HOME/.cache/mi_claygs/blender-venv}"
-BPY_SPEC="${MI_CLAYGS_BPY:-bpy==5.0.1}"
 PYTHON="${PYTHON:-python3}"
 
 SUDO=""
@@ -29,26 +28,5 @@ if [ -n "$missing" ]; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends $missing >/dev/null
 fi
 
-# A Python 3.11 for the venv: the main one if it is 3.11, else pyenv's, else python3.11 on PATH.
-BASE=""
-for cand in "$PYTHON" /root/.pyenv/versions/3.11.7/bin/python3 python3.11; do
-    if command -v "$cand" >/dev/null 2>&1 && \
-       "$cand" -c 'import sys; raise SystemExit(sys.version_info[:2] != (3, 11))' 2>/dev/null; then
-        BASE="$cand"; break
-    fi
-done
-if [ -z "$BASE" ]; then
-    echo "setup.d/blender.sh: bpy 5.0 needs Python 3.11; none found (install python3.11, or set PYTHON)" >&2
-    exit 2
-fi
-
-if [ ! -x "$VENV/bin/python" ]; then
-    echo "setup.d/blender.sh: creating $VENV with $BASE"
-    mkdir -p "$(dirname "$VENV")"
-    "$BASE" -m venv "$VENV"
-fi
-if ! "$VENV/bin/python" -c 'import bpy' >/dev/null 2>&1; then
-    echo "setup.d/blender.sh: pip install $BPY_SPEC 'numpy<2' (about 400 MB)"
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check "numpy<2" "$BPY_SPEC"
-fi
-"$VENV/bin/python" -c 'import bpy; print("setup.d/blender.sh: Blender", bpy.app.version_string, "in", __import__("sys").executable)'
+# The venv and bpy: the same code as `mi-claygs-validate --setup-blender` (idempotent).
+MI_CLAYGS_BLENDER_VENV="$VENV" "$PYTHON" -m mi_claygs.validate --setup-blender

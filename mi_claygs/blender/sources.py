@@ -123,8 +123,7 @@ def _value(params, key: str, default):
 def _material_of(bsdf, where: str) -> Material:
     import mitsuba as mi
 
-    text = str(bsdf)
-    name = text.split("[", 1)[0].strip()
+    name = bsdf.class_name()
     p = mi.traverse(bsdf)
     if name == "Principled":
         base = np.broadcast_to(_value(p, "base_color.value", 0.5), 3)
@@ -173,7 +172,7 @@ def from_xml(path: Path, work: Path) -> Scene:
                          f"envmap or constant emitter")
     em = emitters[0]
     p = mi.traverse(em)
-    name = str(em).split("[", 1)[0].strip()
+    name = em.class_name()
     if "data" in p and "to_world" in p:
         from ..imageio import write_exr
 
