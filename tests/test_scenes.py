@@ -97,12 +97,12 @@ def test_the_shipped_example_assets_are_what_the_recipe_writes(tmp_path, variant
 
 
 def test_the_notebook_finds_its_scene_from_any_folder(tmp_path, monkeypatch, variant):
-    """notebooks/01_surfel_aovs.ipynb's scene comes from the package, not from a path relative
+    """notebooks/01_quickstart.ipynb's scene comes from the package, not from a path relative
     to the checkout: its first code cell runs from an unrelated folder."""
     import json
 
     pytest.importorskip("matplotlib", reason="the notebook plots: pip install 'mi-claygs[notebooks]'")
-    nb = json.loads((ROOT / "notebooks" / "01_surfel_aovs.ipynb").read_text())
+    nb = json.loads((ROOT / "notebooks" / "01_quickstart.ipynb").read_text())
     cell = next("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code")
     assert "scenes/" not in cell
     monkeypatch.chdir(tmp_path)
