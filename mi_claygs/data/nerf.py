@@ -13,7 +13,10 @@ intrinsics (``fl_x``, ``fl_y``, ``cx``, ``cy``, ``w``, ``h``) override it when p
 
 Our generator adds optional keys other loaders ignore: ``frames[].normal_path``
 (world-space normal EXR), ``frames[].depth_path`` (ray-distance EXR), and
-``clay/<split>/<name>.png`` files found by the ``rendered`` clay source.
+``clay/<split>/<name>.png`` files found by the ``rendered`` clay source. Without those keys, the
+maps Blender datasets carry beside an image are found by name
+(:mod:`mi_claygs.data.blender_maps`: Shiny Blender's ``r_<i>_normal.png``, a Cycles Normal pass
+``r_<i>_normal.exr`` and Z pass ``r_<i>_depth.exr``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import Sequence
 import numpy as np
 
 from ..imageio import read_image
+from .blender_maps import found_maps
 from .cameras import Camera, CameraError
 from .dataset import Dataset, DatasetError, View, depth_loader
 
@@ -154,14 +158,16 @@ def load(root: str | os.PathLike, *, background: Sequence[float] | None = (1.0, 
             except CameraError as err:
                 raise DatasetError(f"{str(json_path)!r}: frames[{i}] ({frame['file_path']}): "
                                    f"{err}") from err
-            extra = {}
+            # Maps beside the image by name (Shiny Blender, Cycles passes); keys override them.
+            extra, view_cls = found_maps(image)
             if frame.get("normal_path"):
+                view_cls = View
                 extra["normal_path"] = root / frame["normal_path"]
             if frame.get("depth_path"):
                 extra["depth_path"] = root / frame["depth_path"]
                 extra["load_depth"] = depth_loader(root / frame["depth_path"])
                 extra["depth_kind"] = frame.get("depth_kind", "ray_distance")
-            splits[split].append(View(split=split, name=image.stem, camera=cam,
+            splits[split].append(view_cls(split=split, name=image.stem, camera=cam,
                                       image_path=image, load_rgba=_rgba_loader(image),
                                       encoding="linear" if image.suffix.lower() == ".exr"
                                       else "srgb", **extra))

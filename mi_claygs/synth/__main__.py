@@ -6,6 +6,7 @@ Examples:
     mi-claygs-synth --out data/default                 # the built-in default scene
     mi-claygs-synth --mesh knot --material chrome --env sunsky --out data/knot
     mi-claygs-synth --mesh armadillo --env courtyard --out data/arma   # Debian assets
+    mi-claygs-synth --mesh knot --env forest --renderer blender --out data/knot_cycles
     mi-claygs-synth --mesh my.obj --base-color 0.9,0.9,0.9 --metallic 1 \\
         --roughness 0.2 --env my.exr --views 100 --test-views 20 --res 256 --out data/mine
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 from ..cli import Parser, add_quiet, prog
 from ..runtime import SUPPORTED_VARIANTS
@@ -81,9 +83,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="extra folder with extracted Debian assets (repeatable)")
     p.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
                    help="Mitsuba variant [llvm_ad_rgb]")
+    p.add_argument("--renderer", choices=("mitsuba", "blender"), default="mitsuba",
+                   help="who renders the photos, clay, normals and depth: Mitsuba's path tracer, "
+                        "or Blender's Cycles (the same layout; needs a Blender, see "
+                        "mi-claygs-validate --setup-blender) [mitsuba]")
+    p.add_argument("--blender", default="auto",
+                   help="with --renderer blender: 'auto' or a blender executable / a Python "
+                        "with bpy [auto]")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
     add_quiet(p, "no progress bar, and no report of the folder written")
     return p
+
+
+def _render(args: argparse.Namespace, config) -> Path:
+    """Renders the dataset with the chosen ``--renderer`` (Cycles errors become ValueErrors)."""
+    if args.renderer == "blender":
+        from ..blender.dataset import render_dataset_blender
+        from ..blender.runner import BlenderError, find_blender
+
+        try:
+            return render_dataset_blender(config, args.out, blender=find_blender(args.blender),
+                                          force=args.force, progress=not args.quiet)
+        except BlenderError as err:
+            raise ValueError(str(err)) from None
+    return render_dataset(config, args.out, force=args.force, progress=not args.quiet)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                          rig=replace(CameraRig(), fov_deg=args.fov, distance=args.distance),
                          asset_dirs=tuple(args.assets))
         set_variant(args.variant)
-        out = render_dataset(config, args.out, force=args.force, progress=not args.quiet)
+        out = _render(args, config)
     except (DatasetExistsError, MeshError, ValueError) as err:
         print(f"{prog('synth')}: error: {err}", file=sys.stderr)
         return 2
