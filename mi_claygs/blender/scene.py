@@ -50,11 +50,13 @@ class Material:
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(self.diffuse)}}
 
     def describe(self) -> str:
+        def rgb(c) -> str:
+            return "(" + ", ".join(f"{float(x):.3g}" for x in c) + ")"
         if self.principled is None:
-            return f"diffuse {tuple(round(c, 3) for c in self.diffuse)}"
+            return f"diffuse {rgb(self.diffuse)}"
         p = self.principled
-        return (f"principled base {tuple(round(c, 3) for c in p.base_color)}, metallic "
-                f"{p.metallic:g}, roughness {p.roughness:g}, specular {p.specular:g}")
+        return (f"principled base {rgb(p.base_color)}, metallic {p.metallic:.3g}, roughness "
+                f"{p.roughness:.3g}, specular {p.specular:.3g}")
 
 
 @dataclass(frozen=True)

@@ -217,14 +217,14 @@ def _max_depth(path: Path) -> int:
 # --------------------------------------------------------------------------
 
 def _learned_material(surfels_path: Path) -> Material:
-    from ..surfels import SurfelSet
+    from ..surfels import SurfelSet, opacity_of
 
     s = SurfelSet.load_ply(surfels_path)
-    w = np.asarray(s.opacity, np.float64).ravel() if hasattr(s, "opacity") else None
+    w = np.asarray(opacity_of(s.opacity_logits), np.float64).ravel()
 
     def median(x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, np.float64).reshape(len(x), -1)
-        if w is None or w.sum() <= 0:
+        if w.sum() <= 0:
             return np.median(x, 0)
         order = np.argsort(x, 0)
         out = []

@@ -1,8 +1,8 @@
 """Environment lighting: HDR files, Mitsuba's ``sunsky`` and a generated studio map.
 
 All environments live in the Z-up world of the synthetic scenes. Equirectangular
-maps are oriented like Blender's world texture: ``to_world = rotate(Z, 90) ·
-rotate(X, 90)`` (DESIGN.md), then the optional extra rotation about Z.
+maps are oriented like Blender's world texture: ``to_world = rotate(Z, extra) · rotate(Z, 90) ·
+rotate(X, 90)`` (:func:`mi_claygs.blender.conventions.envmap_to_world`, the one place).
 """
 
 from __future__ import annotations
@@ -51,8 +51,10 @@ class Environment:
             d = np.asarray(self.sun_direction, float)
             return {"type": "sunsky", "sun_direction": (d / np.linalg.norm(d)).tolist(),
                     "sun_scale": self.strength, "sky_scale": self.strength, "to_world": rot}
+        from ..blender.conventions import envmap_to_world
+
         return {"type": "envmap", "filename": str(self.path), "scale": self.strength,
-                "to_world": rot.rotate([0, 0, 1], 90).rotate([1, 0, 0], 90)}
+                "to_world": mi.ScalarTransform4f(envmap_to_world(self.rotation_deg).tolist())}
 
     def to_json(self) -> dict:
         return asdict(self)

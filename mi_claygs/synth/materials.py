@@ -61,8 +61,11 @@ PRESETS: dict[str, Material] = {
 
 
 def clay_bsdf_dict(reflectance: float = CLAY_REFLECTANCE) -> dict:
-    """The clay material: Lambertian white."""
-    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [reflectance] * 3}}
+    """The clay material: Lambertian white, the match of Blender's Principled clay
+    (:func:`mi_claygs.blender.conventions.clay_bsdf`)."""
+    from ..blender.conventions import clay_bsdf
+
+    return clay_bsdf(reflectance)
 
 
 def resolve_material(name: str | None, *, base_color: tuple[float, float, float] | None = None,
