@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "mi_claygs.evaluate",
     "synth": "mi_claygs.synth.__main__",
     "render": "mi_claygs.render.__main__",
+    "export": "mi_claygs.export.__main__",
     "validate": "mi_claygs.validate",
 }
 

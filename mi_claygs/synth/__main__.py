@@ -9,6 +9,8 @@ Examples:
     mi-claygs-synth --mesh knot --env forest --renderer blender --out data/knot_cycles
     mi-claygs-synth --mesh my.obj --base-color 0.9,0.9,0.9 --metallic 1 \\
         --roughness 0.2 --env my.exr --views 100 --test-views 20 --res 256 --out data/mine
+    mi-claygs-synth --out data/default --relight-env sunsky --relight-env forest
+        # the test views also under unseen lights (an existing dataset of the same scene is kept)
 
 (also python -m mi_claygs.synth, with the same options)
 """
@@ -83,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="extra folder with extracted Debian assets (repeatable)")
     p.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
                    help="Mitsuba variant [llvm_ad_rgb]")
+    p.add_argument("--relight-env", action="append", default=[], metavar="ENV",
+                   help="also render the test views under this unseen environment (as --env; "
+                        "repeatable) into OUT/relight/<name>/: the truth a relit export is compared "
+                        "with; a dataset of the same scene already in --out is kept")
     p.add_argument("--renderer", choices=("mitsuba", "blender"), default="mitsuba",
                    help="who renders the photos, clay, normals and depth: Mitsuba's path tracer, "
                         "or Blender's Cycles (the same layout; needs a Blender, see "
@@ -128,8 +134,15 @@ def main(argv: list[str] | None = None) -> int:
                          rig=replace(CameraRig(), fov_deg=args.fov, distance=args.distance),
                          asset_dirs=tuple(args.assets))
         set_variant(args.variant)
-        out = _render(args, config)
-    except (DatasetExistsError, MeshError, ValueError) as err:
+        from .relight import holds_scene, render_relit
+
+        if args.relight_env and not args.force and holds_scene(args.out, config):
+            out = Path(args.out)   # only the relit views are new
+        else:
+            out = _render(args, config)
+        for env in args.relight_env:
+            render_relit(out, env, force=args.force, progress=not args.quiet)
+    except (FileExistsError, MeshError, ValueError) as err:
         print(f"{prog('synth')}: error: {err}", file=sys.stderr)
         return 2
     if not args.quiet:
