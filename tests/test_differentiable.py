@@ -100,3 +100,41 @@ def test_bad_arguments(variant):
         render(scene, {"surfels.centers": 1.0})
     with pytest.raises(TypeError, match="sensor"):
         render(scene, None, sensor="front")
+
+
+@pytest.mark.parametrize("integrator", [
+    {"type": "claygs_clay", "aovs": "alpha,depth,median_depth"},
+    {"type": "claygs", "aovs": "alpha,depth", "visibility": "surfels", "indirect": "sh"},
+    {"type": "claygs", "visibility": "surfels", "visibility_soft": True, "indirect": "traced"}])
+def test_cached_primal_state_gives_the_retraced_gradient(variant, integrator):
+    """``render`` keeps the primal pass's state for the adjoint instead of re-tracing the
+    primal rays (the fast path); its gradients equal those of the re-trace (the slow twin:
+    the integrator's ``render_backward`` without a state), bit for bit, and so do the images."""
+    from mi_claygs.render.differentiable import render
+
+    scene = small_scene(integrator)
+    integ = scene.integrator()
+    params = mi.traverse(scene)
+    img0 = np.array(render(scene, None, 0, None, 7, 1))
+    weights = mi.TensorXf(np.random.default_rng(2).normal(size=img0.shape).astype(np.float32))
+    out = {}
+    for how in ("cached", "retraced"):
+        leaves = {}
+        for key in ("surfels.centers", "surfels.opacity_logits", "surfels.albedo"):
+            leaves[key] = mi.TensorXf(np.array(params[key]))
+            dr.enable_grad(leaves[key])
+            params[key] = leaves[key]
+        params.update()
+        if how == "cached":
+            img = render(scene, params, 0, None, 7, 1)
+            dr.backward(dr.sum(img * weights, axis=None))
+        else:
+            img = integ.render(scene, 0, 7, 1)
+            integ.render_backward(scene, params, weights, 0, 7, 1)
+        out[how] = [np.array(img)] + [np.array(dr.grad(v)) for v in leaves.values()]
+        for key, v in leaves.items():
+            params[key] = mi.TensorXf(np.array(v))
+        params.update()
+    assert any(np.abs(g).max() > 0 for g in out["cached"][1:]), "no gradient reached the surfels"
+    for a, b in zip(out["cached"], out["retraced"]):
+        np.testing.assert_array_equal(a, b)

@@ -82,8 +82,35 @@ def integrator_base() -> type:
             ray, weight, pos = self.sample_rays(scene, sensor, sampler)
             return film, sampler, spp, ray, weight, pos
 
+        def _primal(self, scene: mi.Scene, sampler: Any, ray: mi.Ray3f):
+            return self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
+                               depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
+                               active=mi.Bool(True))
+
+        def render_primal(self, scene: mi.Scene, sensor: Any = 0, seed: Any = 0,
+                          spp: int = 0) -> tuple[mi.TensorXf, Any]:
+            """The image of :meth:`render` and the primal state that its adjoint needs.
+
+            The state (the march's blends, transmittance, hit counts, median depth, the
+            secondary rays') is scheduled, so the kernel that computes the image stores it too; :meth:`render_backward` and :meth:`render_forward` given it skip the primal
+            re-trace. It holds only while the scene's parameters are unchanged."""
+            with dr.suspend_grad():
+                film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
+                L, valid, aovs, state = self._primal(scene, sampler, ray)
+                dr.schedule(state)   # film.develop() evaluates: in the image's kernel
+                block = film.create_block()
+                block.set_coalesce(block.coalesce() and spp >= 4)
+                splat(block, film, pos, value=L * weight, weight=1.0,
+                      alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs,
+                      wavelengths=ray.wavelengths)
+                film.put_block(block)
+                return film.develop(), state
+
         def render_backward(self, scene: mi.Scene, params: Any, grad_in: mi.TensorXf,
-                            sensor: Any = 0, seed: Any = 0, spp: int = 0) -> None:
+                            sensor: Any = 0, seed: Any = 0, spp: int = 0,
+                            state: Any = None) -> None:
+            """Mitsuba's adjoint pass; ``state`` (from :meth:`render_primal` with the same
+            sensor, seed and spp) replaces the primal re-trace."""
             with dr.suspend_grad():
                 film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
                 # Adjoint of splatting + weight division: per-sample δL, δaovs.
@@ -102,9 +129,8 @@ def integrator_base() -> type:
                     dr.traverse(dr.ADMode.Backward)
                     δL, δaovs = dr.grad(L), [dr.grad(a) for a in aovs]
                 film.clear()
-                _, _, _, state = self.sample(
-                    mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
-                    depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mi.Bool(True))
+                if state is None:
+                    _, _, _, state = self._primal(scene, sampler.clone(), ray)
                 self.sample(mode=dr.ADMode.Backward, scene=scene, sampler=sampler, ray=ray,
                             depth=mi.UInt32(0), δL=δL, δaovs=δaovs, state_in=state,
                             active=mi.Bool(True))
@@ -112,12 +138,12 @@ def integrator_base() -> type:
                 dr.eval()
 
         def render_forward(self, scene: mi.Scene, params: Any, sensor: Any = 0,
-                           seed: Any = 0, spp: int = 0) -> mi.TensorXf:
+                           seed: Any = 0, spp: int = 0, state: Any = None) -> mi.TensorXf:
+            """Mitsuba's forward-mode pass; ``state`` as for :meth:`render_backward`."""
             with dr.suspend_grad():
                 film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
-                _, _, _, state = self.sample(
-                    mode=dr.ADMode.Primal, scene=scene, sampler=sampler.clone(), ray=ray,
-                    depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mi.Bool(True))
+                if state is None:
+                    _, _, _, state = self._primal(scene, sampler.clone(), ray)
                 δL, valid, δaovs, _ = self.sample(
                     mode=dr.ADMode.Forward, scene=scene, sampler=sampler, ray=ray,
                     depth=mi.UInt32(0), δL=None, δaovs=None, state_in=state,

@@ -31,19 +31,28 @@ class _SameRaysRender(dr.CustomOp):
     def eval(self, scene, sensor, detached_params, params, integrator, seed, spp):
         self.scene, self.sensor, self.params = scene, sensor, params
         self.integrator, self.seed, self.spp = integrator, seed, spp
+        # The package's integrators keep their primal state (computed in the image's kernel)
+        # for the adjoint, which then does not re-trace the primal rays.
+        self.state = None
         with dr.suspend_grad():
-            image = integrator.render(scene=scene, sensor=sensor, seed=seed, spp=spp,
-                                      develop=True, evaluate=False)
+            if hasattr(integrator, "render_primal"):
+                image, self.state = integrator.render_primal(scene, sensor, seed, spp)
+            else:
+                image = integrator.render(scene=scene, sensor=sensor, seed=seed, spp=spp,
+                                          develop=True, evaluate=False)
             sensor.sampler().seed(0, 1)   # as mi.render: do not keep the loop's sampler state
             return image
 
+    def _state(self) -> dict:
+        return {} if self.state is None else {"state": self.state}
+
     def forward(self):
         self.set_grad_out(self.integrator.render_forward(
-            self.scene, self.params, self.sensor, self.seed, self.spp))
+            self.scene, self.params, self.sensor, self.seed, self.spp, **self._state()))
 
     def backward(self):
         self.integrator.render_backward(self.scene, self.params, self.grad_out(),
-                                        self.sensor, self.seed, self.spp)
+                                        self.sensor, self.seed, self.spp, **self._state())
 
     def name(self):
         return "mi_claygs.render"

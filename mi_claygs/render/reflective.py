@@ -14,7 +14,7 @@ layouts: :mod:`mi_claygs.render.gbuffer`) and assembles the outputs.
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 from typing import Any
 
 import drjit as dr
@@ -195,6 +195,9 @@ AOV_CHANNELS: dict[str, tuple[str, ...]] = {
     "distortion": ("distortion",),
 }
 
+#: Where a reflected ray's hard visibility is decided (chi = 0): 1/2 less a margin for rounding.
+HARD_VISIBILITY_STOP = 0.5 * (1.0 - 1e-3)
+
 _CHOICES = {"indirect": ("sh", "traced", "off"), "visibility": ("surfels", "mesh", "off")}
 
 
@@ -326,6 +329,14 @@ def reflective_integrator_class() -> type:
                 self._light.update(data)
             return self._light
 
+        def _reflected_options(self) -> MarchOptions:
+            """The reflected rays' traversal options: hard visibility (chi = [T > 1/2], no traced
+            light) is decided once T is below 1/2 (less a margin for rounding): the ray stops."""
+            o = self.secondary_options
+            if self.visibility == "surfels" and not self.visibility_soft and self.indirect != "traced":
+                return replace(o, min_transmittance=max(o.min_transmittance, HARD_VISIBILITY_STOP))
+            return o
+
         def _offset(self, shape: Any) -> float:
             """Origin offset of the secondary rays: ``ray_offset``, or 1% of the bounding radius."""
             return self.ray_offset if self.ray_offset is not None else 0.01 * bounding_radius(shape)
@@ -396,7 +407,7 @@ def reflective_integrator_class() -> type:
                                                hits=ind.hits)
                     else:
                         rres = march(mode, scene, shape, rray, active & ractive, r, r.count,
-                                     options=self.secondary_options)
+                                     options=self._reflected_options())
                     refl = rres
                 light = self.environment(scene)
                 L, aovs = self._shade(light, res.blend, refl.blend if refl is not None else None, ray,
