@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "render": "mi_claygs.render.__main__",
     "export": "mi_claygs.export.__main__",
     "validate": "mi_claygs.validate",
+    "pairs": "mi_claygs.pairs",
 }
 
 

@@ -21,7 +21,6 @@ Two questions, two kinds of number:
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 from dataclasses import dataclass, field
@@ -247,8 +246,7 @@ def visible_points(points: np.ndarray, normals: np.ndarray, camera: Camera, scen
 
     Args:
         points, normals: surface samples and their unit normals [N, 3].
-        camera: the view.
-        scene: a Mitsuba scene holding the mesh (occluders).
+        camera, scene: the view; a Mitsuba scene holding the mesh (the occluders).
         min_cosine: smallest cosine between the normal and the direction to the camera.
 
     Returns:
@@ -375,11 +373,7 @@ def format_report(report: FidelityReport) -> str:
     width = max(len(k) for k, _ in rows)
 
     def fmt(v: Any) -> str:
-        if v is None:
-            return "-"
-        if isinstance(v, float):
-            return "inf" if math.isinf(v) else f"{v:.4f}"
-        return str(v)
+        return "-" if v is None else (f"{v:.4f}" if isinstance(v, float) else str(v))
     lines = [f"{k:<{width}}  {fmt(v)}" for k, v in rows]
     return "\n".join(lines + [f"note: {n}" for n in report.notes])
 
@@ -416,9 +410,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         bg = tuple(float(x) for x in args.background.split(","))
-        if len(bg) != 3:
-            raise ValueError
     except ValueError:
+        bg = ()
+    if len(bg) != 3:
         fail(parser.prog, f"--background {args.background!r}: give three numbers, e.g. 1,1,1")
     if args.json and Path(args.json).exists() and not args.force:
         fail(parser.prog, f"--json {args.json!r} exists; pass --force to overwrite it")

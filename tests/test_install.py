@@ -97,8 +97,9 @@ def test_the_wheel_works_from_the_checkouts_root(installed):
 def test_every_console_script_is_installed_and_runs_help(installed):
     _, bindir, _, env = installed
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
-    assert set(scripts) == {"mi-claygs-optimize", "mi-claygs-evaluate", "mi-claygs-synth",
-                            "mi-claygs-render"}
+    from mi_claygs.cli import COMMANDS
+
+    assert set(scripts) == {f"mi-claygs-{name}" for name in COMMANDS}
     for name in scripts:
         out = _run([str(bindir / name), "--help"], bindir, env)
         assert out.startswith(f"usage: {name} "), out[:200]
