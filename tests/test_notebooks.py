@@ -40,6 +40,12 @@ def test_the_notebooks_of_the_issue_are_there():
     assert [p.stem for p in NOTEBOOKS if p.stem in EXPECTED] == list(EXPECTED), [p.stem for p in NOTEBOOKS]
 
 
+def test_the_readme_links_every_notebook():
+    readme = (ROOT / "README.md").read_text()
+    missing = [p.name for p in NOTEBOOKS if f"](notebooks/{p.name})" not in readme]
+    assert not missing, f"README.md's Notebooks section does not link {missing}"
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_the_notebook_is_stored_without_outputs_and_says_what_it_shows(path):
     cells = _cells(path)
