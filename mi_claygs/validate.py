@@ -162,9 +162,10 @@ def _resized(scene, width: int):
     from .imageio import resize
 
     cams = tuple(c.resized(width, max(1, round(c.height * width / c.width))) for c in scene.cameras)
-    ref = tuple(resize(r, c.width, c.height) for r, c in zip(scene.reference, cams)) \
-        if scene.reference else ()
-    return replace(scene, cameras=cams, reference=tuple(np.asarray(r) for r in ref))
+    def sized(images: tuple) -> tuple:
+        return tuple(np.asarray(resize(r, c.width, c.height)) for r, c in zip(images, cams))
+    return replace(scene, cameras=cams, reference=sized(scene.reference),
+                   model_renders=sized(scene.model_renders))
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from test_blender_physics import blender_or_skip
 def run_folder(tmp_path_factory):
     import trimesh
 
-    from mi_claygs.imageio import write_exr
+    from mi_claygs.imageio import write_exr, write_png
     from mi_claygs.surfels import SurfelSet
     from mi_claygs.synth.__main__ import main as synth
     from mi_claygs.synth.environments import studio_map
@@ -43,6 +43,9 @@ def run_folder(tmp_path_factory):
     SurfelSet.on_mesh(mesh, n, seed=1, albedo=np.tile([0.9, 0.7, 0.35], (n, 1)),
                       metallic=metallic, roughness=rng.uniform(0.2, 0.3, n),
                       opacities=opacity).save_ply(out / "surfels.ply")
+    (out / "renders").mkdir()
+    for i in range(2):  # the run's own renders (sRGB over white), shown beside Cycles'
+        write_png(out / "renders" / f"test_{i}_rgb.png", np.full((32, 32, 3), 0.8))
     # A learned light is stored for Mitsuba's default envmap frame (Y up): here the studio map
     # turned into that frame is simply the map itself, whatever it shows.
     write_exr(out / "env.exr", studio_map(128))
@@ -58,6 +61,7 @@ def test_run_folder_scene(run_folder, tmp_path):
     assert p.metallic == pytest.approx(0.9) and 0.2 <= p.roughness <= 0.3
     assert np.allclose(scene.environment.matrix(), np.eye(4))
     assert scene.max_depth == sources.RUN_MAX_DEPTH
+    assert len(scene.model_renders) == 2 and scene.subset([1]).model_renders[0].shape == (32, 32, 3)
 
 
 def test_validate_a_run_folder(run_folder, tmp_path):
@@ -71,5 +75,5 @@ def test_validate_a_run_folder(run_folder, tmp_path):
     rgb = report["summary"]["rgb"]
     # The learned light's frame (identity, not Blender's) reaches Cycles turned correctly.
     assert rgb["mitsuba_vs_blender"]["psnr"] > rgb["expected"]["psnr"] - 1.5, rgb
-    assert "blender_vs_ground_truth" in rgb and "mitsuba_vs_ground_truth" in rgb
+    assert {"blender_vs_ground_truth", "mitsuba_vs_ground_truth", "claygs_vs_ground_truth"} <= set(rgb)
     assert "Blender vs ground truth" in (out / "report.md").read_text()

@@ -74,9 +74,16 @@ def expected_psnr(floor_a: dict[str, float] | None, floor_b: dict[str, float] | 
     return round(float(-10.0 * np.log10(mse)), 3) if mse > 0 else float("inf")
 
 
-def display(rgba: np.ndarray) -> np.ndarray:
-    """Premultiplied linear RGBA → sRGB RGB in [0, 1] (over black, as the film shows it)."""
-    return np.clip(linear_to_srgb(np.clip(rgba[..., :3], 0.0, None)), 0.0, 1.0)
+def display(rgba: np.ndarray, background: float = 0.0) -> np.ndarray:
+    """Premultiplied linear RGBA → sRGB RGB in [0, 1], over black (as the film shows it) or
+    over a grey ``background`` (linear; 1 = white, as NeRF datasets are shown)."""
+    rgb = np.clip(rgba[..., :3], 0.0, None) + background * (1.0 - np.clip(rgba[..., 3:4], 0, 1))
+    return np.clip(linear_to_srgb(rgb), 0.0, 1.0)
+
+
+def vs_truth(rgb: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """A picture against the ground truth, both sRGB ``[H, W, 3]`` over white."""
+    return _pair_metrics(rgb, truth)
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -152,11 +159,13 @@ def _depth_picture(d: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 def side_by_side(blender: Render, mitsuba: Render, channels: tuple[str, ...], *, title: str,
-                 reference: np.ndarray | None = None, labels: tuple[str, str] = ("Blender (Cycles)",
+                 reference: np.ndarray | None = None, model: np.ndarray | None = None,
+                 labels: tuple[str, str] = ("Blender (Cycles)",
                                                                                   "Mitsuba"),
                  side: int = 192) -> np.ndarray:
     """A labelled grid, one row per channel: Blender | Mitsuba | difference heat map with a
-    colour bar (and the ground truth first, for a trained run's ``reference`` RGBA).
+    colour bar (for a trained run first its ``reference`` photo and its own ``model`` render,
+    both over white, as the run shows them).
 
     Returns:
         ``[H, W, 3]`` float RGB.
@@ -176,8 +185,10 @@ def side_by_side(blender: Render, mitsuba: Render, channels: tuple[str, ...], *,
         row = []
         if reference is not None:
             row.append(Panel("ground truth", display(np.concatenate(
-                [reference[..., :3] * reference[..., 3:4], reference[..., 3:4]], -1)))
+                [reference[..., :3] * reference[..., 3:4], reference[..., 3:4]], -1), 1.0))
                        if ch == "rgb" else None)
+        if model is not None:
+            row.append(Panel("the run's render", model) if ch == "rgb" else None)
         row += [Panel(f"{labels[0]}: {ch}", ia), Panel(f"{labels[1]}: {ch}", ib),
                 Panel(f"difference: {ch}", _heat(diff, hi_bar), Bar(0.0, hi_bar, unit))]
         rows.append(row)
@@ -197,7 +208,8 @@ def summarise(views: list[dict[str, Any]], channels: tuple[str, ...]) -> dict[st
         entry: dict[str, Any] = {}
         for part in ("mitsuba_vs_blender", "noise_floor", "mitsuba_noise_floor", "expected",
                      "principled_clay_vs_blender",
-                     "blender_vs_ground_truth", "mitsuba_vs_ground_truth"):
+                     "blender_vs_ground_truth", "mitsuba_vs_ground_truth",
+                     "claygs_vs_ground_truth"):
             vals = [v["channels"][ch][part] for v in views
                     if ch in v["channels"] and v["channels"][ch].get(part)]
             if not vals:

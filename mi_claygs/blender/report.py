@@ -13,7 +13,8 @@ PAIRS = {"mitsuba_vs_blender": "Mitsuba vs Blender",
          "expected": "expected if only noise differs",
          "principled_clay_vs_blender": "Mitsuba principled clay (Burley) vs Blender",
          "blender_vs_ground_truth": "Blender vs ground truth",
-         "mitsuba_vs_ground_truth": "Mitsuba vs ground truth"}
+         "mitsuba_vs_ground_truth": "Mitsuba vs ground truth",
+         "claygs_vs_ground_truth": "the run's own render (claygs) vs ground truth"}
 
 
 def _fmt(d: dict[str, float] | None, key: str) -> str:

@@ -155,6 +155,8 @@ class Scene:
         kind: ``'dataset'``, ``'xml'``, ``'run'`` or ``'built'``.
         reference: per camera, optional ground-truth RGBA images ``[H, W, 4]`` (linear,
             straight alpha) for a trained run's report, else empty.
+        model_renders: per camera, a trained run's own renders (``claygs``, sRGB over white
+            ``[H, W, 3]``, from ``OUT/renders/``), else empty.
     """
 
     objects: tuple[Object, ...]
@@ -164,12 +166,16 @@ class Scene:
     source: str = ""
     kind: str = "built"
     reference: tuple[np.ndarray, ...] = ()
+    model_renders: tuple[np.ndarray, ...] = ()
 
     def subset(self, views: Sequence[int]) -> Scene:
+        """The scene seen from the cameras ``views`` only."""
         from dataclasses import replace
 
-        ref = tuple(self.reference[i] for i in views) if self.reference else ()
-        return replace(self, cameras=tuple(self.cameras[i] for i in views), reference=ref)
+        def pick(t: tuple) -> tuple:
+            return tuple(t[i] for i in views) if t else ()
+        return replace(self, cameras=pick(self.cameras), reference=pick(self.reference),
+                       model_renders=pick(self.model_renders))
 
 
 def _material_for(obj: Object, which: str) -> Material:

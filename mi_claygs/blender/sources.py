@@ -261,7 +261,25 @@ def from_run(root: Path) -> Scene:
     cams, views = _test_cameras(data)
     reference = tuple(np.concatenate([v.rgb(linear=True), v.mask()[..., None]], -1)
                       for v in views)
+    model = _model_renders(root, cams)
     # The reflective branch shades with the environment only (split sum, no interreflection):
     # the path tracers get direct light only.
     return Scene((obj,), environment, tuple(cams), max_depth=RUN_MAX_DEPTH, source=str(root),
-                 kind="run", reference=reference)
+                 kind="run", reference=reference, model_renders=model)
+
+
+def _model_renders(root: Path, cams: list[Camera]) -> tuple[np.ndarray, ...]:
+    """The run's own test renders (``renders/test_<i>_rgb.png``, sRGB over the dataset's white
+    background), when there is one of the right size for every camera; else ``()``."""
+    from ..imageio import read_image
+
+    out = []
+    for i, cam in enumerate(cams):
+        f = root / "renders" / f"test_{i}_rgb.png"
+        if not f.is_file():
+            return ()
+        img = read_image(f, channels=3)
+        if img.shape[:2] != (cam.height, cam.width):
+            return ()
+        out.append(img)
+    return tuple(out)

@@ -176,17 +176,21 @@ def validate(scene: Scene, out: str | os.PathLike, *, blender: runner.Blender, s
                 if ch == "clay" and principled:
                     res["principled_clay_vs_blender"] = cmp.compare(
                         cmp.Render(ba.rgba, principled[i]), ba, "clay")
-                if ch == "rgb" and scene.reference:
+                if ch == "rgb" and scene.reference:  # over white, as the run's renders are
                     ref = scene.reference[i]
-                    gt = cmp.Render(np.concatenate([ref[..., :3] * ref[..., 3:], ref[..., 3:]], -1))
-                    res["blender_vs_ground_truth"] = cmp.compare(ba, gt, "rgb")
-                    res["mitsuba_vs_ground_truth"] = cmp.compare(mi_r, gt, "rgb")
+                    truth = cmp.display(np.concatenate([ref[..., :3] * ref[..., 3:], ref[..., 3:]],
+                                                       -1), 1.0)
+                    res["blender_vs_ground_truth"] = cmp.vs_truth(cmp.display(ba.rgba, 1.0), truth)
+                    res["mitsuba_vs_ground_truth"] = cmp.vs_truth(cmp.display(mi_r.rgba, 1.0), truth)
+                    if scene.model_renders:
+                        res["claygs_vs_ground_truth"] = cmp.vs_truth(scene.model_renders[i], truth)
                 if res["mitsuba_vs_blender"] is not None:
                     entry["channels"][ch] = res
             views.append(entry)
             pic = cmp.side_by_side(ba, mi_r, channels, title=f"{Path(scene.source).name or 'scene'}: "
                                    f"view {i} ({cam.width}x{cam.height}, {spp} spp)",
-                                   reference=scene.reference[i] if scene.reference else None)
+                                   reference=scene.reference[i] if scene.reference else None,
+                                   model=scene.model_renders[i] if scene.model_renders else None)
             write_png(tmp / pic_name(i), pic)
         shutil.rmtree(tmp / "job", ignore_errors=True)
         report = {"scene": {"source": scene.source, "kind": scene.kind,
