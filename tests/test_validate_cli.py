@@ -135,3 +135,15 @@ def test_validate_an_xml_scene(tmp_path):
     # A non-trivial environment rotation, a scaled and moved second object, a non-square film.
     assert s["mitsuba_vs_blender"]["psnr"] > s["expected"]["psnr"] - 2.0, s
     assert np.isfinite(report["summary"]["alpha"]["mitsuba_vs_blender"]["psnr"])
+
+
+def test_a_failing_cycles_job_is_one_error_naming_it(tmp_path):
+    blender = blender_or_skip()
+    from mi_claygs.blender import runner
+
+    job = tmp_path / "job.json"
+    job.write_text(json.dumps({"objects": [{"mesh": str(tmp_path / "missing.npz"), "materials": {}}],
+                               "environment": {"kind": "constant"}, "cameras": [],
+                               "settings": {"spp": 1, "max_bounces": 1}, "renders": []}))
+    with pytest.raises(runner.BlenderError, match=r"Cycles failed on .*job\.json .*missing\.npz"):
+        runner.run_job(blender, job)

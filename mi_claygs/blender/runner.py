@@ -179,8 +179,9 @@ def run_job(blender: Blender, job: Path, *, on_render: Callable[[str], None] | N
         BlenderError: Blender failed; the script's one-line error and Blender's last lines.
     """
     t0 = time.time()
-    proc = subprocess.Popen(blender.command(job), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, bufsize=1)
+    # One pipe for both streams: a full stderr pipe nobody reads would stall Blender.
+    proc = subprocess.Popen(blender.command(job), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, bufsize=1)
     lines: list[str] = []
     error = None
     try:
@@ -197,7 +198,6 @@ def run_job(blender: Blender, job: Path, *, on_render: Callable[[str], None] | N
                 proc.kill()
                 raise BlenderError(f"Cycles ran past {timeout:.0f} s on {job}; use fewer views "
                                    f"or samples")
-        stderr = proc.stderr.read() if proc.stderr else ""
         rc = proc.wait()
     except BaseException:
         if proc.poll() is None:
@@ -205,7 +205,7 @@ def run_job(blender: Blender, job: Path, *, on_render: Callable[[str], None] | N
             proc.wait()
         raise
     if rc != 0 or error:
-        tail = " | ".join((stderr.strip().splitlines() or lines)[-3:])
+        tail = " | ".join(ln for ln in lines[-3:] if ln.strip())
         raise BlenderError(f"Cycles failed on {job} ({error or f'exit status {rc}'}): {tail}")
     return time.time() - t0
 

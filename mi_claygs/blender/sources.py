@@ -66,10 +66,10 @@ def _mesh_object(path: Path, material: Material, name: str) -> Object:
         raise SceneError(f"{str(path)!r}: cannot read the mesh ({err})") from None
     if len(mesh.faces) == 0:
         raise SceneError(f"{str(path)!r} has no triangles")
-    normals = None
-    if "vertex_normals" in mesh._cache or getattr(mesh, "_vertex_normals", None) is not None:
-        normals = np.asarray(mesh.vertex_normals)
-    return Object(np.asarray(mesh.vertices), np.asarray(mesh.faces), normals, material, name)
+    # The file's vertex normals when it has them, else trimesh's smooth ones: both renderers
+    # get the same.
+    return Object(np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                  np.asarray(mesh.vertex_normals), material, name)
 
 
 def _test_cameras(root: Path) -> tuple[list[Camera], list]:
