@@ -43,21 +43,27 @@ it is: docs/configuration.md. The files a run writes: README.md, "What a run wri
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=prog("optimize"), description=DESCRIPTION, epilog=EPILOG,
                formatter_class=argparse.RawDescriptionHelpFormatter,
-               usage="%(prog)s [DATASET] [--out DIR] [--preset NAME] [--config FILE] [options]")
-    p.add_argument("dataset_path", nargs="?", default=None, metavar="DATASET",
-                   help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP); default: the bundled scene")
+               usage="%(prog)s [DATASET...] [--out DIR] [--preset NAME] [--config FILE] [options]")
+    p.add_argument("dataset_path", nargs="*", default=None, metavar="DATASET",
+                   help="dataset folder (NeRF-synthetic, NeRO, DTU, COLMAP); default: the bundled "
+                        "scene. Several: one run each in OUT/<name>, then OUT/summary.csv")
     p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="base configuration (default: default)")
     p.add_argument("--config", default=None, metavar="FILE", help="TOML file applied on top of the preset")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     p.add_argument("--force", action="store_true", help="overwrite the results already in OUT (removed first)")
     add_debug(p)
     add_quiet(p, "print nothing but warnings and errors (no progress bars)", aliases=("--no-progress",))
+    from .scheduler import add_arguments as add_scheduler_arguments
+
+    add_scheduler_arguments(p, workers_default=1)   # several datasets: where their runs go
+    p.set_defaults(scheduler="local")
     add_arguments(p)
     return p
 
 
 #: Options of the command itself, not fields of the configuration.
-COMMAND_OPTIONS = ("dataset_path", "preset", "config", "resume", "force", "quiet", "debug")
+COMMAND_OPTIONS = ("dataset_path", "preset", "config", "resume", "force", "quiet", "debug",
+                   "scheduler", "workers")
 
 
 def resolve_config(args: argparse.Namespace) -> Config:
@@ -66,8 +72,8 @@ def resolve_config(args: argparse.Namespace) -> Config:
         config = load_toml(args.config, preset(args.preset) if args.preset else None)
     else:
         config = preset(args.preset or "default")
-    if args.dataset_path is not None:
-        config.data.dataset = args.dataset_path
+    if args.dataset_path:
+        config.data.dataset = args.dataset_path[0]
     given = {k: v for k, v in vars(args).items()
              if v is not None and k not in COMMAND_OPTIONS}
     apply_overrides(config, given, source="command line")
@@ -123,6 +129,8 @@ def start_line(config: Config, trainer: Trainer) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if len(args.dataset_path or ()) > 1:
+        return main_many(parser, args, sys.argv[1:] if argv is None else list(argv))
     try:
         config = resolve_config(args)
     except (ValueError, FileNotFoundError) as e:   # one line naming the field and the fix
@@ -202,6 +210,24 @@ def main(argv: list[str] | None = None) -> int:
     shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float))
     say(f"done in {time.perf_counter() - t0:.0f} s -> {out}/ ({shown}); the summary: {out / 'summary.png'}")
     return 0
+
+
+def main_many(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list[str]) -> int:
+    """Several datasets: one run each on the scheduler (:mod:`mi_claygs.batch`), then a summary."""
+    from .batch import format_summary, run_many, split_argv
+    from .scheduler import SchedulerError, check_spec
+
+    try:
+        check_spec(args.scheduler, args.workers)
+        root = Path(resolve_config(argparse.Namespace(**{**vars(args), "dataset_path": None})).run.out)
+        rows = run_many(args.dataset_path, root, split_argv(argv, args.dataset_path),
+                        scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+    except (SchedulerError, ValueError, FileNotFoundError) as e:
+        fail(parser.prog, str(e))
+    if not args.quiet:
+        print(format_summary(rows))
+        print(f"summary: {root / 'summary.csv'}")
+    return 0 if all(r["status"] == "done" for r in rows) else 1
 
 
 if __name__ == "__main__":
