@@ -140,9 +140,9 @@ def _run(args: argparse.Namespace, name: str) -> int:
         from .blender.report import verdict
 
         for ch, entry in report["summary"].items():
-            a, b = entry["mitsuba_vs_blender"], entry["noise_floor"]
-            print(f"{ch:7s} Mitsuba vs Blender {a['psnr']:6.2f} dB, noise floor {b['psnr']:6.2f} dB"
-                  f"  {verdict(entry)}")
+            a, b = entry["mitsuba_vs_blender"], entry.get("expected")
+            floor = f", noise alone {b['psnr']:6.2f} dB" if b else ""
+            print(f"{ch:7s} Mitsuba vs Blender {a['psnr']:6.2f} dB{floor}  {verdict(entry, ch)}")
         print(out / "report.md")
     return 0
 

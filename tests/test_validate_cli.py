@@ -67,12 +67,12 @@ def test_validate_a_synth_dataset(dataset, tmp_path, capsys):
     for v in report["views"]:
         assert (out / v["picture"]).is_file()
         for ch, entry in v["channels"].items():
-            assert entry["noise_floor"] is not None, ch
+            assert (entry.get("noise_floor") is not None) == (ch not in ("normal", "depth")), ch
     # Geometry agrees far beyond noise: the same mesh, cameras and depth convention.
     assert report["summary"]["normal"]["mitsuba_vs_blender"]["mean_angle_deg"] < 1.0
     assert report["summary"]["depth"]["mitsuba_vs_blender"]["mean_abs"] < 0.01
     md = (out / "report.md").read_text()
-    assert "| rgb |" in md and "![view 0" in md
+    assert "| rgb |" in md and "![view 0" in md and "agrees (mean" in md
     assert not list(tmp_path.glob(".report*"))  # the temporary folder is gone
     assert validate.main([str(dataset), "--out", str(out), "--views", "1", "--spp", "8",
                           "--what", "rgb", "--force", "-q"]) == 0

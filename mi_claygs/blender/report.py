@@ -24,11 +24,27 @@ def _fmt(d: dict[str, float] | None, key: str) -> str:
     return "inf" if v == float("inf") else f"{v:.4g}" if key != "psnr" else f"{v:.2f}"
 
 
-def verdict(entry: dict[str, Any], margin_db: float = 1.5) -> str:
-    """'at the noise floor' when Mitsuba vs Blender is within ``margin_db`` of what noise alone
-    gives (``expected``: both renderers' floors combined; else Blender's floor)."""
-    a, b = entry.get("mitsuba_vs_blender"), entry.get("expected") or entry.get("noise_floor")
-    if not a or not b:
+#: Geometry channels agree when their mean difference is below these (degrees; scene units).
+GEOMETRY_TOLERANCE = {"normal": ("mean_angle_deg", 1.0, "°"), "depth": ("mean_abs", 0.01, "")}
+
+
+def verdict(entry: dict[str, Any], channel: str = "rgb", margin_db: float = 1.5) -> str:
+    """For colour channels: 'at the noise floor' when Mitsuba vs Blender is within ``margin_db``
+    of what noise alone gives (``expected``: both renderers' floors combined; else Blender's
+    floor). For normals and depth (one exact render each, no noise to speak of): whether the
+    mean difference is below :data:`GEOMETRY_TOLERANCE`."""
+    a = entry.get("mitsuba_vs_blender")
+    if not a:
+        return ""
+    if channel in GEOMETRY_TOLERANCE:
+        key, tol, unit = GEOMETRY_TOLERANCE[channel]
+        v = a.get(key)
+        if v is None:
+            return ""
+        return (f"agrees (mean {v:.3g}{unit} < {tol:g}{unit})" if v < tol
+                else f"differs: mean {v:.3g}{unit} >= {tol:g}{unit}")
+    b = entry.get("expected") or entry.get("noise_floor")
+    if not b:
         return ""
     gap = b["psnr"] - a["psnr"]
     return ("at the noise floor" if gap <= margin_db
@@ -47,8 +63,10 @@ def write_markdown(path: str | os.PathLike, report: dict[str, Any]) -> Path:
              "", "Objects: " + "; ".join(f"{o['name']}: {o['material']}" for o in sc["objects"]), "",
              "PSNR in dB (sRGB of premultiplied colour; normals as (n+1)/2; depth over its range), "
              "SSIM, mean normal angle in degrees, mean depth difference in scene units. The noise "
-             "floor compares two Cycles renders with different seeds: a Mitsuba render that "
-             "reaches it differs only by noise.", "", "## Summary (mean over views)", "",
+             "floor compares two Cycles renders with different seeds (and two Mitsuba renders); "
+             "'expected' is what the two renderers reach against each other if only their noise "
+             "differs. Normals and depth are one nearly exact render each: judged by their mean "
+             "difference.", "", "## Summary (mean over views)", "",
              "| channel | pair | PSNR | SSIM | angle ° | depth | |", "|---|---|---|---|---|---|---|"]
     for ch, entry in report["summary"].items():
         first = True
@@ -58,12 +76,13 @@ def write_markdown(path: str | os.PathLike, report: dict[str, Any]) -> Path:
             d = entry[key]
             lines.append(f"| {ch if first else ''} | {name} | {_fmt(d, 'psnr')} | {_fmt(d, 'ssim')} "
                          f"| {_fmt(d, 'mean_angle_deg')} | {_fmt(d, 'mean_abs')} | "
-                         f"{verdict(entry) if key == 'mitsuba_vs_blender' else ''} |")
+                         f"{verdict(entry, ch) if key == 'mitsuba_vs_blender' else ''} |")
             first = False
     lines += ["", "## Views", ""]
     for v in report["views"]:
-        cells = [f"{ch}: {_fmt(c['mitsuba_vs_blender'], 'psnr')} dB (floor "
-                 f"{_fmt(c['noise_floor'], 'psnr')})" for ch, c in v["channels"].items()]
+        cells = [f"{ch}: {_fmt(c['mitsuba_vs_blender'], 'psnr')} dB"
+                 + (f" (floor {_fmt(c['noise_floor'], 'psnr')})" if c.get("noise_floor") else "")
+                 for ch, c in v["channels"].items()]
         lines += [f"### View {v['view']}", "", "; ".join(cells), "",
                   f"![view {v['view']}: Blender, Mitsuba, difference]({v['picture']})", ""]
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")

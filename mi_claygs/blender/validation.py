@@ -167,8 +167,9 @@ def validate(scene: Scene, out: str | os.PathLike, *, blender: runner.Blender, s
                 write_exr(tmp / "renders" / f"view_{i}_mitsuba_clay.exr", mi_r.clay)
             entry: dict[str, Any] = {"view": i, "picture": pic_name(i), "channels": {}}
             for ch in channels:
-                res = {"mitsuba_vs_blender": cmp.compare(mi_r, ba, ch),
-                       "noise_floor": cmp.compare(bb, ba, ch)}
+                res = {"mitsuba_vs_blender": cmp.compare(mi_r, ba, ch)}
+                if ch not in ("normal", "depth"):   # those are one (nearly exact) render each
+                    res["noise_floor"] = cmp.compare(bb, ba, ch)
                 if ch in ("rgb", "clay", "alpha"):
                     res["mitsuba_noise_floor"] = cmp.compare(mitsuba2[i], mi_r, ch)
                     e = cmp.expected_psnr(res["noise_floor"], res["mitsuba_noise_floor"])
