@@ -109,7 +109,8 @@ def test_bad_arguments(variant):
 def test_cached_primal_state_gives_the_retraced_gradient(variant, integrator):
     """``render`` keeps the primal pass's state for the adjoint instead of re-tracing the
     primal rays (the fast path); its gradients equal those of the re-trace (the slow twin:
-    the integrator's ``render_backward`` without a state), bit for bit, and so do the images."""
+    the integrator's ``render_backward`` without a state) to the rounding of the gradient
+    scatter (its order varies between threads from run to run), and the images are the same."""
     from mi_claygs.render.differentiable import render
 
     scene = small_scene(integrator)
@@ -136,5 +137,6 @@ def test_cached_primal_state_gives_the_retraced_gradient(variant, integrator):
             params[key] = mi.TensorXf(np.array(v))
         params.update()
     assert any(np.abs(g).max() > 0 for g in out["cached"][1:]), "no gradient reached the surfels"
-    for a, b in zip(out["cached"], out["retraced"]):
-        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(out["cached"][0], out["retraced"][0])
+    for a, b in zip(out["cached"][1:], out["retraced"][1:]):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * np.abs(b).max())

@@ -87,6 +87,39 @@ def integrator_base() -> type:
                                depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
                                active=mi.Bool(True))
 
+        def splat_adjoint(self, film: Any, spp: int, ray: mi.Ray3f, weight: Any, pos: Any,
+                          grad_in: mi.TensorXf) -> tuple[Any, list]:
+            """The adjoint of splatting and the weight division: per-sample δL and δaovs from
+            the image's adjoint ``grad_in`` (``film`` prepared for this integrator's AOVs)."""
+            with dr.resume_grad():
+                L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
+                aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
+                dr.enable_grad(L, aovs)
+                block = film.create_block()
+                block.set_coalesce(block.coalesce() and spp >= 4)
+                splat(block, film, pos, value=L * weight, weight=1.0, alpha=1.0,
+                      aovs=aovs, wavelengths=ray.wavelengths)
+                film.put_block(block)
+                image = film.develop()
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+                δL, δaovs = dr.grad(L), [dr.grad(a) for a in aovs]
+            film.clear()
+            return δL, δaovs
+
+        def splat_primal(self, film: Any, spp: int, ray: mi.Ray3f, weight: Any, pos: Any,
+                         L: Any, valid: Any, aovs: list) -> mi.TensorXf:
+            """The image of samples (L, valid, aovs) as ``render`` splats and develops it
+            (``film`` prepared for this integrator's AOVs; develop() evaluates)."""
+            block = film.create_block()
+            block.set_coalesce(block.coalesce() and spp >= 4)
+            splat(block, film, pos, value=L * weight, weight=1.0,
+                  alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs,
+                  wavelengths=ray.wavelengths)
+            film.put_block(block)
+            return film.develop()
+
         def render_primal(self, scene: mi.Scene, sensor: Any = 0, seed: Any = 0,
                           spp: int = 0) -> tuple[mi.TensorXf, Any]:
             """The image of :meth:`render` and the primal state that its adjoint needs.
@@ -98,13 +131,7 @@ def integrator_base() -> type:
                 film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
                 L, valid, aovs, state = self._primal(scene, sampler, ray)
                 dr.schedule(state)   # film.develop() evaluates: in the image's kernel
-                block = film.create_block()
-                block.set_coalesce(block.coalesce() and spp >= 4)
-                splat(block, film, pos, value=L * weight, weight=1.0,
-                      alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs,
-                      wavelengths=ray.wavelengths)
-                film.put_block(block)
-                return film.develop(), state
+                return self.splat_primal(film, spp, ray, weight, pos, L, valid, aovs), state
 
         def render_backward(self, scene: mi.Scene, params: Any, grad_in: mi.TensorXf,
                             sensor: Any = 0, seed: Any = 0, spp: int = 0,
@@ -113,22 +140,7 @@ def integrator_base() -> type:
             sensor, seed and spp) replaces the primal re-trace."""
             with dr.suspend_grad():
                 film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
-                # Adjoint of splatting + weight division: per-sample δL, δaovs.
-                with dr.resume_grad():
-                    L = dr.full(mi.Spectrum, 1.0, dr.width(ray))
-                    aovs = [dr.ones(mi.Float, dr.width(ray)) for _ in self.aov_names()]
-                    dr.enable_grad(L, aovs)
-                    block = film.create_block()
-                    block.set_coalesce(block.coalesce() and spp >= 4)
-                    splat(block, film, pos, value=L * weight, weight=1.0, alpha=1.0,
-                          aovs=aovs, wavelengths=ray.wavelengths)
-                    film.put_block(block)
-                    image = film.develop()
-                    dr.set_grad(image, grad_in)
-                    dr.enqueue(dr.ADMode.Backward, image)
-                    dr.traverse(dr.ADMode.Backward)
-                    δL, δaovs = dr.grad(L), [dr.grad(a) for a in aovs]
-                film.clear()
+                δL, δaovs = self.splat_adjoint(film, spp, ray, weight, pos, grad_in)
                 if state is None:
                     _, _, _, state = self._primal(scene, sampler.clone(), ray)
                 self.sample(mode=dr.ADMode.Backward, scene=scene, sampler=sampler, ray=ray,

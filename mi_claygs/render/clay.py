@@ -12,7 +12,7 @@ from ..variants import per_variant
 from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .features import (Features, add_distortion_feature, distortion, gather_rows,
                        read_depth_planes, sh_colour)
-from .traversal import MarchResult, march
+from .traversal import MarchOptions, MarchResult, march
 from ..properties import prop
 
 _DOC = r"""
@@ -159,31 +159,50 @@ def clay_integrator_class() -> type:
         def aov_names(self) -> list[str]:
             return list(self.channels)
 
+        # The split of ``sample`` that :mod:`mi_claygs.render.fused` shares one march with.
+
+        def primary(self, scene: mi.Scene) -> tuple[Any, Features, MarchOptions]:
+            """(The surfels shape, the camera rays' features, their traversal options)."""
+            return find_surfels(scene), self.features, self.options
+
+        def finish_primal(self, scene: mi.Scene, shape: Any, sampler: mi.Sampler, ray: mi.Ray3f,
+                          active: mi.Bool, res: MarchResult):
+            """(L, valid, aovs, state) from the camera rays' march ``res``."""
+            L, aovs = clay_outputs(self.features, self.names, res.blend, res.median_t)
+            return L, res.transmittance < 1.0, aovs, res
+
+        def adjoint_seeds(self, scene: mi.Scene, ray: mi.Ray3f, state: MarchResult, δL: Any,
+                          δaovs: Any):
+            """The adjoints of the blend and of the median depth (and no secondary rays')."""
+            with dr.resume_grad():
+                *blend, med = leaves(list(state.blend) + [state.median_t])
+                L, aovs = clay_outputs(self.features, self.names, blend, med)
+                backward_outputs(δL, L, δaovs, aovs)
+                return [dr.grad(b) for b in blend], (dr.grad(med) if med is not None else None), None
+
+        def finish_adjoint(self, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: mi.Bool,
+                           state: MarchResult, extra: Any) -> None:
+            """Nothing: the clay branch traces no secondary rays."""
+
         def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler,
                    ray: mi.Ray3f, δL: Any = None, δaovs: Any = None, state_in: Any = None,
                    active: mi.Bool = True, **kwargs: Any):
-            shape = find_surfels(scene)
-            f, names = self.features, self.names
+            shape, f, options = self.primary(scene)
             if mode == dr.ADMode.Primal:
-                res = march(mode, scene, shape, ray, mi.Bool(active), f, f.count, options=self.options)
-                L, aovs = clay_outputs(f, names, res.blend, res.median_t)
-                return L, res.transmittance < 1.0, aovs, res
+                res = march(mode, scene, shape, ray, mi.Bool(active), f, f.count, options=options)
+                return self.finish_primal(scene, shape, sampler, ray, mi.Bool(active), res)
 
             res: MarchResult = state_in
             if mode == dr.ADMode.Backward:
-                with dr.resume_grad():
-                    *blend, med = leaves(list(res.blend) + [res.median_t])
-                    L, aovs = clay_outputs(f, names, blend, med)
-                    backward_outputs(δL, L, δaovs, aovs)
-                    grad_blend = [dr.grad(b) for b in blend]
-                    grad_med = dr.grad(med) if med is not None else None
-                march(mode, scene, shape, ray, mi.Bool(active), f, f.count, options=self.options,
+                grad_blend, grad_med, _ = self.adjoint_seeds(scene, ray, res, δL, δaovs)
+                march(mode, scene, shape, ray, mi.Bool(active), f, f.count, options=options,
                       primal=res, grad_blend=grad_blend, grad_median=grad_med)
-                return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(aovs), None
+                return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(self.channels), None
 
             # Forward mode: tangents of the blend, then through the outputs.
+            names = self.names
             d_blend, d_med = march(mode, scene, shape, ray, mi.Bool(active), f, f.count,
-                                   options=self.options, primal=res)
+                                   options=options, primal=res)
             with dr.resume_grad():
                 *blend, med = leaves(list(res.blend) + [res.median_t])
                 L, aovs = clay_outputs(f, names, blend, med)

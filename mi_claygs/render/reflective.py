@@ -31,153 +31,12 @@ from .base import backward_outputs, integrator_base, leaves, read_march_options
 from .clay_options import property_name, read_clay_options
 from .clay_shading import CLAY_LIGHT_SHAPE, ClayShading, shadow_ray
 from .features import distortion, read_depth_planes
+from .reflective_doc import REFLECTIVE_DOC
 from .gbuffer import gbuffer_features, reflected_features, reflected_ray, surface_point
 from .transfer import shadow_features
 from .traversal import MarchOptions, MarchResult, march
 from ..properties import prop
 
-_DOC = r"""
-Reflective surfels (:monosp:`claygs`)
--------------------------------------
-
-Split-sum GGX shading of ``surfels`` under the scene's ``envmap`` (or
-``constant``) emitter, with ray-traced visibility and indirect light.
-
-.. pluginparameters::
-
- * - aovs
-   - |string|
-   - Extra AOVs, comma separated (Default: none): ``diffuse``, ``specular``
-     (RGB), ``visibility`` (chi), ``indirect`` (L_ind, RGB), and the
-     G-buffer ``albedo``, ``metallic``, ``roughness``, ``normal`` (blended),
-     ``alpha``, ``depth`` (expected), ``median_depth`` (2DGS's median depth,
-     0 without hits; differentiable, as in ``claygs_clay``) and ``distortion``
-     (the 2DGS depth distortion, as ``claygs_clay`` computes it).
- * - indirect
-   - |string|
-   - ``sh`` (per-surfel indirect SH ``ind_sh`` evaluated at each surfel's
-     reflected direction, alpha-blended along the camera ray: the paper),
-     ``traced`` (the ``ind_sh`` colours of the surfels met along the
-     reflected ray, evaluated towards the surface point, composited), or
-     ``off`` (L_ind = 0). (Default: ``sh``)
- * - visibility
-   - |string|
-   - ``surfels`` (transmittance of the surfels along the reflected ray),
-     ``mesh`` (a mesh set with ``visibility_mesh`` or
-     :meth:`set_visibility_mesh`), or ``off`` (chi = 1). (Default: ``surfels``)
- * - visibility_soft
-   - |bool|
-   - chi = transmittance (differentiable) instead of transmittance > 0.5.
-     (Default: false)
- * - visibility_mesh
-   - |string|
-   - Mesh file (any trimesh format) for ``visibility="mesh"``.
- * - ray_offset
-   - |float|
-   - Offset of the reflected rays' origin along the normal, in world units
-     (Default: 1% of the surfels' bounding-sphere radius).
- * - smooth_normal
-   - |float|
-   - lam of N_smooth = (1 - lam) sg(N) + lam N used in the environment
-     lookup, in [0, 1]. (Default: 1)
- * - clay_reflectance
-   - |float|
-   - If > 0, render *shaded clay* instead of the principled surface: a
-     Lambertian surface of this reflectance lit by the environment's
-     irradiance at the (smooth) normal, N_s. Unlike the ``claygs_clay``
-     colour, it depends on the normals, so clay images constrain them.
-     (Default: 0, off)
- * - clay_light
-   - |string|
-   - The light of the shaded clay: ``environment`` (the scene's environment,
-     shared with the reflective branch: right when the clay images were
-     rendered under the same light) or ``sh`` (its own irradiance, a
-     learnable degree-2 SH ``clay_light_sh`` of E/pi, [9, 3], traversed by
-     ``mi.traverse(integrator)``: for clay images from a translation model,
-     whose light is not the scene's). (Default: ``environment``)
- * - clay_shading
-   - |string|
-   - Where the shaded clay is shaded: ``deferred`` (once per pixel, at the
-     blended normal N_s) or ``forward`` (at each surfel's own normal, then
-     blended: rho sum_i w_i E(N_s,i) / pi, as a clay image of a pixel that
-     straddles two surfaces holds the blend of their shadings). Forward
-     shading blends the nine degree-2 SH basis values of each normal and
-     applies the light's SH after the blend, so its cost is nine channels
-     per hit; the ``environment`` light is then its degree-2 SH projection
-     (irradiance is nearly band-limited to it), and the clamp at 0 acts on
-     the blend. (Default: ``deferred``)
- * - clay_albedo
-   - |string|
-   - The reflectance of the forward-shaded clay: ``constant``
-     (``clay_reflectance`` for every hit) or ``surfels`` (each hit's own clay
-     colour, the mean of its three channels, learnable: rho_i E(N_s,i) / pi
-     per hit). A clay image is the radiosity of a white Lambertian surface,
-     view-independent like a surfel's clay colour, and it holds self-shadowing
-     and inter-reflection that the unshadowed shading cannot; the per-surfel
-     reflectance can hold them instead of bent normals. The ``albedo`` AOV is
-     then the blended rho_i (premultiplied by alpha), for a prior that keeps it
-     near ``clay_reflectance``. Needs ``clay_shading="forward"``. (Default:
-     ``constant``)
- * - clay_transfer
-   - |bool|
-   - Shadow the forward-shaded clay and add one bounce of clay light, from a
-     per-surfel radiance transfer: for both sides of every surfel,
-     ``clay_transfer_rays`` stratified cosine-distributed rays through the
-     surfels give P_k = mean occ [(pi/A_l) Y_k(w) - rho Y_k(n_h)], and the hit
-     is shaded with sum_k c_k [Y_k(N_s) - P_k] (see
-     :mod:`mi_claygs.render.transfer`). Computed when the surfel count changes
-     or on :meth:`update_clay_transfer`; not differentiated. Noise-free, unlike
-     ``clay_shadows``. Needs ``clay_shading="forward"``. (Default: false)
- * - clay_transfer_rays
-   - |int|
-   - Rays per surfel side of ``clay_transfer``. (Default: 32)
- * - clay_transfer_offset
-   - |float|
-   - Offset of the ``clay_transfer`` rays' origin from the surfel's centre
-     along its normal, in world units. Larger than ``ray_offset``: trained
-     surfels lie in stacks a little deeper than 1% of the radius, and rays
-     from that close shadow each surfel with its own layer (measured on a
-     trained torus of bounding radius 1.6: the residual of the best-fitting
-     clay light 0.054 from 0.9% of it, 0.034 from 2.5% and from 6%,
-     unshadowed 0.031). Must be positive. (Default: 3% of the surfels'
-     bounding-sphere radius)
- * - clay_light_init
-   - |float|
-   - The uniform radiance the ``sh`` clay light starts as; ignored with
-     ``environment``. (Default: 1)
- * - clay_shadows
-   - |bool|
-   - Shadow the shaded clay and fill the shadow with one bounce of clay
-     light, as a path-traced clay image of a non-convex object has them.
-     Each sample traces one cosine-distributed ray about N_s through the
-     surfels; with their opacity ``occ`` and blended normal ``n_h`` along it,
-     the clay is rho [E(N_s) (1 - occ) + occ rho E(n_h)] / pi: the
-     irradiance times this sample's visibility, plus the light the clay it
-     hits reflects (itself unshadowed). ``occ`` and ``n_h`` are not
-     differentiated. (Default: false)
- * - energy_conserving
-   - |bool|
-   - Weight the diffuse term by 1 - S so that a white, non-metallic object in
-     a white furnace reflects exactly 1; false gives the paper's plain sum.
-     (Default: true)
- * - env_levels
-   - |int|
-   - Number of prefiltered levels of the environment. (Default: 8)
- * - max_hits, min_transmittance, alpha_max
-   - |int|, |float|, |float|
-   - Traversal options, as for ``claygs_clay``.
- * - near, far
-   - |float|
-   - Planes of the ``distortion`` AOV's depth mapping, as for ``claygs_clay``.
-     (Default: 0.2, 100)
-
-.. code-block:: xml
-
-    <integrator type="claygs">
-        <string name="indirect" value="sh"/>
-        <string name="visibility" value="surfels"/>
-    </integrator>
-"""
 
 #: Extra AOV name -> film channel names.
 AOV_CHANNELS: dict[str, tuple[str, ...]] = {
@@ -213,7 +72,7 @@ def reflective_integrator_class() -> type:
     """The ``claygs`` integrator class for the active variant."""
 
     class ReflectiveIntegrator(integrator_base()):
-        __doc__ = _DOC
+        __doc__ = REFLECTIVE_DOC
 
         def __init__(self, props: mi.Properties) -> None:
             super().__init__(props)
@@ -373,73 +232,91 @@ def reflective_integrator_class() -> type:
                 aovs.extend([value] if len(AOV_CHANNELS[name]) == 1 else [value[0], value[1], value[2]])
             return L, aovs
 
-        def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
-                   δL: Any = None, δaovs: Any = None, state_in: Any = None,
-                   active: mi.Bool = True, **kwargs: Any):
+        # The split of ``sample`` that :mod:`mi_claygs.render.fused` shares one march with.
+
+        def primary(self, scene: mi.Scene) -> tuple[Any, Any, MarchOptions]:
+            """Per-render set-up; (the surfels shape, the camera rays' features, their options)."""
             shape = find_surfels(scene)
-            active = mi.Bool(active)
-            g, r = self.gbuffer, self.secondary
-            offset = dr.opaque(mi.Float, self._offset(shape))   # changes with the bbox: no recompiles
-            traced = self.visibility != "off" or self.indirect == "traced"
             # An opaque value: the optimiser changes lambda every iteration without recompiling.
             self._lam = dr.opaque(mi.Float, self.smooth_normal)
             if self.clay_transfer and self._transfer_count != shape.surfel_count():
                 self.update_clay_transfer(scene)
-            if mode == dr.ADMode.Primal:
-                res = march(mode, scene, shape, ray, active, g, g.count, options=self.options)
-                refl = None
-                if self.clay_shadows:   # not differentiated: the backward pass reuses it
-                    sample = sampler.next_2d(active)
-                    x, n, sactive = surface_point(g, res, ray, offset)
-                    sray = shadow_ray(x, n, sample)
-                    refl = march(mode, scene, shape, sray, active & sactive, r, r.count,
-                                 options=self.secondary_options)
-                elif traced:
-                    rray, ractive = reflected_ray(g, res, ray, offset)
-                    if self.visibility == "mesh":
-                        hit = self._mesh_scene.ray_test(rray, active & ractive)
-                        occ = dr.select(hit, 1.0, 0.0)
-                        rres = MarchResult(blend=[occ], transmittance=1.0 - occ, hits=mi.UInt32(0))
-                        if self.indirect == "traced":
-                            ind = march(mode, scene, shape, rray, active & ractive, r, r.count,
-                                        options=self.secondary_options)
-                            rres = MarchResult(blend=[occ] + ind.blend[1:], transmittance=1.0 - occ,
-                                               hits=ind.hits)
-                    else:
-                        rres = march(mode, scene, shape, rray, active & ractive, r, r.count,
-                                     options=self._reflected_options())
-                    refl = rres
-                light = self.environment(scene)
-                L, aovs = self._shade(light, res.blend, refl.blend if refl is not None else None, ray,
-                                      res.median_t)
-                return L, res.transmittance < 1.0, aovs, (res, refl)
+            return shape, self.gbuffer, self.options
 
-            res, refl = state_in
-            if mode != dr.ADMode.Backward:
-                raise NotImplementedError("claygs: forward-mode derivatives are not implemented; "
-                                          "use mi.render + dr.backward (reverse mode)")
+        def finish_primal(self, scene: mi.Scene, shape: Any, sampler: mi.Sampler, ray: mi.Ray3f,
+                          active: mi.Bool, res: MarchResult):
+            """The secondary rays and the shading of the camera rays' march ``res``: (L, valid,
+            aovs, state)."""
+            g, r = self.gbuffer, self.secondary
+            offset = dr.opaque(mi.Float, self._offset(shape))   # changes with the bbox: no recompiles
+            refl = None
+            if self.clay_shadows:   # not differentiated: the backward pass reuses it
+                sample = sampler.next_2d(active)
+                x, n, sactive = surface_point(g, res, ray, offset)
+                refl = march(dr.ADMode.Primal, scene, shape, shadow_ray(x, n, sample), active & sactive,
+                             r, r.count, options=self.secondary_options)
+            elif self.visibility != "off" or self.indirect == "traced":
+                rray, ractive = reflected_ray(g, res, ray, offset)
+                if self.visibility == "mesh":
+                    hit = self._mesh_scene.ray_test(rray, active & ractive)
+                    occ = dr.select(hit, 1.0, 0.0)
+                    refl = MarchResult(blend=[occ], transmittance=1.0 - occ, hits=mi.UInt32(0))
+                    if self.indirect == "traced":
+                        ind = march(dr.ADMode.Primal, scene, shape, rray, active & ractive, r, r.count,
+                                    options=self.secondary_options)
+                        refl = MarchResult(blend=[occ] + ind.blend[1:], transmittance=1.0 - occ,
+                                           hits=ind.hits)
+                else:
+                    refl = march(dr.ADMode.Primal, scene, shape, rray, active & ractive, r, r.count,
+                                 options=self._reflected_options())
+            L, aovs = self._shade(self.environment(scene), res.blend,
+                                  refl.blend if refl is not None else None, ray, res.median_t)
+            return L, res.transmittance < 1.0, aovs, (res, refl)
+
+        def adjoint_seeds(self, scene: mi.Scene, ray: mi.Ray3f, state: Any, δL: Any, δaovs: Any):
+            """The adjoints of the camera rays' blend and median depth, and the reflected rays'."""
+            res, refl = state
             with dr.resume_grad():
                 *blend, med = leaves(list(res.blend) + [res.median_t])
                 rblend = leaves(list(refl.blend)) if refl is not None else None
-                light = self.environment(scene)
-                L, aovs = self._shade(light, blend, rblend, ray, med)
+                L, aovs = self._shade(self.environment(scene), blend, rblend, ray, med)
                 backward_outputs(δL, L, δaovs, aovs)
-                grad_blend = [dr.grad(b) for b in blend]
                 grad_refl = [dr.grad(b) for b in rblend] if rblend is not None else None
                 # Only the AOV reaches the median depth's adjoint: the reflected rays leave
                 # from it, but their origins are not differentiated.
                 grad_med = dr.grad(med) if "median_depth" in self.names else None
-            march(mode, scene, shape, ray, active, g, g.count, options=self.options,
-                  primal=res, grad_blend=grad_blend, grad_median=grad_med)
-            needs_reflected = refl is not None and not self.clay_shadows and (
-                self.indirect == "traced" or (self.visibility == "surfels" and self.visibility_soft))
-            if needs_reflected:
-                rray, ractive = reflected_ray(g, res, ray, offset)
-                if self.visibility != "surfels":
-                    grad_refl = [mi.Float(0.0)] + grad_refl[1:]   # mesh / no visibility: no occlusion grads
-                march(mode, scene, shape, rray, active & ractive, r, r.count,
-                      options=self.secondary_options, primal=refl, grad_blend=grad_refl)
-            return mi.Color3f(0.0), res.transmittance < 1.0, [mi.Float(0.0)] * len(aovs), None
+                return [dr.grad(b) for b in blend], grad_med, grad_refl
+
+        def finish_adjoint(self, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: mi.Bool,
+                           state: Any, grad_refl: Any) -> None:
+            """The reflected rays' adjoint, where their blend is differentiated."""
+            res, refl = state
+            if refl is None or self.clay_shadows or not (
+                    self.indirect == "traced" or (self.visibility == "surfels" and self.visibility_soft)):
+                return
+            offset = dr.opaque(mi.Float, self._offset(shape))
+            rray, ractive = reflected_ray(self.gbuffer, res, ray, offset)
+            if self.visibility != "surfels":
+                grad_refl = [mi.Float(0.0)] + grad_refl[1:]   # mesh / no visibility: no occlusion grads
+            march(dr.ADMode.Backward, scene, shape, rray, active & ractive, self.secondary,
+                  self.secondary.count, options=self.secondary_options, primal=refl, grad_blend=grad_refl)
+
+        def sample(self, mode: dr.ADMode, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
+                   δL: Any = None, δaovs: Any = None, state_in: Any = None,
+                   active: mi.Bool = True, **kwargs: Any):
+            shape, g, options = self.primary(scene)
+            active = mi.Bool(active)
+            if mode == dr.ADMode.Primal:
+                res = march(mode, scene, shape, ray, active, g, g.count, options=options)
+                return self.finish_primal(scene, shape, sampler, ray, active, res)
+            if mode != dr.ADMode.Backward:
+                raise NotImplementedError("claygs: forward-mode derivatives are not implemented; "
+                                          "use mi.render + dr.backward (reverse mode)")
+            grad_blend, grad_med, grad_refl = self.adjoint_seeds(scene, ray, state_in, δL, δaovs)
+            march(mode, scene, shape, ray, active, g, g.count, options=options,
+                  primal=state_in[0], grad_blend=grad_blend, grad_median=grad_med)
+            self.finish_adjoint(scene, shape, ray, active, state_in, grad_refl)
+            return mi.Color3f(0.0), state_in[0].transmittance < 1.0, [mi.Float(0.0)] * len(self.channels), None
 
         def to_string(self) -> str:
             clay = (f", clay_reflectance={self.clay_reflectance}, clay_light={self.clay_light}, "

@@ -38,7 +38,7 @@ before it is above 0.5; its derivative flows to that hit's depth only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Sequence
 
 import drjit as dr
@@ -170,6 +170,17 @@ def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
 FeatureFn = Callable[[Hit], Sequence[Any]]  # per-hit Floats
 
 
+@dataclass(frozen=True)
+class FeatureGroup:
+    """One integrator's share of a march that blends several integrators' features at once
+    (:func:`march_groups`): its per-hit features, their count, and the surfel parameters its
+    gradients treat as constants (``detach``, as :attr:`MarchOptions.detach`)."""
+
+    features: FeatureFn
+    count: int
+    detach: frozenset = frozenset()
+
+
 @dataclass
 class MarchResult:
     """Output of :func:`march`.
@@ -214,6 +225,46 @@ def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: m
         grad_blend: adjoint of the blend, one Float per channel (Backward).
         grad_median: adjoint of the median depth (Backward, optional).
     """
+    group = FeatureGroup(features, n_features, options.detach)
+    out = _march(mode, scene, shape, ray, active, [group], options, primal,
+                 None if grad_blend is None else [grad_blend], [grad_median])
+    return out
+
+
+def march_groups(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: mi.Bool,
+                 groups: Sequence[FeatureGroup], *, options: MarchOptions = MarchOptions(),
+                 primal: Sequence[MarchResult] | None = None,
+                 grad_blend: Sequence[Sequence[mi.Float]] | None = None,
+                 grad_median: Sequence[mi.Float | None] | None = None) -> list[MarchResult] | None:
+    """:func:`march` for several feature groups along the same rays: one traversal, each group
+    blended with the same weights; in Backward mode each group's adjoint (``grad_blend[k]``,
+    ``grad_median[k]``) reaches the surfels through its own ``detach`` set. Equals one
+    :func:`march` per group (``options.detach`` is ignored). Primal mode returns one
+    :class:`MarchResult` per group (they share transmittance, hits and median depth); Backward
+    mode takes them as ``primal``. Forward mode is not supported."""
+    if mode == dr.ADMode.Forward:
+        raise NotImplementedError("march_groups(): forward mode is not supported; use march() per group")
+    whole = None
+    if primal is not None:
+        whole = replace(primal[0], blend=[b for r in primal for b in r.blend])
+    out = _march(mode, scene, shape, ray, active, list(groups), options, whole,
+                 grad_blend and [list(g) for g in grad_blend],
+                 list(grad_median) if grad_median is not None else [None] * len(groups))
+    if mode != dr.ADMode.Primal:
+        return None
+    results, start = [], 0
+    for g in groups:
+        results.append(replace(out, blend=out.blend[start:start + g.count]))
+        start += g.count
+    return results
+
+
+def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: mi.Bool,
+           groups: list[FeatureGroup], options: MarchOptions, primal: MarchResult | None,
+           grad_blend: list | None, grad_median: list) -> MarchResult | list:
+    """The traversal of :func:`march` and :func:`march_groups` (the feature groups' channels
+    concatenated in ``primal.blend``; ``grad_blend`` and ``grad_median`` per group)."""
+    n_features = sum(g.count for g in groups)
     is_primal = mode == dr.ADMode.Primal
     is_backward = mode == dr.ADMode.Backward
     if is_backward and (primal is None or grad_blend is None):
@@ -231,8 +282,13 @@ def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: m
         k_med = primal.median_k
     if is_backward:
         B_final = [mi.Float(b) for b in primal.blend]
-        dB = [mi.Float(g) for g in grad_blend]
-        d_med = mi.Float(grad_median) if (median and grad_median is not None) else None
+        dB = [mi.Float(g) for gb in grad_blend for g in gb]
+        d_med = [mi.Float(g) if (median and g is not None) else None for g in grad_median]
+    # Each group's channels in the concatenated blend.
+    spans, start = [], 0
+    for g in groups:
+        spans.append(range(start, start + g.count))
+        start += g.count
 
     # ------------------------------ loop state ------------------------------
     state = (
@@ -269,11 +325,18 @@ def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: m
 
         new = active & ~again
         with dr.resume_grad(when=not is_primal):
-            hit = eval_hit(shape, sid, o, d, options.alpha_max, new, options.detach)
+            by_detach: dict = {}   # one intersection per distinct detach set
+            hits_g, f = [], []
+            for g in groups:
+                if g.detach not in by_detach:
+                    by_detach[g.detach] = eval_hit(shape, sid, o, d, options.alpha_max, new, g.detach)
+                hits_g.append(by_detach[g.detach])
+                fg = list(g.features(hits_g[-1]))
+                if len(fg) != g.count:
+                    raise ValueError(f"march(): features returned {len(fg)} channels, expected {g.count}")
+                f += fg
+            hit = hits_g[0]
             a = hit.alpha
-            f = list(features(hit))
-            if len(f) != n_features:
-                raise ValueError(f"march(): features returned {len(f)} channels, expected {n_features}")
         a_d = dr.detach(a)
         w = T * a_d
 
@@ -290,14 +353,17 @@ def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: m
                 f_d = [dr.detach(fc) for fc in f]
                 for c in range(n_features):
                     B[c][new] = dr.fma(w, f_d[c], B[c])
-                dot_f = sum(dB[c] * f_d[c] for c in range(n_features))
-                resid = sum(dB[c] * (B_final[c] - B[c]) for c in range(n_features))
-                g_alpha = T * dot_f - resid / (1.0 - a_d)
-                surrogate = g_alpha * a
-                for c in range(n_features):
-                    surrogate += (w * dB[c]) * f[c]
-                if d_med is not None:
-                    surrogate += dr.select(hits == k_med, d_med, 0.0) * hit.t
+                surrogate = mi.Float(0.0)
+                for k, span in enumerate(spans):   # a group's alpha carries its own detach set
+                    dot_f = sum(dB[c] * f_d[c] for c in span)
+                    resid = sum(dB[c] * (B_final[c] - B[c]) for c in span)
+                    g_alpha = T * dot_f - resid / (1.0 - a_d)
+                    part = g_alpha * hits_g[k].alpha
+                    for c in span:
+                        part += (w * dB[c]) * f[c]
+                    if d_med[k] is not None:
+                        part += dr.select(hits == k_med, d_med[k], 0.0) * hits_g[k].t
+                    surrogate = part if k == 0 else surrogate + part
                 surrogate = dr.select(new & dr.isfinite(surrogate), surrogate, 0.0)
                 dr.backward_from(surrogate, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         else:  # forward

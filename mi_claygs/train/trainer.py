@@ -149,12 +149,17 @@ class Trainer:
         finite differences). Sets the phase of ``it`` (detach set, N_smooth weight) first.
         """
         from ..render.differentiable import render
+        from ..render.fused import can_fuse, render_fused
 
         c = self.config
         in_clay = self._set_phase(it).clay
         # Not mi.render: its adjoint pass re-jitters the rays (see render.differentiable).
-        img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
-        cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp) if in_clay else None
+        if in_clay and can_fuse([self.refl, self.clay]):   # both branches from one march
+            img, cimg = render_fused(self.scene, self.params, view.sensor, [self.refl, self.clay],
+                                     seed, c.render.spp)
+        else:
+            img = render(self.scene, self.params, view.sensor, self.refl, seed, c.render.spp)
+            cimg = render(self.scene, self.params, view.sensor, self.clay, seed, c.render.spp) if in_clay else None
         return training_loss(c, view, Renders(img, cimg, self.channels), it=it, background=background)
 
     def draw_views(self) -> list[tuple[TrainView, Any | None]]:
