@@ -224,12 +224,12 @@ def test_the_command_exports_a_run_and_relights_it(tiny_run, tmp_path, capsys):
 
     out = tmp_path / "asset"
     assert main([str(tiny_run), "--out", str(out), "--format", "mitsuba,gltf", "--texture-res", str(TEX),
-                 "--faces", "1500", "--relight", "sunsky", "--relight-spp", "4", "-q"]) == 0
+                 "--faces", "800", "--relight", "sunsky", "--relight-spp", "4", "-q"]) == 0
     record = json.loads((out / "bake.json").read_text())
     assert record["formats"] == ["mitsuba", "gltf"]
     for name in record["files"]:
         assert (out / name).is_file(), name
-    assert record["bake"]["faces"] <= 1500 and record["bake"]["views"] == 6
+    assert record["bake"]["faces"] <= 800 and record["bake"]["views"] == 6
     scene = mi.load_file(str(out / "scene.xml"), spp=4, parallel=False)
     assert [s.id() for s in scene.sensors()] == [f"train_{i}" for i in range(6)] + ["test_0"]
     image = np.array(mi.render(scene, sensor=scene.sensors()[-1]))
@@ -264,3 +264,53 @@ def test_a_run_without_learned_materials_is_refused_by_name(tiny_run, tmp_path, 
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err and "surfels.ply" in err
         assert not (run / "export").exists()
+
+
+def test_per_vertex_materials_render_without_an_atlas(variant, sphere, tmp_path):
+    """``--texture-res 0``: no xatlas, the BSDF reads the vertex attributes; the render matches
+    the textured export's."""
+    import mitsuba as mi
+
+    from mi_claygs.export.asset import bake_asset
+    from mi_claygs.export.mitsuba_scene import write_mitsuba
+    from mi_claygs.imageio import write_exr
+    from mi_claygs.metrics import psnr
+
+    cams = ring_cameras(4)
+    surfels = sphere_surfels(sphere, varying_albedo, 0.2, 0.5)
+    write_exr(tmp_path / "env.exr", np.full((8, 16, 3), 0.8, np.float32))
+    images = []
+    for res in (0, TEX):
+        asset = bake_asset(sphere, surfels, cams, texture_res=res)
+        assert asset.textured == bool(res)
+        scene = mi.load_file(str(write_mitsuba(tmp_path / f"x{res}", asset, tmp_path / "env.exr", cams)),
+                             spp=8, max_depth=2, parallel=False)
+        images.append(np.array(mi.render(scene, sensor=scene.sensors()[0], seed=1))[..., :3])
+    assert not (tmp_path / "x0" / "albedo.png").exists()
+    assert images[0].max() > 0.1 and psnr(images[0], images[1], data_range=float(images[1].max())) > 25
+
+
+def test_blend_export_needs_blender_and_says_so(tiny_run, tmp_path, capsys, monkeypatch):
+    """With a Blender, ``asset.blend`` is written; without one, --format blend fails before the
+    bake, naming how to get Blender and the formats that need none."""
+    from mi_claygs.export import blend
+    from mi_claygs.export.__main__ import main
+
+    found = blend.blender_or_none()
+    if found is not None:
+        assert main([str(tiny_run), "--out", str(tmp_path / "b"), "--format", "blend", "--texture-res", "32",
+                     "--faces", "800", "-q"]) == 0
+        data = (tmp_path / "b" / "asset.blend").read_bytes()
+        assert data[:7] == b"BLENDER" or data[:4] == b"\x28\xb5\x2f\xfd" or data[:2] == b"\x1f\x8b"
+    import mi_claygs.blender.runner as runner
+
+    def none(spec="auto"):
+        raise runner.BlenderError("no Blender found (tried the test's nothing)")
+
+    monkeypatch.setattr(runner, "find_blender", none)
+    with pytest.raises(SystemExit) as e:
+        main([str(tiny_run), "--out", str(tmp_path / "c"), "--format", "blend", "-q"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--format blend needs Blender" in err and "--format mitsuba,gltf" in err
+    assert not (tmp_path / "c").exists()
