@@ -131,6 +131,9 @@ def test_every_python_block_of_the_readme_runs(index, tmp_path, monkeypatch):
         out = tmp_path / "out" / "nb"
         assert {"metrics.json", "mesh.ply", "surfels.ply", "summary.png"} <= {p.name for p in out.iterdir()}
         assert len(scope["history"]) == scope["config"].schedule.iters
+        from mi_claygs.train import run_folder
+
+        run_folder.check_complete(out)   # mi-claygs-evaluate and the export accept the folder
 
 
 def test_the_readme_lists_every_plugin_parameter():

@@ -116,6 +116,8 @@ def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if run_folder.read(out) is None:   # called from Python, not by optimize: the run starts here
+        run_folder.start(out, resume=False)
     n_views = len(trainer.dataset.test) or min(4, len(trainer.views))
     bar = tqdm(total=len(OUTPUT_STAGES) - 1 + n_views, disable=not progress, desc="outputs",
                unit="step", dynamic_ncols=True, leave=False)
