@@ -125,3 +125,22 @@ def test_bad_sources_are_one_line_errors(tmp_path):
 
     trimesh.creation.box().export(folder / "box.ply")
     assert [i.name for i in pair_sources.resolve_meshes([str(folder)])] == ["meshes_box"]
+
+
+def test_a_mesh_that_does_not_load_is_replaced_by_the_next(tmp_path):
+    import trimesh
+
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    trimesh.creation.box().export(folder / "a_box.ply")
+    trimesh.PointCloud(np.random.default_rng(0).normal(size=(50, 3))).export(folder / "b_points.ply")
+    cfg = PairsConfig(count=6, meshes=tuple(pair_sources.resolve_meshes([str(folder)])),
+                      envs=tuple(pair_sources.resolve_envs(["studio"])), res=16, spp=1,
+                      clay_spp=1, max_depth=2, test_fraction=0.0)
+    drawn = [sample_spec(cfg, i)["mesh"] for i in range(cfg.count)]
+    assert "meshes_b_points" in drawn and "meshes_a_box" in drawn
+    generate(tmp_path / "out", cfg, scheduler="local", progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "out" / "manifest.jsonl").read_text().splitlines()]
+    assert len(rows) == 6 and {r["mesh"] for r in rows} == {"meshes_a_box"}
+    assert [r.get("meshes_skipped") for r in rows] == \
+        [["meshes_b_points"] if d == "meshes_b_points" else None for d in drawn]

@@ -177,16 +177,35 @@ class _Worker:
 _STATE = _Worker()
 
 
-def _mesh_file(out: Path, item: Item) -> Path:
-    from ..synth.meshes import load_mesh, write_ply
+def _mesh_file(out: Path, item: Item) -> Path | None:
+    """The normalised PLY of ``item`` (converted once), or ``None`` if it is no surface mesh."""
+    from ..synth.meshes import MeshError, load_mesh, write_ply
 
     if item.name not in _STATE.meshes:
         path = out / ".cache" / "meshes" / f"{item.name}.ply"
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)
-            write_ply(path, load_mesh(item.spec)[0])
+            try:
+                write_ply(path, load_mesh(item.spec)[0])
+            except (MeshError, ValueError):
+                path = None
         _STATE.meshes[item.name] = path
     return _STATE.meshes[item.name]
+
+
+def _usable_mesh(out: Path, config: PairsConfig, name: str) -> tuple[Item, Path, list[str]]:
+    """The drawn mesh, or, if it does not load (a point cloud, a broken file), the next one in the
+    list that does: the same for every worker, since it depends on the files only."""
+    k = [m.name for m in config.meshes].index(name)
+    skipped = []
+    for step in range(len(config.meshes)):
+        item = config.meshes[(k + step) % len(config.meshes)]
+        path = _mesh_file(out, item)
+        if path is not None:
+            return item, path, skipped
+        skipped.append(item.name)
+    raise PairsError(f"pairs: none of the {len(config.meshes)} meshes is a surface mesh trimesh "
+                     f"can read; check --meshes")
 
 
 def _environment(out: Path, item: Item):
@@ -235,7 +254,10 @@ def render_pair(job: tuple[str, dict, int, int | None]) -> dict[str, Any]:
     if _STATE.variant is None or mi.variant() != _STATE.variant:
         _STATE.variant = set_variant(cfg_json.get("variant", "llvm_ad_rgb"), threads=threads)
     spec = sample_spec(config, i)
-    mesh = {m.name: m for m in config.meshes}[spec["mesh"]]
+    mesh, mesh_file, skipped = _usable_mesh(out, config, spec["mesh"])
+    spec["mesh"] = mesh.name
+    if skipped:
+        spec["meshes_skipped"] = skipped
     env_item = {e.name: e for e in config.envs}[spec["env"]]
     env = replace(_environment(out, env_item), rotation_deg=spec["env_rotation_deg"],
                   strength=spec["env_strength"])
@@ -251,7 +273,7 @@ def render_pair(job: tuple[str, dict, int, int | None]) -> dict[str, Any]:
              "integrator": {"type": "path", "max_depth": config.max_depth,
                             "hide_emitters": bsdf is not None}}
         if bsdf is not None:
-            d["object"] = {"type": "ply", "filename": str(_mesh_file(out, mesh)), "bsdf": bsdf,
+            d["object"] = {"type": "ply", "filename": str(mesh_file), "bsdf": bsdf,
                            "to_world": mi.ScalarTransform4f(spec["object_to_world"])}
         # Serial: a parallel load of an EXR can deadlock in a worker thread (README troubleshooting).
         return mi.load_dict(d, parallel=False)
