@@ -55,7 +55,8 @@ DEFAULT_FACES = 30000
 def bake_asset(mesh: Any, surfels: SurfelSet, cameras: list, *, texture_res: int = 1024,
                faces: int = DEFAULT_FACES,
                sampling: Literal["gbuffer", "nearest"] = "gbuffer", max_hits: int = 128,
-               kappa: float = 3.0, stage: Callable[[str], None] | None = None) -> BakedAsset:
+               kappa: float = 3.0, atlas: AtlasMesh | None = None,
+               stage: Callable[[str], None] | None = None) -> BakedAsset:
     """Bakes ``surfels``' materials onto ``mesh``.
 
     Args:
@@ -67,6 +68,8 @@ def bake_asset(mesh: Any, surfels: SurfelSet, cameras: list, *, texture_res: int
         faces: simplify the mesh to about this many triangles first (0: keep them all).
         sampling: ``gbuffer`` or ``nearest`` (see :mod:`mi_claygs.export.bake`).
         max_hits, kappa: how the run rendered its surfels.
+        atlas: the mesh with its atlas from an earlier bake of ``mesh`` (``asset.mesh``): skips
+            the simplification and the atlas (to bake other surfels, or with another sampler).
         stage: called with the name of each step (a progress bar's label).
     """
     import time
@@ -76,15 +79,21 @@ def bake_asset(mesh: Any, surfels: SurfelSet, cameras: list, *, texture_res: int
     t0 = time.time()
     say = stage or (lambda _name: None)
     faces_in = len(mesh.faces)
-    if faces and faces_in > faces:
-        say("simplifying the mesh")
-        mesh = decimate(mesh, faces)
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    if texture_res:
-        say("UV atlas")
-        atlas = uv_atlas(v, f, size=texture_res)
+    if atlas is not None:
+        import trimesh
+
+        mesh = trimesh.Trimesh(atlas.vertices, atlas.faces, process=False)
+        texture_res = texture_res if atlas.width else 0
     else:
-        atlas = plain_mesh(v, f)
+        if faces and faces_in > faces:
+            say("simplifying the mesh")
+            mesh = decimate(mesh, faces)
+        v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+        if texture_res:
+            say("UV atlas")
+            atlas = uv_atlas(v, f, size=texture_res)
+        else:
+            atlas = plain_mesh(v, f)
     views = []
     if sampling == "gbuffer" and cameras:
         say("G-buffer of the training views")

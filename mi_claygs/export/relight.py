@@ -33,9 +33,12 @@ def sensors_to_render(scene, views: int = 0) -> list[tuple[str, object]]:
 
 def render_under(scene_path: str | os.PathLike, emitter: dict, sensor_ids: list[str] | None = None,
                  *, spp: int = 64, max_depth: int = 8, views: int = 0, seed: int = 0,
+                 sensors: dict[str, object] | None = None,
                  on_view: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
     """Renders the asset of an exported ``scene.xml`` under ``emitter`` (a ``mi.load_dict``
-    emitter); returns ``{sensor id: straight-alpha linear RGBA [H, W, 4]}``."""
+    emitter) from its sensors (:func:`sensors_to_render`, those of ``sensor_ids``) or from
+    ``sensors`` ``{name: sensor}`` (RGBA films); returns ``{name: straight-alpha linear RGBA
+    [H, W, 4]}``."""
     import mitsuba as mi
 
     exported = mi.load_file(str(scene_path), parallel=False)
@@ -43,9 +46,12 @@ def render_under(scene_path: str | os.PathLike, emitter: dict, sensor_ids: list[
     scene = mi.load_dict({"type": "scene", **shapes, "light": emitter,
                           "integrator": {"type": "path", "max_depth": int(max_depth),
                                          "hide_emitters": True}})
-    chosen = sensors_to_render(exported, views)
-    if sensor_ids is not None:
-        chosen = [(i, s) for i, s in chosen if i in sensor_ids]
+    if sensors is not None:
+        chosen = list(sensors.items())
+    else:
+        chosen = sensors_to_render(exported, views)
+        if sensor_ids is not None:
+            chosen = [(i, s) for i, s in chosen if i in sensor_ids]
     out = {}
     for sid, sensor in chosen:
         img = np.array(mi.render(scene, sensor=sensor, spp=spp, seed=seed), np.float32)

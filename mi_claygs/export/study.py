@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -117,7 +118,6 @@ def study(run: Path, dataset: Path, envs: list[str], out: Path, *, texture_res: 
     from ..synth.scene import SCENE_FILE, SceneConfig
     from .asset import bake_asset
     from .mitsuba_scene import write_mitsuba
-    from .pipeline import export_run
     from .relight import render_under
     from .run import load_run
 
@@ -128,12 +128,12 @@ def study(run: Path, dataset: Path, envs: list[str], out: Path, *, texture_res: 
     train, test = [v.camera for v in ds.train], [v.camera for v in ds.test]
     out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=4 + 4 * len(envs), desc="study", disable=not progress)
-    record = export_run(assets, out / "export", ["mitsuba"], texture_res=texture_res, faces=faces, force=True)
-    bar.update(1)
+    # The export as --format mitsuba writes it (its bake kept, for the material errors).
     exported = bake_asset(assets.mesh, assets.surfels, train, texture_res=texture_res, faces=faces,
                           max_hits=assets.max_hits, kappa=assets.kappa)
-    nearest = bake_asset(assets.mesh, assets.surfels, train, texture_res=texture_res, faces=faces,
-                         sampling="nearest")
+    write_mitsuba(out / "export", exported, assets.env_path, train, test)
+    bar.update(1)
+    nearest = bake_asset(assets.mesh, assets.surfels, train, sampling="nearest", atlas=exported.mesh)
     bar.update(1)
     gt = trimesh.load(dataset / "mesh_gt.ply", force="mesh")
     fitted = bake_asset(gt, assets.surfels, train, texture_res=texture_res, faces=faces,
@@ -146,12 +146,12 @@ def study(run: Path, dataset: Path, envs: list[str], out: Path, *, texture_res: 
                     metallic=np.full(n, truth_material.metallic, np.float32),
                     roughness=np.full(n, truth_material.roughness, np.float32))
     write_mitsuba(out / "true_mesh_true_material",
-                  bake_asset(gt, exact, train, texture_res=texture_res, faces=faces),
+                  bake_asset(gt, exact, train, atlas=fitted.mesh),
                   assets.env_path, train, test)
     bar.update(1)
     result: dict[str, Any] = {
         "run": str(run), "dataset": str(dataset), "material": truth_material.to_json(),
-        "bake": record["bake"],
+        "bake": exported.stats,
         "material_error": {"export (gbuffer)": texel_errors(exported, truth_material),
                            "export (nearest)": texel_errors(nearest, truth_material),
                            "true mesh (gbuffer)": texel_errors(fitted, truth_material),
@@ -183,6 +183,35 @@ def study(run: Path, dataset: Path, envs: list[str], out: Path, *, texture_res: 
     return result
 
 
+def relit_picture(export_dir: Path, dataset: Path, envs: list[str], out: Path, *, side: int = 192,
+                  spp: int = 64, view: int = 0) -> Path:
+    """One picture of the export relit: the asset under the training light (``studio``) and each of
+    ``envs`` from test view ``view`` at ``side``² (top row), the truth at the dataset's size below."""
+    from ..data.loaders import load_dataset
+    from ..figures import Panel, grid
+    from ..imageio import read_image, write_png
+    from ..synth.environments import resolve_environment
+    from ..synth.relight import relit_views
+    from .relight import render_under
+
+    ds = load_dataset(dataset)
+    cam = ds.test[view].camera
+    sensor = cam.resized(side, side).sensor(near_clip=1e-2)
+    top, bottom = [], []
+    work = tempfile.TemporaryDirectory()
+    for env in ["studio", *envs]:
+        light = resolve_environment(env, out_dir=work.name)
+        rgba = render_under(export_dir / "scene.xml", light.emitter_dict(), spp=spp,
+                            sensors={"view": sensor})["view"]
+        label = env
+        top.append(Panel(f"export, {label}", _over_black_srgb(rgba)))
+        truth = (read_image(ds.test[view].image_path, channels=4) if env == "studio"
+                 else read_image(relit_views(dataset, env)[view], channels=4))
+        bottom.append(Panel(f"truth, {label}", truth[..., :3] * truth[..., 3:]))
+    work.cleanup()
+    return write_png(out, grid([top, bottom], side=side))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = Parser(prog="python -m mi_claygs.export.study", description=__doc__,
                formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -193,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--texture-res", type=int, default=512)
     p.add_argument("--faces", type=int, default=30000)
     p.add_argument("--spp", type=int, default=64)
+    p.add_argument("--picture", type=Path, default=None,
+                   help="also write this picture: the export under the training light and each --env")
     p.add_argument("-q", "--quiet", action="store_true")
     args = p.parse_args(argv)
     from .. import set_variant
@@ -202,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = study(args.run, args.dataset, args.env, args.out, texture_res=args.texture_res,
                        faces=args.faces, spp=args.spp, progress=not args.quiet)
+        if args.picture is not None:
+            relit_picture(args.out / "export", args.dataset, args.env, args.picture, spp=args.spp)
     except (ExportError, FileNotFoundError, ValueError) as e:
         fail(p.prog, str(e))
     if not args.quiet:
