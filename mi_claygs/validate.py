@@ -4,7 +4,8 @@ SCENE is a dataset folder written by mi-claygs-synth, a Mitsuba XML scene (meshe
 principled / diffuse / conductor material, an envmap or constant emitter, perspective sensors),
 or a run folder of mi-claygs-optimize (its mesh.ply with the learned material and light, beside
 the dataset's photos). DIR gets report.md, report.json and view_<i>.png (Blender | Mitsuba |
-difference heat map), with the noise floor: two Cycles renders with different seeds.
+difference heat map), with the noise floor: each renderer renders every view twice, with
+different seeds.
 
 Examples:
 
@@ -24,6 +25,7 @@ import tempfile
 from pathlib import Path
 
 from .cli import Parser, add_debug, add_quiet, fail, prog, unexpected
+from .runtime import SUPPORTED_VARIANTS
 
 
 def _views(text: str) -> int | None:
@@ -66,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="channels to compare: rgb,clay,normal,depth,alpha [all]")
     p.add_argument("--seed", type=int, default=0, help="first seed (the noise floor's: +1) [0]")
     p.add_argument("--threads", type=int, default=None, help="Cycles threads [all cores]")
-    p.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant [llvm_ad_rgb]")
+    p.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
+                   help="Mitsuba variant [llvm_ad_rgb]")
     p.add_argument("--force", action="store_true", help="replace an earlier report in --out")
     p.add_argument("--setup-blender", action="store_true",
                    help="install Blender (PyPI bpy 5.0.1 in ~/.cache/mi_claygs/blender-venv, or "
