@@ -1,6 +1,7 @@
 """Trivial "translators" that show the range of the fidelity metrics
 (``python -m mi_claygs.clay.baselines PAIRS_DIR --out DIR``): for every pair of a
-``mi-claygs-pairs`` folder it writes ``DIR/<baseline>/<id>.png``:
+``mi-claygs-pairs`` folder (or view of a ``mi-claygs-synth`` dataset) it writes
+``DIR/<baseline>/<id>.png`` (``DIR/<baseline>/<split>/<name>.png``):
 
 ``photo``   the reflective photo itself (no translation at all);
 ``grey``    the photo's luminance (what a colour-to-grey "translator" gives: reflections stay);
@@ -40,20 +41,34 @@ BASELINES.update({"photo": ("photo", lambda x: x), "grey": ("photo", _grey),
                   "blur2": ("clay", _blur(2.0)), "blur6": ("clay", _blur(6.0))})
 
 
-def write_baselines(pairs: str | Path, out: str | Path, names: Sequence[str] = tuple(BASELINES)) -> int:
-    """Writes every baseline of ``names`` for every finished pair; returns the pair count."""
-    from ..imageio import read_image, write_png
+def _read_over_white(path: Path) -> np.ndarray:
+    from ..imageio import read_image
 
-    pairs, out = Path(pairs), Path(out)
-    ids = sorted(p.stem for p in (pairs / "records").glob("*.json"))
-    if not ids:
-        raise ValueError(f"{str(pairs)!r} holds no finished pair (records/*.json); run mi-claygs-pairs")
-    for sid in ids:
+    img = read_image(path)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return img[:, :, :3] * img[:, :, 3:] + (1.0 - img[:, :, 3:])
+    return read_image(path, channels=3)
+
+
+def write_baselines(root: str | Path, out: str | Path, names: Sequence[str] = tuple(BASELINES)) -> int:
+    """Writes every baseline of ``names`` for every clay image of ``root`` (a pairs folder:
+    ``clay/<id>.png`` beside ``photo/<id>.png``; or a synthetic dataset: ``clay/<split>/<name>.png``
+    beside ``<split>/<name>.png``), RGBA composited over white, to ``out/<baseline>/`` under the
+    clay image's relative name; returns the image count."""
+    from ..imageio import write_png
+
+    root, out = Path(root), Path(out)
+    clays = sorted(p.relative_to(root / "clay") for p in (root / "clay").rglob("*.png"))
+    if not clays:
+        raise ValueError(f"{str(root)!r} holds no clay/*.png; give a mi-claygs-pairs folder or a "
+                         f"mi-claygs-synth dataset")
+    photos = root / "photo" if (root / "photo").is_dir() else root
+    for rel in clays:
         for name in names:
             source, fn = BASELINES[name]
-            img = read_image(pairs / source / f"{sid}.png", channels=3)
-            write_png(out / name / f"{sid}.png", np.clip(fn(img), 0, 1))
-    return len(ids)
+            img = _read_over_white((photos if source == "photo" else root / "clay") / rel)
+            write_png(out / name / rel, np.clip(fn(img.astype(np.float32)), 0, 1))
+    return len(clays)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -62,14 +77,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = Parser(prog="python -m mi_claygs.clay.baselines",
                     description="Baseline 'translations' of a pairs folder (photo, grey, blurred "
                                 "exact clay) for mi-claygs-evaluate clay.")
-    parser.add_argument("pairs", metavar="PAIRS_DIR")
+    parser.add_argument("pairs", metavar="PAIRS_DIR", help="a pairs folder or a synthetic dataset")
     parser.add_argument("--out", required=True, metavar="DIR")
     args = parser.parse_args(argv)
     try:
         n = write_baselines(args.pairs, args.out)
     except (ValueError, OSError) as e:
         fail(parser.prog, str(e))
-    print(f"{n} pairs: {', '.join(f'{args.out}/{b}' for b in BASELINES)}")
+    print(f"{n} images: {', '.join(f'{args.out}/{b}' for b in BASELINES)}")
     return 0
 
 

@@ -2,8 +2,9 @@
 
 Per sample: a random mesh and environment (:mod:`.pair_sources`), a random object pose, camera
 and environment rotation; a reflective render with Mitsuba's ``principled`` material (a random
-preset's colour, metallic = 1 for 70 % of the samples and else the preset's own value, roughness
-~ U(0.03, 0.3)); the matching clay render (white Lambertian ``diffuse`` of
+preset's colour, metallic = 1 for 70 % of the samples and else the preset's own value - a
+dielectric preset made metal gets a random tint in [0.5, 1] - roughness ~ U(0.03, 0.3)); the
+matching clay render (white Lambertian ``diffuse`` of
 :data:`~mi_claygs.parameters.CLAY_REFLECTANCE`, the synthetic scenes' clay, which matches
 Blender's Principled clay, DESIGN.md); about 30 % of the pairs with the background removed
 (white), the others in front of the environment, the same background in both images.
@@ -43,7 +44,7 @@ SPLIT_MANIFEST = "manifest_{split}.jsonl"
 DIRS = ("photo", "clay", "mask", "records")
 #: The instruction recorded with every pair (OminiControl-style fine-tuning takes a text too).
 PROMPT = "the same object as a white matte clay sculpture, same view, same background"
-FORMAT = 1
+FORMAT = 2   # 2: two-sided materials
 
 
 class PairsError(ValueError):
@@ -273,7 +274,10 @@ def render_pair(job: tuple[str, dict, int, int | None]) -> dict[str, Any]:
              "integrator": {"type": "path", "max_depth": config.max_depth,
                             "hide_emitters": bsdf is not None}}
         if bsdf is not None:
-            d["object"] = {"type": "ply", "filename": str(mesh_file), "bsdf": bsdf,
+            # Two-sided: open surfaces and meshes wound inside out (common in Objaverse) would
+            # show black back faces in both images.
+            d["object"] = {"type": "ply", "filename": str(mesh_file),
+                           "bsdf": {"type": "twosided", "bsdf": bsdf},
                            "to_world": mi.ScalarTransform4f(spec["object_to_world"])}
         # Serial: a parallel load of an EXR can deadlock in a worker thread (README troubleshooting).
         return mi.load_dict(d, parallel=False)
