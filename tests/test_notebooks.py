@@ -90,3 +90,21 @@ def test_the_notebook_runs_from_any_folder(path, tmp_path, monkeypatch):
     pictures = sum("image/png" in o.get("data", {}) for c in code for o in c.outputs)
     assert pictures >= 2, f"{path.name}: {pictures} pictures"
     assert not any(cwd.iterdir()), f"{path.name} wrote into the working folder: {list(cwd.iterdir())}"
+
+
+def test_writing_a_runs_curves_leaves_the_callers_matplotlib_backend_alone(tmp_path):
+    """write_outputs draws curves.png with matplotlib; it once switched the process to Agg, after
+    which a notebook's own plt.show() showed nothing (04_relight_and_validate writes a run)."""
+    matplotlib = pytest.importorskip("matplotlib", reason="the plots extra: pip install 'mi-claygs[plots]'")
+    from mi_claygs.train.plots import plot_curves
+
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")   # stands in for Jupyter's inline backend: anything but Agg
+    try:
+        history = [{"it": float(i), "loss": 1.0 / i, "rgb": 0.5 / i, "psnr": 20.0 + i, "surfels": 100.0,
+                    "phase": 1.0} for i in range(1, 6)]
+        plot_curves(history, tmp_path / "curves.png", use_matplotlib=True)
+        assert matplotlib.get_backend() == "svg"
+        assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    finally:
+        matplotlib.use(before)

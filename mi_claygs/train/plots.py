@@ -112,10 +112,7 @@ def plot_curves(history: Sequence[dict[str, float]], path: str | os.PathLike, *,
 # ------------------------------------------------------------------ matplotlib
 
 def _plot_matplotlib(history: list[dict[str, float]], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt   # the caller's backend (a notebook's stays inline)
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), dpi=100)
     (ax_loss, ax_psnr), (ax_normal, ax_count) = axes
