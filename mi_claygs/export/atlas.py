@@ -1,8 +1,8 @@
 """A mesh's UV atlas (xatlas) and its texels as surface points.
 
-:func:`uv_atlas` cuts the mesh into charts and packs them into one square texture (xatlas, the
-library Blender's and Godot's lightmappers build on: charts that follow the surface's creases,
-packed with padding so that bilinear lookups do not bleed across charts). Vertices on a seam are
+:func:`uv_atlas` cuts the mesh into charts and packs them into one texture (xatlas, which Godot's
+lightmapper unwraps with: charts that follow the surface's creases, packed with padding so that
+bilinear lookups do not bleed across charts). Vertices on a seam are
 split, so the atlas mesh has more vertices than the input; ``source`` maps each back.
 
 :func:`texel_points` finds, for every texel centre, the atlas triangle it lies in and its
