@@ -44,7 +44,7 @@ SPLIT_MANIFEST = "manifest_{split}.jsonl"
 DIRS = ("photo", "clay", "mask", "records")
 #: The instruction recorded with every pair (OminiControl-style fine-tuning takes a text too).
 PROMPT = "the same object as a white matte clay sculpture, same view, same background"
-FORMAT = 2   # 2: two-sided materials
+FORMAT = 3   # 2: two-sided materials; 3: consistent winding
 
 
 class PairsError(ValueError):
@@ -187,11 +187,23 @@ def _mesh_file(out: Path, item: Item) -> Path | None:
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)
             try:
-                write_ply(path, load_mesh(item.spec)[0])
+                write_ply(path, _consistent(load_mesh(item.spec)[0]))
             except (MeshError, ValueError):
                 path = None
         _STATE.meshes[item.name] = path
     return _STATE.meshes[item.name]
+
+
+def _consistent(mesh):
+    """``mesh`` with consistently wound faces; unmerged (flat shading) where its smooth vertex
+    normals still cancel out (a cube of eight shared corners with shuffled winding rendered black:
+    its normals were zero)."""
+    mesh = mesh.copy()
+    mesh.fix_normals()
+    n = np.asarray(mesh.vertex_normals)
+    if not (np.isfinite(n).all() and (np.linalg.norm(n, axis=1) > 0.5).all()):
+        mesh.unmerge_vertices()
+    return mesh
 
 
 def _usable_mesh(out: Path, config: PairsConfig, name: str) -> tuple[Item, Path, list[str]]:
