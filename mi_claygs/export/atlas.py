@@ -95,14 +95,18 @@ def decimate(mesh, faces: int):
     A marching-cubes mesh has far more triangles than its shape needs (the run's default grid
     gives a few hundred thousand), and xatlas' time grows faster than linearly with them.
     """
+    import trimesh
+
     if not faces or len(mesh.faces) <= faces:
         return mesh
     try:
-        import fast_simplification  # noqa: F401
+        from fast_simplification import simplify
     except ImportError:
         raise AtlasError("simplifying the mesh needs the fast-simplification package: pip install "
                          "'mi-claygs[export]'; or keep every triangle with --faces 0") from None
-    return mesh.simplify_quadric_decimation(face_count=int(faces))
+    v, f = simplify(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32),
+                    target_count=int(faces))
+    return trimesh.Trimesh(v, f, process=False)
 
 
 def uv_atlas(vertices: np.ndarray, faces: np.ndarray, *, size: int, padding: int = 2) -> AtlasMesh:
