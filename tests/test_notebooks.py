@@ -21,8 +21,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-#: The notebooks of issue 41 (04, relighting and Blender validation, is not written yet).
-EXPECTED = ("01_quickstart", "02_inverse_rendering", "03_clay_vs_rgb", "05_custom_plugin")
+#: The notebooks of issue 41.
+EXPECTED = ("01_quickstart", "02_inverse_rendering", "03_clay_vs_rgb", "04_relight_and_validate",
+            "05_custom_plugin")
 #: Seconds one cell may take before the kernel is stopped (the slowest, 03's two trainings,
 #: takes about two minutes on 2 busy cores).
 CELL_TIMEOUT = 900
