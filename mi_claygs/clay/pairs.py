@@ -422,7 +422,11 @@ def contact_sheet(out: str | os.PathLike, path: str | os.PathLike, *, count: int
     """A picture of the first ``count`` finished pairs: photo above clay, labelled with the mesh,
     material and background; written atomically to ``path`` (PNG)."""
     from ..figures import Panel, grid
-    from ..imageio import read_image, write_png
+    from ..imageio import read_image, resize, write_png
+
+    def thumb(file: Path) -> np.ndarray:
+        img = read_image(file, channels=3)
+        return resize(img, side, side) if img.shape[1] > side else img
 
     out = Path(out)
     recs = [json.loads(p.read_text()) for p in sorted((out / "records").glob("*.json"))[:count]]
@@ -432,8 +436,7 @@ def contact_sheet(out: str | os.PathLike, path: str | os.PathLike, *, count: int
     for r in recs:
         m = r["material"]
         title = f"{r['id']} {r['mesh']} m{m['metallic']:.0f} r{m['roughness']:.2f}"
-        cols.append((Panel(title, read_image(out / r["photo"], channels=3)),
-                     Panel(f"clay ({r['split']}, bg {r['background']})",
-                           read_image(out / r["clay"], channels=3))))
+        cols.append((Panel(title, thumb(out / r["photo"])),
+                     Panel(f"clay ({r['split']}, bg {r['background']})", thumb(out / r["clay"]))))
     rows = [[c[0] for c in cols], [c[1] for c in cols]]
     return write_png(path, grid(rows, side=side, title=f"{len(recs)} pairs of {out.name}"))
