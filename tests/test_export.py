@@ -60,6 +60,12 @@ def test_a_constant_material_bakes_to_constant_textures(variant, sphere):
             err = np.abs(t[name] - np.asarray(truth, np.float32))
             assert np.quantile(err, 0.99) < 0.02, (sampling, name, float(err.max()))
         assert asset.stats["sampling"] == sampling
+        # The study's material error sees the same: next to nothing.
+        from mi_claygs.export.study import texel_errors
+        from mi_claygs.synth.materials import Material
+
+        errors = texel_errors(asset, Material((0.7, 0.3, 0.2), metallic=0.8, roughness=0.3))
+        assert max(errors.values()) < 0.01, errors
     # The views see most of the sphere (the ring leaves the poles to the nearest surfels).
     assert asset.stats["texels_seen"] == 1.0   # nearest: every texel counts as reached
 
@@ -287,6 +293,16 @@ def test_per_vertex_materials_render_without_an_atlas(variant, sphere, tmp_path)
                              spp=8, max_depth=2, parallel=False)
         images.append(np.array(mi.render(scene, sensor=scene.sensors()[0], seed=1))[..., :3])
     assert not (tmp_path / "x0" / "albedo.png").exists()
+    # glTF without textures: the albedo as COLOR_0, the mean metallic and roughness as factors.
+    import struct
+
+    from mi_claygs.export.gltf import write_glb
+
+    data = write_glb(tmp_path / "g", bake_asset(sphere, surfels, cams, texture_res=0)).read_bytes()
+    header = json.loads(data[20:20 + struct.unpack("<I", data[12:16])[0]])
+    assert "COLOR_0" in header["meshes"][0]["primitives"][0]["attributes"]
+    pbr = header["materials"][0]["pbrMetallicRoughness"]
+    assert pbr["metallicFactor"] == pytest.approx(0.2, abs=0.01) and pbr["roughnessFactor"] == pytest.approx(0.5, abs=0.01)
     assert images[0].max() > 0.1 and psnr(images[0], images[1], data_range=float(images[1].max())) > 25
 
 
