@@ -11,5 +11,6 @@ reports.
 ``compare``         per-view metrics (and the noise floor), the side-by-side pictures
 ``validation``      the whole validation into a report folder; ``report``: report.md
 ``dataset``         ``mi-claygs-synth --renderer blender``: a dataset rendered by Cycles
+``probe``           the orientation probe scene and tiny test scenes
 ==================  ==================================================================
 """
