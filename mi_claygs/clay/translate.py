@@ -103,22 +103,23 @@ class DiffusionClay:
     Attributes:
         path: translator or pipeline folder.
         paste_foreground: keep the photo's background (``diffusion+paste:PATH``).
-        cache: cache folder.
+        cache: cache folder (``None``: :data:`~mi_claygs.clay.diffusion.DEFAULT_CACHE`).
         name: registry name.
     """
 
     path: Path
     paste_foreground: bool = False
-    cache: Path = Path(os.path.expanduser(DEFAULT_CACHE))
+    cache: Path | None = None
     name: str = "diffusion"
 
     def attach(self, dataset: Dataset) -> Dataset:
         from .folder import FolderClay
 
         cfg = load_config(self.path)
-        layout = self.cache / "views" / hashlib.sha256(
+        cache = Path(os.path.expanduser(str(self.cache or DEFAULT_CACHE)))
+        layout = cache / "views" / hashlib.sha256(
             f"{Path(dataset.root).resolve()}:{fingerprint(cfg)}".encode()).hexdigest()[:16]
-        translate_views(dataset, cfg, layout, cache=self.cache, splits=("train",))
+        translate_views(dataset, cfg, layout, cache=cache, splits=("train",))
         return FolderClay(layout, paste_foreground=self.paste_foreground,
                           name=self.name).attach(dataset)
 
