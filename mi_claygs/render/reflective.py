@@ -119,6 +119,9 @@ def reflective_integrator_class() -> type:
             # (clay_shadows) or the reflected ray (visibility, traced indirect light).
             self.secondary = shadow_features() if self.clay_shadows else reflected_features(self.indirect)
             self.dfg = DFG()
+            #: Check the environment's texels for NaN/inf before each render (a host sync): the
+            #: optimiser turns it off inside its iterations, whose loss is checked instead.
+            self.validate_texels = True
             self._light: Any = None
             self._light_key: Any = None
             self._mesh_scene: Any = None
@@ -184,7 +187,8 @@ def reflective_integrator_class() -> type:
                 self._light_key = key
             if "data" in params:
                 data = params["data"]
-                check_texels(data)
+                if self.validate_texels:
+                    check_texels(data)
                 self._light.update(data)
             return self._light
 

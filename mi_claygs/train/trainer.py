@@ -99,6 +99,8 @@ class Trainer:
                                   carve=c.carve)
         self.refl = build.reflective_integrator(c)
         self.clay = build.clay_integrator(c)
+        for integ in (self.refl, self.clay):   # no host sync inside an iteration: its loss is checked
+            integ.validate_texels = False
         # Where the geometry AOVs lie in each branch's render (the same in both).
         self.channels = {name: aov_channel(self.refl, name) for name in self.refl.aov_names()}
         if self.clay.aov_names() != self.refl.aov_names():
