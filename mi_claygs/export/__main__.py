@@ -40,22 +40,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", default="all",
                    help="mitsuba, gltf, blend (comma-separated), all (blend where Blender is "
                         "installed) or none (only --relight an earlier export) [all]")
-    p.add_argument("--out", default=None, help="export folder [RUN/export]")
-    p.add_argument("--texture-res", type=int, default=1024,
+    p.add_argument("--out", default=None, metavar="DIR", help="export folder [RUN/export]")
+    p.add_argument("--texture-res", type=int, default=1024, metavar="N",
                    help="side of the material textures (xatlas may enlarge it to fit its charts); "
                         "0: per-vertex materials only [1024]")
-    p.add_argument("--faces", type=int, default=DEFAULT_FACES,
+    p.add_argument("--faces", type=int, default=DEFAULT_FACES, metavar="N",
                    help=f"simplify the mesh to about this many triangles first (0: keep all) [{DEFAULT_FACES}]")
     p.add_argument("--sampling", choices=SAMPLINGS, default="gbuffer",
                    help="gbuffer: the blended materials the training views saw (nearest surfels "
                         "where none saw the surface); nearest: the nearest surfels everywhere [gbuffer]")
-    p.add_argument("--dataset", default=None,
+    p.add_argument("--dataset", default=None, metavar="PATH",
                    help="the run's dataset, if not where its config.toml says (its cameras)")
     p.add_argument("--relight", action="append", default=[], metavar="ENV",
                    help="render the exported asset under ENV (studio, sunsky, an .exr/.hdr, a "
                         "Blender studio light such as forest; repeatable) into OUT/relight/NAME/")
-    p.add_argument("--relight-spp", type=int, default=64, help="samples per pixel of --relight [64]")
-    p.add_argument("--relight-views", type=int, default=0,
+    p.add_argument("--relight-spp", type=int, default=64, metavar="N", help="samples per pixel of --relight [64]")
+    p.add_argument("--relight-views", type=int, default=0, metavar="N",
                    help="at most this many views (0: every test view, else 4 training views) [0]")
     p.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
                    help="Mitsuba variant [llvm_ad_rgb]")
