@@ -61,12 +61,13 @@ def _import_distributed():
 
 
 @contextmanager
-def client(spec: str = DEFAULT, workers: int = 1) -> Iterator[Any]:
+def client(spec: str = DEFAULT, workers: int = 1, *, connect_timeout: float = 30.0) -> Iterator[Any]:
     """A ``distributed.Client`` for ``spec`` (``None`` for ``'local'``), closed on exit.
 
     Args:
         spec: ``'dask'``, ``'local'`` or a scheduler address (see the module docstring).
         workers: worker processes of a local cluster (ignored for an address).
+        connect_timeout: seconds to wait for the scheduler at an address.
 
     Raises:
         SchedulerError: Dask missing, a bad spec, or an unreachable scheduler.
@@ -93,7 +94,7 @@ def client(spec: str = DEFAULT, workers: int = 1) -> Iterator[Any]:
             cluster.close()
         return
     try:
-        c = distributed.Client(spec, timeout=30)
+        c = distributed.Client(spec, timeout=connect_timeout)
     except (OSError, TimeoutError) as e:
         raise SchedulerError(f"--scheduler {spec}: cannot reach a Dask scheduler there ({e}); "
                              f"start one with `dask scheduler` and workers with `dask worker "

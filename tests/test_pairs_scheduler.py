@@ -53,3 +53,22 @@ def test_many_datasets_on_two_dask_workers(llvm, tmp_path, capsys):
     assert main([*data, "--out", str(root), *TINY, "-q"]) == 1
     rows = list(csv.DictReader(open(root / "summary.csv")))
     assert all("already holds results" in r["status"] for r in rows)
+
+
+def test_an_existing_cluster_by_its_address(tmp_path):
+    """--scheduler ADDRESS: the same jobs on a cluster started elsewhere (here: in this test)."""
+    distributed = pytest.importorskip("distributed")
+    from mi_claygs.clay import pair_sources
+    from mi_claygs.clay.pairs import PairsConfig, generate
+
+    cfg = PairsConfig(count=2, meshes=tuple(pair_sources.resolve_meshes(["procedural"])),
+                      envs=tuple(pair_sources.resolve_envs(["studio"])), res=16, spp=1, clay_spp=1,
+                      max_depth=2)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, silence_logs=40) as cluster:
+        res = generate(tmp_path / "p", cfg, scheduler=cluster.scheduler_address, progress=False)
+    assert res["rendered"] == 2
+    assert len((tmp_path / "p" / "manifest.jsonl").read_text().splitlines()) == 2
+    with pytest.raises(scheduler.SchedulerError, match="cannot reach a Dask scheduler"):
+        with scheduler.client("tcp://127.0.0.1:9", 1, connect_timeout=2):
+            pass
