@@ -68,6 +68,7 @@ def test_validate_a_synth_dataset(dataset, tmp_path, capsys):
         assert (out / v["picture"]).is_file()
         for ch, entry in v["channels"].items():
             assert (entry.get("noise_floor") is not None) == (ch not in ("normal", "depth")), ch
+            assert entry["mitsuba_noise_floor"] is not None, ch
     # Geometry agrees far beyond noise: the same mesh, cameras and depth convention.
     assert report["summary"]["normal"]["mitsuba_vs_blender"]["mean_angle_deg"] < 1.0
     assert report["summary"]["depth"]["mitsuba_vs_blender"]["mean_abs"] < 0.01
@@ -147,3 +148,18 @@ def test_a_failing_cycles_job_is_one_error_naming_it(tmp_path):
                                "settings": {"spp": 1, "max_bounces": 1}, "renders": []}))
     with pytest.raises(runner.BlenderError, match=r"Cycles failed on .*job\.json .*missing\.npz"):
         runner.run_job(blender, job)
+
+
+def test_geometry_verdicts_use_mitsubas_own_noise():
+    """A pixel's normal is an average over its footprint: on a rough mesh two renders of the
+    same renderer differ by a degree or more, and that is noise, not a convention."""
+    from mi_claygs.blender.report import verdict
+
+    def entry(v, floor):
+        return {"mitsuba_vs_blender": {"mean_angle_deg": v},
+                "mitsuba_noise_floor": {"mean_angle_deg": floor}}
+    assert verdict(entry(0.05, 0.01), "normal").startswith("agrees")
+    assert verdict(entry(1.2, 1.6), "normal").startswith("at the noise floor")
+    assert verdict(entry(3.0, 1.0), "normal").startswith("differs")
+    assert verdict({"mitsuba_vs_blender": {"psnr": 30.0}, "expected": {"psnr": 35.0}}, "rgb") \
+        .startswith("5.0 dB below")

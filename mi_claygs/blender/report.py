@@ -24,6 +24,9 @@ def _fmt(d: dict[str, float] | None, key: str) -> str:
     return "inf" if v == float("inf") else f"{v:.4g}" if key != "psnr" else f"{v:.2f}"
 
 
+#: Normals and depth are at the noise floor when their mean difference is at most this many
+#: times Mitsuba's against itself with another seed.
+NOISE_MARGIN = 1.25
 #: Geometry channels agree when their mean difference is below these (degrees; scene units).
 GEOMETRY_TOLERANCE = {"normal": ("mean_angle_deg", 1.0, "°"), "depth": ("mean_abs", 0.01, "")}
 
@@ -31,8 +34,9 @@ GEOMETRY_TOLERANCE = {"normal": ("mean_angle_deg", 1.0, "°"), "depth": ("mean_a
 def verdict(entry: dict[str, Any], channel: str = "rgb", margin_db: float = 1.5) -> str:
     """For colour channels: 'at the noise floor' when Mitsuba vs Blender is within ``margin_db``
     of what noise alone gives (``expected``: both renderers' floors combined; else Blender's
-    floor). For normals and depth (one exact render each, no noise to speak of): whether the
-    mean difference is below :data:`GEOMETRY_TOLERANCE`."""
+    floor). For normals and depth: whether the mean difference is below
+    :data:`GEOMETRY_TOLERANCE`, or within :data:`NOISE_MARGIN` of Mitsuba's own (a pixel's
+    normal is an average over its footprint: noisy on a rough mesh)."""
     a = entry.get("mitsuba_vs_blender")
     if not a:
         return ""
@@ -41,8 +45,12 @@ def verdict(entry: dict[str, Any], channel: str = "rgb", margin_db: float = 1.5)
         v = a.get(key)
         if v is None:
             return ""
-        return (f"agrees (mean {v:.3g}{unit} < {tol:g}{unit})" if v < tol
-                else f"differs: mean {v:.3g}{unit} >= {tol:g}{unit}")
+        floor = (entry.get("mitsuba_noise_floor") or {}).get(key)
+        if v < tol:
+            return f"agrees (mean {v:.3g}{unit} < {tol:g}{unit})"
+        if floor is not None and v <= NOISE_MARGIN * floor:
+            return f"at the noise floor (mean {v:.3g}{unit}; Mitsuba vs itself {floor:.3g}{unit})"
+        return f"differs: mean {v:.3g}{unit} >= {tol:g}{unit}"
     b = entry.get("expected") or entry.get("noise_floor")
     if not b:
         return ""
@@ -65,8 +73,8 @@ def write_markdown(path: str | os.PathLike, report: dict[str, Any]) -> Path:
              "SSIM, mean normal angle in degrees, mean depth difference in scene units. The noise "
              "floor compares two Cycles renders with different seeds (and two Mitsuba renders); "
              "'expected' is what the two renderers reach against each other if only their noise "
-             "differs. Normals and depth are one nearly exact render each: judged by their mean "
-             "difference.", "", "## Summary (mean over views)", "",
+             "differs. Normals and depth are judged by their mean difference, against Mitsuba's "
+             "own with another seed (a pixel's normal is an average over its footprint).", "", "## Summary (mean over views)", "",
              "| channel | pair | PSNR | SSIM | angle ° | depth | |", "|---|---|---|---|---|---|---|"]
     for ch, entry in report["summary"].items():
         first = True

@@ -134,8 +134,9 @@ def validate(scene: Scene, out: str | os.PathLike, *, blender: runner.Blender, s
                 for s in (seed, seed + 1):
                     renders.append({"camera": i, "material": mat, "seed": s + 1000 * i,
                                     "out": str(tmp / "renders" / f"view_{i}_{mat}_seed{s}.exr")})
-            for p in passes:  # noise-free but for the edges: few samples
-                renders.append({"camera": i, "material": p, "seed": seed, "spp": min(spp, 16),
+            for p in passes:  # a pixel's normal and depth are averages over its footprint: as
+                # many samples as the colour, so that both renderers' averages are as noisy
+                renders.append({"camera": i, "material": p, "seed": seed, "spp": spp,
                                 "out": str(tmp / "renders" / f"view_{i}_{p}.exr")})
         job = write_job(scene, tmp / "job", renders, spp=spp, threads=threads)
         bar = tqdm(total=len(renders) + 2 * n, desc="Cycles + Mitsuba", unit="render",
@@ -148,7 +149,8 @@ def validate(scene: Scene, out: str | os.PathLike, *, blender: runner.Blender, s
                                              clay=clay, aovs=bool(passes),
                                              on_view=lambda: bar.update(1))
         mitsuba2, _ = render_mitsuba(scene, tmp / "job", spp=spp, seed=seed + 15331, clay=clay,
-                                     aovs=False, principled=False, on_view=lambda: bar.update(1))
+                                     aovs=bool(passes), principled=False,
+                                     on_view=lambda: bar.update(1))
         t_mitsuba = time.time() - t_m0
         bar.close()
         views = []
@@ -168,10 +170,12 @@ def validate(scene: Scene, out: str | os.PathLike, *, blender: runner.Blender, s
             entry: dict[str, Any] = {"view": i, "picture": pic_name(i), "channels": {}}
             for ch in channels:
                 res = {"mitsuba_vs_blender": cmp.compare(mi_r, ba, ch)}
-                if ch not in ("normal", "depth"):   # those are one (nearly exact) render each
+                # Cycles renders normals and depth once: their floor is Mitsuba's alone (a
+                # pixel's average normal is noisy where the surface is: a rough fused mesh).
+                if ch not in ("normal", "depth"):
                     res["noise_floor"] = cmp.compare(bb, ba, ch)
+                res["mitsuba_noise_floor"] = cmp.compare(mitsuba2[i], mi_r, ch)
                 if ch in ("rgb", "clay", "alpha"):
-                    res["mitsuba_noise_floor"] = cmp.compare(mitsuba2[i], mi_r, ch)
                     e = cmp.expected_psnr(res["noise_floor"], res["mitsuba_noise_floor"])
                     res["expected"] = None if e is None else {"psnr": e}
                 if ch == "clay" and principled:
