@@ -84,3 +84,24 @@ def test_probe_cameras_put_the_marker_where_camera_project_does(probe_renders):
               for i, cam in enumerate(scene.cameras)]
     _check_marker(depths, scene, "Cycles")
     _check_marker([m.depth for m in mits], scene, "Mitsuba")
+
+
+def test_small_maps_are_resampled_to_cycles_texel_layout():
+    """Mitsuba's rows sit at θ = j π / (H − 1), Cycles' at (j + ½) π / H: a map whose value is
+    its row index must come out as Mitsuba's interpolated row index at Cycles' centres."""
+    from mi_claygs.blender import conventions as cv
+
+    h = 8
+    img = np.repeat(np.arange(h, dtype=np.float32)[:, None, None], 2 * h, 1).repeat(3, 2)
+    out = cv.envmap_for_cycles(img)
+    ht = cv.CYCLES_ENVMAP_MIN_HEIGHT
+    assert out.shape == (ht, 2 * ht, 3)
+    want = (np.arange(ht) + 0.5) / ht * (h - 1)
+    assert np.allclose(out[:, 0, 0], want, atol=1e-5) and np.allclose(out[:, -1, 1], want, atol=1e-5)
+    cols = np.repeat(np.arange(2 * h, dtype=np.float32)[None, :, None], h, 0).repeat(3, 2)
+    c = cv.envmap_for_cycles(cols)[0, :, 0]   # both centre column i at u = (i + ½) / W
+    x = (np.arange(2 * ht) + 0.5) / (2 * ht) * (2 * h) - 0.5
+    inner = (x >= 0) & (x <= 2 * h - 1)
+    assert np.allclose(c[inner], x[inner], atol=1e-4)
+    big = np.zeros((cv.CYCLES_ENVMAP_MIN_HEIGHT, 2 * cv.CYCLES_ENVMAP_MIN_HEIGHT, 3), np.float32)
+    assert cv.envmap_for_cycles(big) is not None and cv.envmap_for_cycles(big).shape == big.shape

@@ -46,9 +46,10 @@ def run_folder(tmp_path_factory):
     (out / "renders").mkdir()
     for i in range(2):  # the run's own renders (sRGB over white), shown beside Cycles'
         write_png(out / "renders" / f"test_{i}_rgb.png", np.full((32, 32, 3), 0.8))
-    # A learned light is stored for Mitsuba's default envmap frame (Y up): here the studio map
-    # turned into that frame is simply the map itself, whatever it shows.
-    write_exr(out / "env.exr", studio_map(128))
+    # A learned light: 8 x 16 texels (model.env_height's scale) in Mitsuba's default envmap
+    # frame (Y up). Its rows sit at other polar angles in Cycles (envmap_for_cycles): without
+    # resampling this test fails (27.9 dB against 30.1 expected from noise).
+    write_exr(out / "env.exr", studio_map(16))
     return out
 
 

@@ -13,7 +13,9 @@ cameras              Blender ``matrix_world`` is the OpenGL camera-to-world (NeR
 environment          an equirectangular map in a Z-up world: Mitsuba ``envmap`` ``to_world =
                      rotate(Z, extra) · rotate(Z, 90°) · rotate(X, 90°)``; Blender's
                      Environment Texture unrotated, the extra rotation about Z in a Mapping node;
-                     strength = Mitsuba ``scale`` = Blender Background ``Strength``
+                     strength = Mitsuba ``scale`` = Blender Background ``Strength``;
+                     Mitsuba's rows sit at θ = jπ/(H−1), Cycles' at (j+½)π/H: maps lower
+                     than 512 rows are resampled for Cycles (:func:`envmap_for_cycles`)
 pixel filter         a box of width 1 pixel on both sides
 Cycles settings      GGX (not multiscatter GGX), no clamping, filter-glossy 0, no caustics
                      filtering, adaptive sampling and denoising off, CPU
@@ -129,6 +131,38 @@ def blender_world_euler(to_world: np.ndarray) -> list[float]:
     else:  # gimbal lock: put it all in x
         x, z = math.atan2(-r[1, 2], r[1, 1]), 0.0
     return [x, y, z]
+
+
+#: Maps at least this tall go to Blender as they are; smaller ones (a learned light: 8 x 16) are
+#: resampled for Cycles' texel layout (:func:`envmap_for_cycles`).
+CYCLES_ENVMAP_MIN_HEIGHT = 512
+
+
+def envmap_for_cycles(image: np.ndarray) -> np.ndarray:
+    """An equirectangular map ``[H, W, C]`` as Cycles must get it to show what Mitsuba's
+    ``envmap`` shows.
+
+    Mitsuba puts row ``j`` at the polar angle ``θ = j π / (H − 1)`` (the poles on the first and
+    last rows), Cycles at ``(j + ½) π / H``; columns sit alike. At 1024 x 512 that is a tenth of
+    a degree, at a learned 16 x 8 map eleven degrees. Maps lower than
+    :data:`CYCLES_ENVMAP_MIN_HEIGHT` rows are resampled to that height (Mitsuba's bilinear
+    lookup evaluated at Cycles' texel centres, the width likewise); taller ones are returned as
+    they are."""
+    img = np.asarray(image, np.float32)
+    h, w = img.shape[:2]
+    if h >= CYCLES_ENVMAP_MIN_HEIGHT or h < 2:
+        return img
+    ht, wt = CYCLES_ENVMAP_MIN_HEIGHT, 2 * CYCLES_ENVMAP_MIN_HEIGHT * w // (2 * h)
+    # Rows: Cycles' texel centre θ → Mitsuba's fractional row θ (H − 1) / π, clamped.
+    y = np.clip((np.arange(ht) + 0.5) / ht * (h - 1), 0.0, h - 1.0)
+    y0 = np.minimum(np.floor(y).astype(int), h - 2)
+    fy = (y - y0)[:, None, None]
+    rows = img[y0] * (1 - fy) + img[y0 + 1] * fy                      # [ht, w, C]
+    # Columns: both centre column i at u = (i + ½) / W: periodic bilinear at the new centres.
+    x = (np.arange(wt) + 0.5) / wt * w - 0.5
+    x0 = np.floor(x).astype(int)
+    fx = (x - x0)[None, :, None]
+    return (rows[:, x0 % w] * (1 - fx) + rows[:, (x0 + 1) % w] * fx).astype(np.float32)
 
 
 # --------------------------------------------------------------------------

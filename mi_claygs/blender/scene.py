@@ -122,11 +122,20 @@ class Environment:
         if self.kind == "envmap" and not self.path:
             raise ValueError("Environment: an envmap needs a path")
 
-    def blender(self) -> dict[str, Any]:
+    def blender(self, folder: Path | None = None) -> dict[str, Any]:
+        """The Cycles script's description; a small map is resampled for Cycles' texel layout
+        (:func:`conventions.envmap_for_cycles`) into ``folder``."""
         d: dict[str, Any] = {"kind": self.kind, "strength": float(self.strength)}
         if self.kind == "envmap":
-            d.update(path=str(Path(self.path).resolve()),
-                     rotation_euler=cv.blender_world_euler(self.matrix()))
+            path = Path(self.path).resolve()
+            if folder is not None:
+                from ..imageio import read_image, write_exr
+
+                img = read_image(path, channels=3)
+                if img.shape[0] < cv.CYCLES_ENVMAP_MIN_HEIGHT:
+                    path = write_exr(Path(folder) / "env_cycles.exr",
+                                     cv.envmap_for_cycles(img)).resolve()
+            d.update(path=str(path), rotation_euler=cv.blender_world_euler(self.matrix()))
         else:
             d["color"] = [float(c) for c in self.color]
         return d
@@ -206,7 +215,7 @@ def write_job(scene: Scene, folder: str | os.PathLike, renders: Sequence[dict[st
                  faces=np.asarray(obj.faces, np.int64), normals=obj.shading_normals())
         objects.append({"mesh": str(mesh.resolve()),
                         "materials": {w: _material_for(obj, w).blender() for w in ("object", "clay")}})
-    job = {"objects": objects, "environment": scene.environment.blender(),
+    job = {"objects": objects, "environment": scene.environment.blender(folder),
            "cameras": [cv.blender_camera(c) for c in scene.cameras],
            "settings": {"spp": int(spp), "max_bounces": cv.cycles_bounces(scene.max_depth),
                         "threads": threads, "cycles": cv.CYCLES_SETTINGS,
