@@ -3,9 +3,9 @@ clay, through the whole validation (``validation.validate``) at 32², 64 spp.
 
 "The noise floor" here is what noise alone gives between the two renderers: each renderer's
 PSNR against itself with another seed, combined (``compare.expected_psnr``). Measured on this
-machine (2 views, 32², 64 spp; docs/blender.md): metal rgb 0.4 dB below it (33.4 vs 33.8 dB),
-clay 0.45 dB (Blender's clay is 2.5% darker than Lambertian 0.8; Mitsuba's principled clay
-2.6 dB), the red plastic 0.6 dB (Mitsuba's principled diffuse is Burley, Cycles' Lambertian).
+machine (2 views, 32², 64 spp; docs/blender.md): metal rgb at it (33.87 vs 33.88 dB), clay
+0.4 dB below (Blender's clay is 2.5% darker than Lambertian 0.8; Mitsuba's principled clay
+2.6 dB), the red plastic 0.5 dB (Mitsuba's principled diffuse is Burley, Cycles' Lambertian).
 A rotated environment or a mirrored camera drops the PSNR by more than 5 dB.
 """
 
@@ -111,7 +111,7 @@ def test_glossy_dielectric_sphere(tmp_path):
     scene = _scene(tmp_path, Material(principled=cv.Principled((0.7, 0.08, 0.06), 0.0, 0.15, 0.5)))
     report = validation.validate(scene, tmp_path / "out", blender=blender, spp=SPP,
                                  channels=("rgb",), threads=2, progress=False)
-    # Burley (Mitsuba) vs Lambert (Cycles) diffuse under the glossy coat: a known gap, 0.6 dB
-    # at this noise level (8 dB at 256 spp, 48²: docs/blender.md).
+    # Burley (Mitsuba) vs Lambert (Cycles) diffuse under the glossy coat: a known gap, 0.5 dB
+    # at this noise level (2.3 dB at 128², 256 spp: docs/blender.md).
     assert _gap(report, "rgb") < 3.0, report["summary"]["rgb"]
     assert np.isfinite(report["summary"]["rgb"]["noise_floor"]["psnr"])
