@@ -140,12 +140,12 @@ def test_the_readme_lists_every_plugin_parameter():
     """Each property in the plugins' pluginparameters tables is named in the README's."""
     import mi_claygs.render.base as base
     import mi_claygs.render.clay as clay
-    import mi_claygs.render.reflective as reflective
+    import mi_claygs.render.reflective_doc as reflective
     import mi_claygs.shape as shape
 
     plugins = README[README.index("## The plugins"):README.index("## Python")]
-    for module in (shape, reflective, clay):
-        names = re.findall(r"^ \* - (\w+)$", module._DOC, re.MULTILINE)
+    for module, doc in ((shape, shape._DOC), (reflective, reflective.REFLECTIVE_DOC), (clay, clay._DOC)):
+        names = re.findall(r"^ \* - (\w+)$", doc, re.MULTILINE)
         assert names, module.__name__
         missing = [n for n in names if f"`{n}`" not in plugins]
         assert not missing, f"{module.__name__}: {missing}"
