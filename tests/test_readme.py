@@ -17,12 +17,13 @@ DOCS = [ROOT / "README.md", ROOT / "bench" / "README.md", ROOT / "bench" / "opti
         *sorted((ROOT / "docs").rglob("*.md"))]
 
 
-def test_the_readme_is_a_guide_of_about_two_hundred_lines():
+def test_the_readme_is_a_guide_of_about_three_hundred_lines():
     lines = README.splitlines()
-    assert 180 <= len(lines) <= 265, len(lines)
+    assert 180 <= len(lines) <= 330, len(lines)
     for section in ("## Install", "## Reconstruct the default scene", "## Your own photos",
                     "## What a run writes", "## The plugins", "## Python", "## Notebooks",
-                    "## Troubleshooting",
+                    "## Check against Blender", "## Export a relightable asset",
+                    "## Image-to-clay translation", "## Troubleshooting",
                     "## Results", "## Citation", "## Licence"):
         assert section in README, section
     # Dated measurement prose belongs in docs/: no run stems, no "since <date>" in the guide.
