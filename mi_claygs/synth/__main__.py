@@ -27,7 +27,7 @@ from ..runtime import SUPPORTED_VARIANTS
 from .environments import BUILTIN
 from .materials import PRESETS, resolve_material
 from .meshes import PROCEDURAL, MeshError
-from .scene import CameraRig, DatasetExistsError, default_scene_config, render_dataset
+from .scene import CameraRig, default_scene_config, render_dataset
 
 
 def _color(text: str) -> tuple[float, float, float]:
