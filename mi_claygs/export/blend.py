@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -54,14 +55,19 @@ def find_blender_for_export():
 
 def write_blend(blender, folder: str | os.PathLike, *, timeout: float = 600.0) -> Path:
     """Writes ``folder/asset.blend`` from ``folder/asset.glb`` and ``folder/env.exr``."""
-    from ..blender.conventions import blender_world_euler
+    from ..blender.conventions import blender_world_euler, envmap_for_cycles
+    from ..imageio import read_image, write_exr
     from .gltf import GLB_FILE
     from .mitsuba_scene import ENV_FILE
 
     folder = Path(folder).resolve()
     target = folder / BLEND_FILE
     tmp = folder / f"asset.tmp{os.getpid()}.blend"
-    job = {"glb": str(folder / GLB_FILE), "env": str(folder / ENV_FILE),
+    # Cycles samples a map's rows elsewhere than Mitsuba: a small learned map is resampled so that
+    # Blender shows what the run saw (the Mitsuba scene keeps env.exr as it is).
+    env = Path(tempfile.mkdtemp()) / "env_cycles.exr"
+    write_exr(env, envmap_for_cycles(read_image(folder / ENV_FILE, channels=3)))
+    job = {"glb": str(folder / GLB_FILE), "env": str(env),
            "rotation_euler": blender_world_euler(np.eye(4)), "blend": str(tmp)}
     with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
         json.dump(job, f)
@@ -83,4 +89,5 @@ def write_blend(blender, folder: str | os.PathLike, *, timeout: float = 600.0) -
     finally:
         os.unlink(f.name)
         tmp.unlink(missing_ok=True)
+        shutil.rmtree(env.parent, ignore_errors=True)   # packed into the .blend
     return target
