@@ -25,6 +25,7 @@ from . import compare as cmp
 from . import conventions as cv
 from . import runner
 from .scene import Environment, Material, Object, Scene, write_job
+from ..folders import publish_folder
 
 #: Samples of the normal and depth pass renders (exact but for the edges).
 PASS_SPP = 16
@@ -142,14 +143,7 @@ def render_dataset_blender(config, out: str | os.PathLike, *, blender: runner.Bl
                   "seconds": round(time.time() - t0, 2)}
         record["environment"]["path"] = Path(env.path).name if env.path else None
         (tmp / SCENE_FILE).write_text(json.dumps(record, indent=2))
-        if out.exists():
-            old = out.with_name(f".{out.name}.old{os.getpid()}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, out)
+        publish_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -30,6 +30,7 @@ from . import compare as cmp
 from . import runner
 from .report import write_markdown
 from .scene import Scene, mitsuba_dict, write_job
+from ..folders import publish_folder
 
 REPORT = "report.json"
 
@@ -214,14 +215,7 @@ def validate(scene: Scene, out: str | os.PathLike, *, blender: runner.Blender, s
                   "summary": cmp.summarise(views, channels), "views": views}
         (tmp / REPORT).write_text(json.dumps(report, indent=2))
         write_markdown(tmp / "report.md", report)
-        if out.exists():
-            old = out.with_name(f".{out.name}.old{os.getpid()}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, out)
+        publish_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

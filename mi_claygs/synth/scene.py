@@ -34,6 +34,7 @@ from ..imageio import linear_to_srgb, write_exr, write_png
 from .environments import Environment, resolve_environment
 from .materials import CLAY_REFLECTANCE, Material, clay_bsdf_dict, resolve_material
 from .meshes import load_mesh, write_ply
+from ..folders import publish_folder
 
 SCENE_FILE = "scene.json"
 
@@ -303,14 +304,7 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
         # Paths relative to the dataset so the folder can be moved.
         record["environment"]["path"] = (Path(env.path).name if env.path else None)
         (tmp / SCENE_FILE).write_text(json.dumps(record, indent=2))
-        if out.exists():
-            old = out.with_name(f".{out.name}.old{os.getpid()}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, out)
+        publish_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
