@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from ..imageio import linear_to_srgb, write_exr, write_png
+from ..folders import publish_folder
 
 RELIGHT_DIR = "relight"
 
@@ -98,9 +99,7 @@ def relight(export_dir: str | os.PathLike, env: str, *, spp: int = 64, max_depth
         for sid, rgba in images.items():
             write_exr(tmp / f"{sid}.exr", rgba)
             write_png(tmp / f"{sid}.png", np.concatenate([linear_to_srgb(rgba[..., :3]), rgba[..., 3:]], -1))
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+        publish_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -19,10 +19,10 @@ import os
 import shutil
 from pathlib import Path
 
-import numpy as np
 
 from ..imageio import write_exr, write_png
 from .environments import resolve_environment
+from ..folders import publish_folder
 
 RELIGHT_DIR = "relight"
 
@@ -105,9 +105,7 @@ def render_relit(dataset: str | os.PathLike, env: str, *, strength: float = 1.0,
                 "spp": spp, "max_depth": config.max_depth, "views": len(cameras),
                 "renderer": {"mitsuba": mi.__version__, "variant": mi.variant(), "integrator": "path"}}
         (tmp / "relight.json").write_text(json.dumps(info, indent=2))
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+        publish_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
