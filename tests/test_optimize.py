@@ -779,6 +779,10 @@ def test_training_gradient_matches_finite_differences(tiny_dataset, tmp_path, mo
     # As in test_differentiable: a few entries sit within the step of a discontinuity.
     assert errs[8] < 0.05, (errs, fd, g[picks])
 
+    # (In the clay phase the trainer renders both branches from one march, render_fused: one
+    # render per branch, each through the patched render, shows what mi.render would give.)
+    import mi_claygs.render.fused as fused
+    monkeypatch.setattr(fused, "can_fuse", lambda integrators: False)
     monkeypatch.setattr(rd, "render", lambda scene, params, sensor, integ, sd, spp:
                         mi.render(scene, params, sensor=sensor, integrator=integ, seed=sd, spp=spp))
     g_mi = grad()
