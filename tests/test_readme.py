@@ -17,9 +17,9 @@ DOCS = [ROOT / "README.md", ROOT / "bench" / "README.md", ROOT / "bench" / "opti
         *sorted((ROOT / "docs").rglob("*.md"))]
 
 
-def test_the_readme_is_a_guide_of_at_most_about_three_hundred_and_fifty_lines():
+def test_the_readme_is_a_guide_of_about_three_hundred_lines():
     lines = README.splitlines()
-    assert 180 <= len(lines) <= 350, len(lines)
+    assert 180 <= len(lines) <= 310, len(lines)
     for section in ("## Install", "## Reconstruct the default scene", "## Your own photos",
                     "## What a run writes", "## The plugins", "## Python", "## Notebooks",
                     "## Check against Blender", "## Export a relightable asset",
