@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import NoReturn, Sequence
+from typing import Callable, NoReturn, Sequence
 
 #: The commands and their modules: ``mi-claygs-<name>`` runs ``<module>:main``.
 COMMANDS: dict[str, str] = {
@@ -73,3 +73,17 @@ def unexpected(name: str, exc: BaseException, debug: bool) -> NoReturn:
     from .properties import plugin_error_message
 
     fail(name, f"{plugin_error_message(exc)} ({type(exc).__name__}; --debug shows where)")
+
+
+def guarded(name: str, run: Callable[[], int], *, debug: bool, interrupted: str = "interrupted") -> int:
+    """Runs a command's body: Ctrl-C prints ``name: interrupted`` (or ``interrupted``'s words) and
+    returns 130; a :func:`fail` passes through; any other error is :func:`unexpected`'s one line."""
+    try:
+        return run()
+    except KeyboardInterrupt:
+        print(f"{name}: {interrupted}", file=sys.stderr)
+        return 130
+    except SystemExit:
+        raise
+    except Exception as err:   # noqa: BLE001 - one line, or the traceback with --debug
+        unexpected(name, err, debug)

@@ -24,7 +24,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .cli import Parser, add_debug, add_quiet, fail, prog, unexpected
+from .cli import Parser, add_debug, add_quiet, fail, guarded, prog
 from .runtime import SUPPORTED_VARIANTS
 
 
@@ -94,15 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         fail(name, "give SCENE and --out DIR (or --setup-blender); see --help")
     if args.spp < 1:
         fail(name, f"--spp {args.spp} must be >= 1")
-    try:
-        return _run(args, name)
-    except KeyboardInterrupt:
-        print(f"{name}: interrupted; nothing was written to {args.out}", file=sys.stderr)
-        return 130
-    except SystemExit:
-        raise
-    except Exception as err:
-        unexpected(name, err, args.debug)
+    return guarded(name, lambda: _run(args, name), debug=args.debug,
+                   interrupted=f"interrupted; nothing was written to {args.out}")
 
 
 def _run(args: argparse.Namespace, name: str) -> int:

@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..cli import Parser, add_debug, add_quiet, fail, prog, unexpected
+from ..cli import Parser, add_debug, add_quiet, fail, guarded, prog
 from ..runtime import SUPPORTED_VARIANTS
 from .asset import DEFAULT_FACES
 from .bake import SAMPLINGS
@@ -76,15 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(name, "--relight-spp must be >= 1 and --relight-views >= 0")
     if args.format == "none" and not args.relight:
         fail(name, "--format none exports nothing: add --relight ENV, or choose a --format")
-    try:
-        return _run(args, name)
-    except KeyboardInterrupt:
-        print(f"{name}: interrupted", file=sys.stderr)
-        return 130
-    except SystemExit:
-        raise
-    except Exception as err:
-        unexpected(name, err, args.debug)
+    return guarded(name, lambda: _run(args, name), debug=args.debug)
 
 
 def _run(args: argparse.Namespace, name: str) -> int:
