@@ -14,9 +14,12 @@ N_smooth = (1 - t/T) sg(N) + (t/T) N.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import signal
 import sys
+import threading
 import time
 import warnings
 from dataclasses import replace
@@ -300,23 +303,11 @@ class Trainer:
                    desc="mi_claygs", unit="it", dynamic_ncols=True)
         t0 = time.perf_counter()
         try:
-            while self.iteration < c.schedule.iters:
-                terms = self.step()
-                terms["it"] = float(self.iteration)
-                terms["seconds"] = time.perf_counter() - t0
-                self.history.append(terms)
-                if callback is not None:
-                    callback(self.iteration, terms)
-                bar.update(1)
-                if self.iteration % c.run.log_every == 0 or self.iteration == c.schedule.iters:
-                    post = {k: f"{terms[k]:.4f}" for k in ("rgb", "clay", "mask", "normal") if k in terms}
-                    post.update(psnr=f"{terms['psnr']:.2f}", N=int(terms["surfels"]),
-                                phase="clay" if terms["phase"] else "rgb")
-                    bar.set_postfix(post, refresh=False)
-                if self.iteration % BUDGET_CHECK_EVERY == 0:
-                    self._warn_hit_budget(bar.write)
-                if ckpt is not None and c.run.checkpoint_every and self.iteration % c.run.checkpoint_every == 0:
-                    self.save_checkpoint(ckpt / CHECKPOINT)
+            with _interrupts_between_steps() as interrupted:
+                while self.iteration < c.schedule.iters:
+                    self._train_step(t0, callback, bar, ckpt)
+                    if interrupted():
+                        raise KeyboardInterrupt
         except KeyboardInterrupt:
             if ckpt is not None:
                 self.save_checkpoint(ckpt / CHECKPOINT)
@@ -326,6 +317,27 @@ class Trainer:
         finally:
             bar.close()
         return self.history
+
+    def _train_step(self, t0: float, callback: Any, bar: Any, ckpt: Path | None) -> dict:
+        """One iteration of :meth:`train` with its history, progress bar and checkpoint."""
+        c = self.config
+        terms = self.step()
+        terms["it"] = float(self.iteration)
+        terms["seconds"] = time.perf_counter() - t0
+        self.history.append(terms)
+        if callback is not None:
+            callback(self.iteration, terms)
+        bar.update(1)
+        if self.iteration % c.run.log_every == 0 or self.iteration == c.schedule.iters:
+            post = {k: f"{terms[k]:.4f}" for k in ("rgb", "clay", "mask", "normal") if k in terms}
+            post.update(psnr=f"{terms['psnr']:.2f}", N=int(terms["surfels"]),
+                        phase="clay" if terms["phase"] else "rgb")
+            bar.set_postfix(post, refresh=False)
+        if self.iteration % BUDGET_CHECK_EVERY == 0:
+            self._warn_hit_budget(bar.write)
+        if ckpt is not None and c.run.checkpoint_every and self.iteration % c.run.checkpoint_every == 0:
+            self.save_checkpoint(ckpt / CHECKPOINT)
+        return terms
 
     def _transfer_due(self, it: int) -> bool:
         """Whether iteration ``it`` refreshes the clay transfer (a change of the surfel count
@@ -389,3 +401,24 @@ class Trainer:
                 "clay_depth": cimg[..., 4], "clay_normal": cimg[..., 5:8]}
 
 
+@contextlib.contextmanager
+def _interrupts_between_steps():
+    """Holds a Ctrl-C (SIGINT) until the running iteration is done: yields a function that says
+    whether one came. Raised inside a step, KeyboardInterrupt could leave the surfels half
+    updated, or reach Dr.Jit inside a custom operation, which reports it as another error. A
+    second Ctrl-C interrupts at once. Outside the main thread nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    got: list = []
+
+    def handler(signum, frame):
+        if got:
+            raise KeyboardInterrupt
+        got.append(signum)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield lambda: bool(got)
+    finally:
+        signal.signal(signal.SIGINT, previous)
