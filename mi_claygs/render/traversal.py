@@ -226,9 +226,8 @@ def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: m
         grad_median: adjoint of the median depth (Backward, optional).
     """
     group = FeatureGroup(features, n_features, options.detach)
-    out = _march(mode, scene, shape, ray, active, [group], options, primal,
-                 None if grad_blend is None else [grad_blend], [grad_median])
-    return out
+    return _march(mode, scene, shape, ray, active, [group], options, primal,
+                  None if grad_blend is None else [grad_blend], [grad_median])
 
 
 def march_groups(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: mi.Bool,
