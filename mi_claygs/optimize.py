@@ -3,8 +3,9 @@ clay-guided reconstruction.
 
 With no dataset, builds the bundled default scene once (cached) and
 reconstructs it. Every configuration field is an option (``--help``); a TOML
-file (``--config``) and a preset (``--preset fast|default|paper``) set the
-base. The resolved configuration is written to ``OUT/config.toml``.
+file (``--config``) and a preset (``--preset fast|default|paper``: the schedule's size) set
+the base; ``--method default|paper|rgs`` chooses the model (ours, the paper's, the RGS
+baseline). The resolved configuration is written to ``OUT/config.toml``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from .cli import Parser, add_debug, add_quiet, fail, prog, unexpected
 from .train.config import Config
 from .train.presets import PRESETS, preset
 from .train.config_io import add_arguments, apply_overrides, load_toml, to_toml
+from .train.method import apply_method, deviations
 
 if TYPE_CHECKING:
     from .train.trainer import Trainer
@@ -32,8 +34,10 @@ DESCRIPTION = """\
 Reconstructs a reflective object from its photos with 2D Gaussian surfels, guided by clay
 images. With no DATASET it builds the bundled default scene once (cached in data/default)
 and reconstructs it. Options set the fields of the configuration, grouped by its sections;
-a preset (--preset) and a TOML file (--config) set the base. The resolved configuration is
-written to OUT/config.toml."""
+a preset (--preset: the schedule's size) and a TOML file (--config) set the base. --method
+chooses the model: default (ours), paper (the paper's model in one flag) or rgs (the RGS
+baseline); options after it override single fields. The resolved configuration is written
+to OUT/config.toml."""
 
 EPILOG = """\
 Each default shown is what a plain run uses (the default preset). Why each default is what
@@ -67,7 +71,7 @@ COMMAND_OPTIONS = ("dataset_path", "preset", "config", "resume", "force", "quiet
 
 
 def resolve_config(args: argparse.Namespace) -> Config:
-    """Preset, then the TOML file, then the command-line options."""
+    """Preset, then the TOML file, then ``--method``, then the other command-line options."""
     if args.config:
         config = load_toml(args.config, preset(args.preset) if args.preset else None)
     else:
@@ -76,6 +80,8 @@ def resolve_config(args: argparse.Namespace) -> Config:
         config.data.dataset = args.dataset_path[0]
     given = {k: v for k, v in vars(args).items()
              if v is not None and k not in COMMAND_OPTIONS}
+    if "method" in given:   # the method's fields, then the single options over them
+        apply_method(config, given.pop("method"))
     apply_overrides(config, given, source="command line")
     return config.validate()
 
@@ -110,8 +116,9 @@ def resume_changes(config: Config, path: Path) -> list[str]:
 
 def start_line(config: Config, trainer: Trainer) -> str:
     """What a run is about to do, printed before its first iteration: iterations and clay phase,
-    training views, surfels and their start (carved or not), and how far a centre can move
-    (``OptimConfig.center_reach``)."""
+    training views, surfels and their start (carved or not), how far a centre can move
+    (``OptimConfig.center_reach``) and, other than the default, the model (``--method``) with
+    the options that changed it."""
     s = config.schedule
     clay = f", clay for the first {s.clay_iters}" if config.clay_enabled else ", no clay"
     reach = config.optim.center_reach(s.iters)
@@ -121,9 +128,13 @@ def start_line(config: Config, trainer: Trainer) -> str:
         start += f" (up to {config.carve:g} radii, --init-carve)"
     elif m.init == "hull" and m.init_carve > 0:
         start += ", not carved (no clay images)"
+    method = ""
+    if m.method != "default":   # the model named, and the options that changed it
+        changed = deviations(config)
+        method = f"; the {m.method} model (--method){' but ' + ', '.join(changed) if changed else ''}"
     return (f"training: {s.iters} iterations{clay}, {len(trainer.views)} views, "
             f"{trainer.surfel_count} surfels {start}; a centre can travel at most about {reach:.3g} "
-            f"scene radii (--lr-centers, --lr-centers-final)")
+            f"scene radii (--lr-centers, --lr-centers-final){method}")
 
 
 def main(argv: list[str] | None = None) -> int:

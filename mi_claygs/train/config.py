@@ -84,6 +84,10 @@ class DataConfig:
 class ModelConfig:
     """The surfels and the environment."""
 
+    method: Literal["default", "paper", "rgs"] = opt(
+        "default", "the model trained (sets the fields it names; other options override single ones): "
+                   "default (ours), paper (the paper's: clay colour, normal consistency 0.05, no "
+                   "carving) or rgs (the RGS baseline, no clay); see docs/configuration.md")
     surfels: int = opt(20000, "initial number of surfels", lo=1)
     init: Literal["hull", "sphere", "points", "mesh"] = opt(
         "hull", "where the surfels start: the masks' visual hull, the bounding sphere, the sparse points, "

@@ -97,6 +97,12 @@ def load_toml(path: str | Path, config: Config | None = None) -> Config:
                       f"multiply such a value by half the training image width. Add "
                       f"`format = {CONFIG_FORMAT}` to the file's top to silence this.", stacklevel=2)
     base = preset(data.pop("preset", "default")) if config is None else config
+    model = data.get("model")
+    method = data.get("method", model.get("method") if isinstance(model, dict) else None)
+    if method is not None:   # the method's fields first, so the file's own override them
+        from .method import apply_method
+
+        apply_method(base, str(method))
     return apply_overrides(base, data, source=f"config file {str(path)!r}")
 
 
