@@ -33,9 +33,9 @@ PASS_SPP = 16
 
 def _scene_for(config, folder: Path) -> tuple[Scene, dict, object]:
     from ..synth.environments import resolve_environment
-    from ..synth.meshes import load_mesh, write_ply
+    from ..synth.meshes import write_ply
 
-    mesh, mesh_info = load_mesh(config.mesh, asset_dirs=config.asset_dirs)
+    mesh, mesh_info = config.load_mesh()   # turned and normalised as Mitsuba's dataset has it
     write_ply(folder / "mesh_gt.ply", mesh)
     env = resolve_environment(config.env, out_dir=folder, strength=config.env_strength,
                               rotation_deg=config.env_rotation_deg, asset_dirs=config.asset_dirs)

@@ -5,7 +5,7 @@ Examples:
 
     mi-claygs-synth --out data/default                 # the built-in default scene
     mi-claygs-synth --mesh knot --material chrome --env sunsky --out data/knot
-    mi-claygs-synth --mesh armadillo --env courtyard --out data/arma   # Debian assets
+    mi-claygs-synth --mesh armadillo --mesh-up +y --env courtyard --out data/arma   # Debian assets
     mi-claygs-synth --mesh knot --env forest --renderer blender --out data/knot_cycles
     mi-claygs-synth --mesh my.obj --base-color 0.9,0.9,0.9 --metallic 1 \\
         --roughness 0.2 --env my.exr --views 100 --test-views 20 --res 256 --out data/mine
@@ -26,7 +26,7 @@ from ..cli import Parser, add_quiet, prog
 from ..runtime import SUPPORTED_VARIANTS
 from .environments import BUILTIN
 from .materials import PRESETS, resolve_material
-from .meshes import PROCEDURAL, MeshError
+from .meshes import PROCEDURAL, UP_ROTATIONS, MeshError
 from .scene import CameraRig, default_scene_config, render_dataset
 
 
@@ -60,6 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mesh", default=d.mesh,
                    help=f"procedural {sorted(PROCEDURAL)}, a mesh file, or an asset name "
                         f"(armadillo, cow, ...; 'cgal:NAME' forces the asset) [{d.mesh}]")
+    p.add_argument("--mesh-up", default=d.mesh_up, choices=sorted(UP_ROTATIONS),
+                   help=f"the mesh file's up axis, turned to +Z before anything else (+y for "
+                        f"Y-up files such as CGAL's armadillo; both renderers get the turned "
+                        f"mesh; a negative axis as --mesh-up=-y) [{d.mesh_up}]")
     p.add_argument("--material", default=None,
                    help=f"preset {sorted(PRESETS)} [{d.material_name}]; combine with the "
                         f"explicit options below to override single values")
@@ -125,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
         name = None if explicit else (args.material or default_scene_config().material_name)
         material = resolve_material(name, base_color=args.base_color, metallic=args.metallic,
                                     roughness=args.roughness)
-        config = replace(default_scene_config(), mesh=args.mesh, material=material,
+        config = replace(default_scene_config(), mesh=args.mesh, mesh_up=args.mesh_up,
+                         material=material,
                          material_name=name, env=args.env, env_strength=args.env_strength,
                          env_rotation_deg=args.env_rotation, views=args.views,
                          test_views=args.test_views, width=args.res[0], height=args.res[1],

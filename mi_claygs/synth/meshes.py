@@ -1,7 +1,9 @@
 """Test meshes: procedural shapes by name, mesh files, and optional CGAL meshes.
 
-Every mesh is normalised to fit the unit sphere (bounding-box centre at the
-origin, farthest vertex at distance 1) in the Z-up world of the synthetic scenes.
+Every mesh is first turned so that its own up axis (``up``, ``--mesh-up``: ``+y`` for the many
+Y-up files, e.g. CGAL's armadillo) becomes +Z, then normalised to fit the unit sphere
+(bounding-box centre at the origin, farthest vertex at distance 1) in the Z-up world of the
+synthetic scenes.
 """
 
 from __future__ import annotations
@@ -78,6 +80,31 @@ PROCEDURAL: dict[str, Callable] = {"sphere": _sphere, "torus": _torus, "knot": _
                                    "dimpled": _dimpled}
 
 
+#: ``--mesh-up`` values -> the rotation [3, 3] that takes that axis of the source to +Z (a
+#: quarter turn about X or Y, a half turn about X for ``-z``; proper rotations, no mirroring).
+UP_ROTATIONS: dict[str, np.ndarray] = {
+    "+z": np.eye(3),
+    "-z": np.diag([1.0, -1.0, -1.0]),
+    "+y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
+    "-y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
+    "+x": np.array([[0, 0, -1.0], [0, 1, 0], [1, 0, 0]]),
+    "-x": np.array([[0, 0, 1.0], [0, 1, 0], [-1, 0, 0]]),
+}
+
+
+def up_rotation(up: str) -> np.ndarray:
+    """The rotation [3, 3] that turns the source's ``up`` axis (one of :data:`UP_ROTATIONS`)
+    into +Z.
+
+    Raises:
+        MeshError: an unknown axis (names the known ones).
+    """
+    if up not in UP_ROTATIONS:
+        raise MeshError(f"--mesh-up {up!r}: expected one of {', '.join(UP_ROTATIONS)} (the "
+                        f"source mesh's up axis; +z: as it is)")
+    return UP_ROTATIONS[up]
+
+
 def normalize(mesh) -> tuple[object, np.ndarray]:
     """Centres ``mesh`` on its bounding box and scales it into the unit sphere.
 
@@ -99,24 +126,31 @@ def normalize(mesh) -> tuple[object, np.ndarray]:
     return out, back
 
 
-def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = ()
+def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: str = "+z"
               ) -> tuple[object, dict]:
-    """Resolves a ``--mesh`` value into a normalised :class:`trimesh.Trimesh`.
+    """Resolves a ``--mesh`` value into a normalised, Z-up :class:`trimesh.Trimesh`.
+
+    The one place a source mesh is turned and normalised: Mitsuba's dataset and Blender's
+    (``--renderer blender``) both take their mesh from here.
 
     Args:
         spec: a procedural name (:data:`PROCEDURAL`), a mesh file trimesh reads,
             or the name of an asset mesh (``armadillo``; ``cgal:knot`` forces the asset
             over the procedural shape of the same name).
         asset_dirs: extra folders to search for asset meshes.
+        up: the source's up axis (:data:`UP_ROTATIONS`), turned to +Z before normalising.
 
     Returns:
-        ``(mesh, info)``; ``info`` records the source and ``world_from_source``.
+        ``(mesh, info)``; ``info`` records the source, ``up`` and ``world_from_source`` (the
+        [4, 4] map from the dataset's frame back to the source file's, the turn included).
 
     Raises:
         MeshError: unknown name (lists the choices and how to get the assets),
-            unreadable file or a file without triangles.
+            unreadable file, a file without triangles, or an unknown ``up``.
     """
     import trimesh
+
+    turn = up_rotation(up)
 
     name = spec[5:] if spec.startswith("cgal:") else spec
     if spec in PROCEDURAL:
@@ -143,8 +177,15 @@ def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = ()
             raise MeshError(f"--mesh {spec!r}: {str(path)!r} has no triangles; pass a surface "
                             f"mesh, not a point cloud.")
         source = str(Path(path).resolve())
+    if up != "+z":
+        rot = np.eye(4)
+        rot[:3, :3] = turn
+        mesh = mesh.copy()
+        mesh.apply_transform(rot)   # a proper rotation: the winding and the normals stay outward
     mesh, back = normalize(mesh)
-    return mesh, {"source": source, "world_from_source": back.tolist(),
+    back = turn.T @ back[:3] if up != "+z" else back[:3]
+    back = np.vstack([back, [0.0, 0.0, 0.0, 1.0]])
+    return mesh, {"source": source, "up": up, "world_from_source": back.tolist(),
                   "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
 
 

@@ -33,7 +33,7 @@ from ..data.nerf import write_transforms
 from ..imageio import linear_to_srgb, write_exr, write_png
 from .environments import Environment, resolve_environment
 from .materials import CLAY_REFLECTANCE, Material, clay_bsdf_dict, resolve_material
-from .meshes import load_mesh, write_ply
+from .meshes import load_mesh, up_rotation, write_ply
 from ..folders import publish_folder
 
 SCENE_FILE = "scene.json"
@@ -91,6 +91,8 @@ class SceneConfig:
 
     Attributes:
         mesh: procedural name, mesh file or asset name (see :func:`load_mesh`).
+        mesh_up: the source mesh's up axis, turned to +Z (``+y`` for Y-up files; see
+            :data:`~mi_claygs.synth.meshes.UP_ROTATIONS`).
         material: the object's material.
         material_name: preset the material came from (``None``: explicit).
         env: ``'studio'``, ``'sunsky'``, an HDR file or an asset name.
@@ -110,6 +112,7 @@ class SceneConfig:
     """
 
     mesh: str = "dimpled"
+    mesh_up: str = "+z"
     material: Material = field(default_factory=lambda: resolve_material("gold"))
     material_name: str | None = "gold"
     env: str = "studio"
@@ -133,9 +136,20 @@ class SceneConfig:
                 raise ValueError(f"SceneConfig: {k}={getattr(self, k)} must be >= 1")
         if self.test_views < 0:
             raise ValueError(f"SceneConfig: test_views={self.test_views} must be >= 0")
+        up_rotation(self.mesh_up)   # a MeshError (a ValueError) naming the known axes
+
+    def load_mesh(self) -> tuple[object, dict]:
+        """The scene's mesh, turned Z-up and normalised (:func:`~mi_claygs.synth.meshes.load_mesh`):
+        the one call both renderers make."""
+        return load_mesh(self.mesh, asset_dirs=self.asset_dirs, up=self.mesh_up)
 
     def to_json(self) -> dict:
-        return asdict(self)
+        """The fields as JSON values (``mesh_up`` only where it turns the mesh, so a record
+        written before the field existed still describes the same scene)."""
+        d = asdict(self)
+        if d["mesh_up"] == "+z":
+            del d["mesh_up"]
+        return d
 
     @classmethod
     def from_json(cls, d: dict) -> SceneConfig:
@@ -243,7 +257,7 @@ def render_dataset(config: SceneConfig, out: str | os.PathLike, *, force: bool =
     tmp.mkdir(parents=True)
     t0 = time.time()
     try:
-        mesh, mesh_info = load_mesh(config.mesh, asset_dirs=config.asset_dirs)
+        mesh, mesh_info = config.load_mesh()
         mesh_file = write_ply(tmp / "mesh_gt.ply", mesh)
         env = resolve_environment(config.env, out_dir=tmp, strength=config.env_strength,
                                   rotation_deg=config.env_rotation_deg,
