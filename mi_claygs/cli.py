@@ -23,7 +23,7 @@ COMMANDS: dict[str, str] = {
     "export": "mi_claygs.export.__main__",
     "validate": "mi_claygs.validate",
     "pairs": "mi_claygs.pairs",
-    "translate": "mi_claygs.clay.translate",
+    "translate": "mi_claygs.translate",
     "finetune": "mi_claygs.clay.finetune",
 }
 

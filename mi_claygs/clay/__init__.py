@@ -4,17 +4,19 @@
 >>> ds = attach_clay(load_dataset("data/default"), "rendered")        # exact clay
 >>> ds = attach_clay(load_dataset("DTU/scan65"), "folder+paste:clay/scan65")
 >>> ds = attach_clay(load_dataset("DTU/scan65"), "diffusion+paste:models/clay-lora")  # torch
+>>> ds = attach_clay(load_dataset("photos/cup"), "translate")   # the shipped compact model
 """
 
 from __future__ import annotations
 
-from . import folder, rendered, translate
+from . import compact, folder, rendered, translate
 from .registry import (ClayError, ClaySource, attach_clay, parse_clay_spec,
                        register_clay_source, registered_clay_sources)
 
 register_clay_source("rendered", rendered.factory)
 register_clay_source("folder", folder.factory)
 register_clay_source("diffusion", translate.factory)
+register_clay_source("translate", compact.factory)
 
 __all__ = ["ClayError", "ClaySource", "attach_clay", "parse_clay_spec", "register_clay_source",
            "registered_clay_sources"]

@@ -60,7 +60,9 @@ class RenderedClay:
             raise ClayError(
                 f"--clay rendered: dataset {str(dataset.root)!r} has no clay images "
                 f"(missing e.g. {missing[:3]}) and no ground-truth mesh to render them from; "
-                f"use --clay folder:PATH with images from an image-to-clay model.")
+                f"use --clay translate (the package's compact image-to-clay translator), "
+                f"--clay folder:PATH with images from another model, or --clay none (no clay "
+                f"branch; also --init-carve 0)")
         images = self.render(dataset)
 
         def rendered(v: View) -> View:
