@@ -11,13 +11,14 @@ this by treating AOVs exactly as the primal ``render`` does (unweighted).
 from __future__ import annotations
 
 import importlib
+from dataclasses import replace
 from typing import Any
 
 import drjit as dr
 import mitsuba as mi
 
 from ..variants import per_variant
-from .traversal import MarchOptions
+from .traversal import MarchOptions, march
 from ..properties import prop
 
 
@@ -83,9 +84,13 @@ def integrator_base() -> type:
             return film, sampler, spp, ray, weight, pos
 
         def _primal(self, scene: mi.Scene, sampler: Any, ray: mi.Ray3f):
-            return self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
-                               depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
-                               active=mi.Bool(True))
+            """``sample``'s primal pass, its camera rays' march recording the hits that the
+            adjoint replays (``MarchOptions.record``): (L, valid, aovs, state)."""
+            shape, features, options = self.primary(scene)
+            active = mi.Bool(True)
+            res = march(dr.ADMode.Primal, scene, shape, ray, active, features, features.count,
+                        options=replace(options, record=True))
+            return self.finish_primal(scene, shape, sampler, ray, active, res)
 
         def splat_adjoint(self, film: Any, spp: int, ray: mi.Ray3f, weight: Any, pos: Any,
                           grad_in: mi.TensorXf) -> tuple[Any, list]:
@@ -125,8 +130,11 @@ def integrator_base() -> type:
             """The image of :meth:`render` and the primal state that its adjoint needs.
 
             The state (the march's blends, transmittance, hit counts, median depth, the
-            secondary rays') is scheduled, so the kernel that computes the image stores it too; :meth:`render_backward` and :meth:`render_forward` given it skip the primal
-            re-trace. It holds only while the scene's parameters are unchanged."""
+            recorded hits, the secondary rays') is scheduled, so the kernel that computes the
+            image stores it too; :meth:`render_backward` and :meth:`render_forward` given it
+            skip the primal re-trace, and the backward pass replays the recorded hits instead
+            of tracing the rays again. It holds only while the scene's parameters are
+            unchanged."""
             with dr.suspend_grad():
                 film, sampler, spp, ray, weight, pos = self._setup(scene, sensor, seed, spp)
                 L, valid, aovs, state = self._primal(scene, sampler, ray)

@@ -77,7 +77,8 @@ class _FusedRender(dr.CustomOp):
             film, _, _, ray, _, _ = setups[0]
             shape, groups, options = _groups(scene, integrators)
             active = mi.Bool(True)
-            whole = march_groups(dr.ADMode.Primal, scene, shape, ray, active, groups, options=options)
+            whole = march_groups(dr.ADMode.Primal, scene, shape, ray, active, groups,
+                                 options=replace(options, record=True))   # replayed by backward()
             outs = [integ.finish_primal(scene, shape, setup[1], ray, active, res)
                     for integ, setup, res in zip(integrators, setups, _per_group(whole, integrators))]
             # All states and the later images' samples come out of the first develop()'s kernel.

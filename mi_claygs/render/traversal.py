@@ -34,20 +34,35 @@ Differentiation (PRB style, no AD through the loop)
 
 Median depth (2DGS): the depth of the last hit while the transmittance
 before it is above 0.5; its derivative flows to that hit's depth only.
+
+Replaying the hits (``MarchOptions.record``)
+    A primal march can record, per ray, the surfels it composited that can
+    contribute (those met inside their cut-off, and any median-depth
+    candidate), in order. The backward pass then replays them from the record
+    instead of tracing the rays again: the same hits in the same order, less
+    the ones whose alpha is 0 (they add exactly nothing), so the same
+    gradients without a single proxy ray cast.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import drjit as dr
 import mitsuba as mi
 
-from ..shape import frame
+from .hits import FeatureFn, FeatureGroup, Hit, adjoint_surrogate, eval_groups, eval_hit
+
+__all__ = ["NO_SURFEL", "RECORD_LIMIT", "FeatureFn", "FeatureGroup", "Hit", "MarchOptions",
+           "MarchResult", "eval_hit", "march", "march_groups"]
 
 #: Sentinel for "no surfel hit yet".
 NO_SURFEL = 0xFFFFFFFF
+
+#: The most entries (rays x ``max_hits``, 4 bytes each) a march's hit record may take; a larger
+#: render is not recorded and its adjoint traces the rays again.
+RECORD_LIMIT = 1 << 26
 
 
 @dataclass(frozen=True)
@@ -69,6 +84,9 @@ class MarchOptions:
             ``"s"`` (scales), ``"o"`` (opacities); with ``"n"`` the shading normal is
             detached too.
             The optimiser uses it to keep one loss from moving the geometry.
+        record: a primal march records the hits that its backward pass will replay
+            instead of tracing the rays again (same gradients; ``max_hits`` UInt32 per
+            ray while the primal result is kept; not beyond :data:`RECORD_LIMIT`).
     """
 
     max_hits: int = 256
@@ -78,6 +96,7 @@ class MarchOptions:
     max_retries: int = 12
     median: bool = False
     detach: frozenset = frozenset()
+    record: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "detach", frozenset(self.detach))
@@ -94,93 +113,6 @@ class MarchOptions:
             raise ValueError(f"MarchOptions: eps_rel={self.eps_rel} must be > 0")
 
 
-class Hit:
-    """The exact intersection of a ray with one surfel (Dr.Jit arrays, one per lane).
-
-    Attributes:
-        index: surfel index (UInt32).
-        t: distance along the (unit) ray direction from the ray origin.
-        p: intersection point.
-        d: ray direction.
-        normal: unit surfel normal flipped to face the ray origin (geometry).
-        shading_normal: the same normal, differentiable in the rotation even
-            when the intersection's rotation is detached (unless ``"n"`` is).
-        u, v: local coordinates in units of the scales.
-        gauss: G^ with the smooth cut-off.
-        alpha: min(opacity G^, alpha_max).
-        front: the ray meets the side the surfel's stored normal points to.
-        valid: the ray meets the plane inside the cut-off.
-    """
-
-    __slots__ = ("index", "t", "p", "d", "normal", "shading_normal", "u", "v", "gauss", "alpha",
-                 "valid", "front", "shape")
-
-    def __init__(self, **kw: Any) -> None:
-        for k, v in kw.items():
-            setattr(self, k, v)
-
-
-def eval_hit(shape: Any, index: mi.UInt32, o: mi.Point3f, d: mi.Vector3f,
-             alpha_max: float, active: mi.Bool, detach: frozenset = frozenset()) -> Hit:
-    """Exact 2DGS ray-surfel intersection, differentiable in the surfel parameters.
-
-    Args:
-        shape: the ``surfels`` shape.
-        index: surfel index per lane.
-        o, d: ray origin and unit direction per lane.
-        alpha_max: alpha clamp.
-        active: lanes to evaluate.
-        detach: see :class:`MarchOptions`.
-    """
-    p = dr.gather(mi.Point3f, shape.centers.array, index, active)
-    q = dr.gather(mi.Vector4f, shape.quaternions.array, index, active)
-    s = dr.exp(dr.gather(mi.Vector2f, shape.log_scales.array, index, active))
-    if detach:
-        p = dr.detach(p) if "p" in detach else p
-        s = dr.detach(s) if "s" in detach else s
-        q_shading = dr.detach(q) if "n" in detach else q
-        q = dr.detach(q) if "t" in detach else q
-    tu, tv, n = frame(q)
-    logit = dr.gather(mi.Float, shape.opacity_logits.array, index, active)
-    opacity = dr.rcp(1.0 + dr.exp(-(dr.detach(logit) if "o" in detach else logit)))
-
-    denom = dr.dot(d, n)
-    ok = active & (dr.abs(denom) > 1e-9)
-    t = dr.dot(p - o, n) / dr.select(ok, denom, 1.0)
-    x = dr.fma(d, t, o)
-    dx = x - p
-    u = dr.dot(dx, tu) / s.x
-    v = dr.dot(dx, tv) / s.y
-    r2 = dr.fma(u, u, v * v)
-    kappa2 = shape.kappa * shape.kappa
-    g_k = dr.exp(-0.5 * kappa2)
-    g = (dr.exp(-0.5 * r2) - g_k) / (1.0 - g_k)
-    ok &= r2 < kappa2
-    g = dr.select(ok, g, 0.0)
-    alpha = dr.minimum(opacity * g, alpha_max)
-    normal = dr.select(denom > 0, -n, n)
-    shading_normal = normal
-    if detach and ("t" in detach) != ("n" in detach):
-        n_s = frame(q_shading)[2]
-        shading_normal = dr.select(denom > 0, -n_s, n_s)
-    return Hit(index=index, t=t, p=x, d=d, normal=normal, shading_normal=shading_normal, u=u, v=v,
-               gauss=g, alpha=alpha, valid=ok, front=~(denom > 0), shape=shape)
-
-
-FeatureFn = Callable[[Hit], Sequence[Any]]  # per-hit Floats
-
-
-@dataclass(frozen=True)
-class FeatureGroup:
-    """One integrator's share of a march that blends several integrators' features at once
-    (:func:`march_groups`): its per-hit features, their count, and the surfel parameters its
-    gradients treat as constants (``detach``, as :attr:`MarchOptions.detach`)."""
-
-    features: FeatureFn
-    count: int
-    detach: frozenset = frozenset()
-
-
 @dataclass
 class MarchResult:
     """Output of :func:`march`.
@@ -191,6 +123,10 @@ class MarchResult:
         hits: number of surfels composited per lane.
         median_t: median depth (0 where no hit), if requested.
         median_k: index (0-based, in hit order) of the median hit, if requested.
+        record: the recorded surfel ids (``MarchOptions.record``): slot k of ray j at
+            ``k * rays + j``; None if not recorded.
+        recorded: hits recorded per ray.
+        median_slot: the median hit's slot in the record.
     """
 
     blend: list
@@ -198,6 +134,9 @@ class MarchResult:
     hits: mi.UInt32
     median_t: mi.Float | None = None
     median_k: mi.UInt32 | None = None
+    record: mi.UInt32 | None = None
+    recorded: mi.UInt32 | None = None
+    median_slot: mi.UInt32 | None = None
 
 
 def march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: mi.Bool,
@@ -276,6 +215,11 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
     scale = dr.max(dr.abs(o)) + 1.0
     median = options.median
     zeros = lambda: [mi.Float(0.0) for _ in range(n_features)]  # noqa: E731
+    # Each group's channels in the concatenated blend.
+    spans, start = [], 0
+    for g in groups:
+        spans.append(range(start, start + g.count))
+        start += g.count
 
     if not is_primal and median:
         k_med = primal.median_k
@@ -283,11 +227,14 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
         B_final = [mi.Float(b) for b in primal.blend]
         dB = [mi.Float(g) for gb in grad_blend for g in gb]
         d_med = [mi.Float(g) if (median and g is not None) else None for g in grad_median]
-    # Each group's channels in the concatenated blend.
-    spans, start = [], 0
-    for g in groups:
-        spans.append(range(start, start + g.count))
-        start += g.count
+        if primal.record is not None:
+            _replay(shape, o, d, active, groups, spans, options, primal, B_final, dB, d_med)
+            return MarchResult(blend=B_final, transmittance=primal.transmittance, hits=primal.hits)
+    n_rays = max(dr.width(o), dr.width(active))
+    record = is_primal and options.record and n_rays * options.max_hits <= RECORD_LIMIT
+    if record:
+        rec = dr.empty(mi.UInt32, n_rays * options.max_hits)
+        lane = dr.arange(mi.UInt32, n_rays)
 
     # ------------------------------ loop state ------------------------------
     state = (
@@ -304,12 +251,15 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
         mi.Float(0.0),              # S: sum_{j<i} dalpha_j / (1 - alpha_j) (forward)
         mi.Float(0.0),              # median_t
         mi.UInt32(0),               # median_k
+        mi.UInt32(0),               # kept: hits recorded (record)
+        mi.UInt32(0),               # med_slot: the median hit's slot in the record
     )
 
     def cond(active, *_):
         return active
 
-    def body(active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k):
+    def body(active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k,
+             kept, med_slot):
         seg = mi.Ray3f(dr.fma(d, t_launch, o), d)
         pi = scene.ray_intersect_preliminary(seg, coherent=(hits == 0), active=active)
         active = active & pi.is_valid() & (pi.shape == shape_ptr)
@@ -324,25 +274,23 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
 
         new = active & ~again
         with dr.resume_grad(when=not is_primal):
-            by_detach: dict = {}   # one intersection per distinct detach set
-            hits_g, f = [], []
-            for g in groups:
-                if g.detach not in by_detach:
-                    by_detach[g.detach] = eval_hit(shape, sid, o, d, options.alpha_max, new, g.detach)
-                hits_g.append(by_detach[g.detach])
-                fg = list(g.features(hits_g[-1]))
-                if len(fg) != g.count:
-                    raise ValueError(f"march(): features returned {len(fg)} channels, expected {g.count}")
-                f += fg
+            hits_g, f = eval_groups(shape, sid, o, d, options.alpha_max, new, groups)
             hit = hits_g[0]
             a = hit.alpha
         a_d = dr.detach(a)
         w = T * a_d
 
+        take = None
         if median and is_primal:
             take = new & (T > 0.5)
             med_t[take] = dr.detach(hit.t)
             med_k[take] = hits
+        if record:   # what can contribute: met inside the cut-off, or the median candidate
+            keep = new & (hit.valid if take is None else hit.valid | take)
+            dr.scatter(rec, sid, dr.fma(kept, n_rays, lane), keep)
+            if take is not None:
+                med_slot[take] = kept
+            kept[keep] = kept + 1
 
         if is_primal:
             for c in range(n_features):
@@ -352,18 +300,8 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
                 f_d = [dr.detach(fc) for fc in f]
                 for c in range(n_features):
                     B[c][new] = dr.fma(w, f_d[c], B[c])
-                surrogate = mi.Float(0.0)
-                for k, span in enumerate(spans):   # a group's alpha carries its own detach set
-                    dot_f = sum(dB[c] * f_d[c] for c in span)
-                    resid = sum(dB[c] * (B_final[c] - B[c]) for c in span)
-                    g_alpha = T * dot_f - resid / (1.0 - a_d)
-                    part = g_alpha * hits_g[k].alpha
-                    for c in span:
-                        part += (w * dB[c]) * f[c]
-                    if d_med[k] is not None:
-                        part += dr.select(hits == k_med, d_med[k], 0.0) * hits_g[k].t
-                    surrogate = part if k == 0 else surrogate + part
-                surrogate = dr.select(new & dr.isfinite(surrogate), surrogate, 0.0)
+                surrogate = adjoint_surrogate(spans, hits_g, f, f_d, T, a_d, B, B_final, dB, d_med,
+                                              (hits == k_med) if median else None, new)
                 dr.backward_from(surrogate, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         else:  # forward
             with dr.resume_grad():
@@ -388,14 +326,52 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
         retries[new] = 0
         hits[new] = hits + 1
         active &= (T > options.min_transmittance) & (hits < options.max_hits)
-        return active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k
+        return (active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k,
+                kept, med_slot)
 
     out = dr.while_loop(state, cond, body, labels=("active", "t_launch", "t_last", "last_id", "eps", "retries", "T",
-                         "hits", "B", "dB", "S", "median_t", "median_k"),
+                         "hits", "B", "dB", "S", "median_t", "median_k", "kept", "med_slot"),
                         label=f"mi_claygs.march ({mode.name})")
-    (_, _, _, _, _, _, T, hits, B, dBf, _, med_t, med_k) = out
+    (_, _, _, _, _, _, T, hits, B, dBf, _, med_t, med_k, kept, med_slot) = out
+    if record:   # the record's scatter and the results in one kernel (else the loop runs twice)
+        dr.eval(B, T, hits, kept, rec, *((med_t, med_k, med_slot) if median else ()))
     if mode == dr.ADMode.Forward:
         return dBf, (med_t if median else None)
     return MarchResult(blend=B, transmittance=T, hits=hits,
                        median_t=med_t if median else None,
-                       median_k=med_k if median else None)
+                       median_k=med_k if median else None,
+                       record=rec if record else None, recorded=kept if record else None,
+                       median_slot=med_slot if record and median else None)
+
+
+def _replay(shape: Any, o: mi.Point3f, d: mi.Vector3f, active: mi.Bool, groups: list,
+            spans: list, options: MarchOptions, primal: MarchResult, B_final: list, dB: list,
+            d_med: list) -> None:
+    """The backward pass of :func:`_march` over the hits its primal pass recorded: no ray is
+    traced; each recorded hit is evaluated and back-propagated as the re-trace would."""
+    n_rays = dr.width(primal.recorded)
+    lane = dr.arange(mi.UInt32, n_rays)
+    rec, recorded, med_slot = primal.record, mi.UInt32(primal.recorded), primal.median_slot
+    state = (mi.Bool(active) & (recorded > 0), mi.UInt32(0), mi.Float(1.0),
+             [mi.Float(0.0) for _ in B_final])
+
+    def body(active, k, T, B):
+        sid = dr.gather(mi.UInt32, rec, dr.fma(k, n_rays, lane), active)
+        with dr.resume_grad():
+            hits_g, f = eval_groups(shape, sid, o, d, options.alpha_max, active, groups)
+        a_d = dr.detach(hits_g[0].alpha)
+        w = T * a_d
+        with dr.resume_grad():
+            f_d = [dr.detach(fc) for fc in f]
+            for c in range(len(B)):
+                B[c][active] = dr.fma(w, f_d[c], B[c])
+            surrogate = adjoint_surrogate(spans, hits_g, f, f_d, T, a_d, B, B_final, dB, d_med,
+                                          (k == med_slot) if med_slot is not None else None, active)
+            dr.backward_from(surrogate, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        T[active] = T * (1.0 - a_d)
+        k[active] = k + 1
+        active &= k < recorded
+        return active, k, T, B
+
+    dr.while_loop(state, lambda active, *_: active, body, labels=("active", "k", "T", "B"),
+                  label="mi_claygs.march (Backward, replay)")

@@ -1,0 +1,95 @@
+"""The adjoint's replay of recorded hits (``MarchOptions.record``) against the re-trace it
+replaces: the same gradients, without tracing the rays again."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_claygs.render import traversal
+from mi_claygs.render.traversal import FeatureGroup, MarchOptions, march, march_groups
+from mi_claygs.shape import find_surfels
+
+from test_traversal import clay_features, random_surfels, ray_grid, scene_of, to_ray
+
+KEYS = ("centers", "quaternions", "log_scales", "opacity_logits", "clay")
+
+
+def _gradients(scene, shape, ray, groups, options, seeds, med_seeds):
+    """Primal then backward march of ``groups``: (the primal results, each key's gradient)."""
+    for k in KEYS:
+        dr.enable_grad(getattr(shape, k))
+    with dr.suspend_grad():
+        primal = march_groups(dr.ADMode.Primal, scene, shape, ray, mi.Bool(True), groups, options=options)
+        dr.eval(primal)
+    march_groups(dr.ADMode.Backward, scene, shape, ray, mi.Bool(True), groups, options=options,
+                 primal=primal, grad_blend=seeds, grad_median=med_seeds)
+    out = {k: np.array(dr.grad(getattr(shape, k))).ravel() for k in KEYS}
+    for k in KEYS:
+        dr.disable_grad(getattr(shape, k))
+    return primal, out
+
+
+@pytest.mark.parametrize("median", [False, True])
+def test_replayed_adjoint_equals_the_re_trace(variant, median):
+    """Two feature groups (one with its geometry detached), the median depth's adjoint, 40
+    overlapping surfels whose quads' corners the rays also meet (hits of alpha 0, which the record
+    leaves out): every parameter's gradient equals the re-trace's to float rounding."""
+    scene = scene_of(random_surfels(40, seed=11, spread=0.35))
+    shape = find_surfels(scene)
+    o, d = ray_grid((0.15, -0.3, 3.0), 20, half=0.6)
+    ray = to_ray(o, d)
+    groups = [FeatureGroup(clay_features, 8), FeatureGroup(clay_features, 8, frozenset({"p", "t", "s"}))]
+    rng = np.random.default_rng(5)
+    seeds = [[mi.Float(rng.normal(size=len(o)).astype(np.float32)) for _ in range(8)] for _ in groups]
+    med_seeds = [mi.Float(rng.normal(size=len(o)).astype(np.float32)) if median else None, None]
+    options = MarchOptions(median=median, min_transmittance=1e-3)
+    traced, g_trace = _gradients(scene, shape, ray, groups, options, seeds, med_seeds)
+    replayed, g_replay = _gradients(scene, shape, ray, groups, replace(options, record=True), seeds,
+                                    med_seeds)
+    assert traced[0].record is None and replayed[0].record is not None
+    hits, kept = np.array(replayed[0].hits), np.array(replayed[0].recorded)
+    assert (kept <= hits).all() and (kept < hits).any() and kept.max() > 5   # alpha-0 hits were left out
+    for a, b in zip(traced[0].blend + traced[1].blend, replayed[0].blend + replayed[1].blend):
+        np.testing.assert_array_equal(np.array(a), np.array(b))   # recording changes no value
+    for k in KEYS:
+        scale = float(np.abs(g_trace[k]).max())
+        assert scale > 0, k
+        np.testing.assert_allclose(g_replay[k], g_trace[k], rtol=1e-4, atol=1e-6 * scale, err_msg=k)
+
+
+def test_too_large_a_record_falls_back_to_the_re_trace(variant, monkeypatch):
+    """Beyond RECORD_LIMIT entries nothing is recorded and the adjoint traces the rays again."""
+    scene = scene_of(random_surfels(12, seed=3))
+    shape = find_surfels(scene)
+    o, d = ray_grid((0.0, 0.2, 3.0), 8)
+    ray = to_ray(o, d)
+    options = MarchOptions(max_hits=16, record=True)
+    groups = [FeatureGroup(clay_features, 8)]
+    seeds = [[mi.Float(1.0) for _ in range(8)]]
+    _, expected = _gradients(scene, shape, ray, groups, options, seeds, [None])
+    monkeypatch.setattr(traversal, "RECORD_LIMIT", len(o) * 16 - 1)
+    primal, got = _gradients(scene, shape, ray, groups, options, seeds, [None])
+    assert primal[0].record is None
+    for k in KEYS:
+        np.testing.assert_allclose(got[k], expected[k], rtol=1e-4, atol=1e-7, err_msg=k)
+
+
+def test_the_training_render_replays(variant):
+    """The differentiable render of an integrator keeps the record in its primal state."""
+    from mi_claygs.render.differentiable import render   # noqa: F401 (the path under test)
+
+    scene = scene_of(random_surfels(12, seed=3))
+    integ = mi.load_dict({"type": "claygs_clay"})
+    sensor = mi.load_dict({"type": "perspective", "fov": 40, "to_world": mi.ScalarTransform4f().look_at(
+        origin=[0, 0, 3], target=[0, 0, 0], up=[0, 1, 0]),
+        "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}})
+    _, state = integ.render_primal(scene, sensor, 0, 1)
+    assert state.record is not None and np.array(state.recorded).max() > 0
+    res = march(dr.ADMode.Primal, scene, find_surfels(scene), to_ray(*ray_grid((0, 0, 3), 4)),
+                mi.Bool(True), clay_features, 8)
+    assert res.record is None   # a plain primal march records nothing
