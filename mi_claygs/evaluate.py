@@ -27,10 +27,17 @@ Metrics (``null`` when they cannot be computed):
   dataset's GT mesh, or NeRO's ``eval_pts.ply``; DTU protocol
   (:func:`~mi_claygs.metrics.chamfer_dtu`, training masks) when the dataset is DTU
   and ``--gt-points`` gives ``stl<scan>_total.ply``.
+* ``hull_chamfer``, ``hull_normal_mae_deg``, ``hull_smooth_chamfer``,
+  ``hull_smooth_normal_mae_deg`` -- the floor: the visual hull of the dataset's full-resolution
+  masks and a smoothed copy (:mod:`mi_claygs.geometry.hull`), scored with the same Chamfer
+  protocol and the same test views' normals (their interpolated normals rendered), with
+  ``hull_resolution`` (voxels) and ``hull_seconds``; off with ``--no-hull-floor`` (``hull=False``;
+  the optimiser's ``--no-hull-floor``).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -48,6 +55,8 @@ NORMAL_RENDER = "test_{i}_normal.exr"
 METRICS_FILE = "metrics.json"
 #: Keys always present in ``metrics.json`` after an evaluation.
 METRIC_KEYS = ("psnr", "ssim", "normal_mae_deg", "chamfer")
+#: The visual-hull floor's keys (:func:`hull_metrics`), each mesh's Chamfer and normal MAE.
+HULL_KEYS = ("hull_chamfer", "hull_normal_mae_deg", "hull_smooth_chamfer", "hull_smooth_normal_mae_deg")
 
 
 class EvaluationError(ValueError):
@@ -151,6 +160,37 @@ def geometry_metrics(mesh, dataset, *, gt_points: np.ndarray | None = None) -> d
     return res
 
 
+def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, Any]:
+    """The visual-hull floor (:data:`HULL_KEYS`, ``None`` where not computable): the hull of the
+    dataset's full-resolution masks and a smoothed copy
+    (:func:`mi_claygs.geometry.hull.floor_meshes`), each scored as a reconstruction is: the
+    Chamfer of :func:`geometry_metrics`, the normal MAE over the test views with true normals
+    (the mesh's normals rendered from their cameras). Also ``hull_resolution`` and
+    ``hull_seconds`` (carving and scoring); where there is no hull (no masks, or masks that
+    carve everything away), ``None`` values and ``hull_note`` saying why."""
+    import time
+
+    from .geometry.hull import floor_meshes, floor_resolution, mesh_normal_maps
+    from .metrics import normal_mae_deg
+
+    t0 = time.perf_counter()
+    res: dict[str, Any] = dict.fromkeys(HULL_KEYS)
+    resolution = floor_resolution(dataset)
+    try:
+        meshes = floor_meshes(dataset, resolution=resolution)
+    except ValueError as e:   # no masks (a COLMAP scene), or masks that carve everything
+        return {**res, "hull_note": str(e)}
+    views = [v for v in dataset.test if v.normals() is not None]
+    for name, mesh in meshes.items():
+        res[f"{name}_chamfer"] = geometry_metrics(mesh, dataset, gt_points=gt_points)["chamfer"]
+        if views:
+            maps = mesh_normal_maps(mesh, [v.camera for v in views])
+            res[f"{name}_normal_mae_deg"] = float(np.mean(
+                [normal_mae_deg(n, v.normals(), v.mask() > 0.5) for n, v in zip(maps, views)]))
+    res.update(hull_resolution=resolution, hull_seconds=round(time.perf_counter() - t0, 1))
+    return res
+
+
 def _load_mesh(path: Path, what: str):
     import trimesh
 
@@ -186,7 +226,7 @@ def _read_points(path: Path) -> np.ndarray:
 
 
 def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | None = None,
-             write: bool = True, check_run: bool = True) -> dict[str, Any]:
+             write: bool = True, check_run: bool = True, hull: bool = True) -> dict[str, Any]:
     """Computes the metrics of ``out`` and merges them into ``out/metrics.json``.
 
     Args:
@@ -197,6 +237,8 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
         check_run: refuse a folder whose outputs are half-written or come from two runs (its
             ``run.json``, :func:`mi_claygs.train.run_folder.check_complete`); the optimiser's
             own output phase, which evaluates before it has finished, turns it off.
+        hull: also score the visual-hull floor (:func:`hull_metrics`, seconds to tens of
+            seconds); without it, keys a former evaluation wrote stay as they were.
 
     Returns:
         The merged metrics dictionary (keys :data:`METRIC_KEYS`, ``None`` where not
@@ -232,6 +274,8 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
                                   f"delete it")
     metrics.update(image_metrics(out, dataset))
     metrics.update(geometry_metrics(mesh, dataset, gt_points=pts))
+    if hull:
+        metrics.update(hull_metrics(dataset, gt_points=pts))
     metrics["dataset"] = str(dataset.root)
     metrics["n_test_views"] = len(dataset.test)
     if write:
@@ -242,9 +286,10 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
 
 
 def format_table(metrics: dict[str, Any]) -> str:
-    """The metric keys as an aligned two-column table."""
+    """The metric keys as an aligned two-column table (the hull floor's after them, where
+    scored)."""
     rows = [(k, metrics.get(k)) for k in METRIC_KEYS]
-    for k in ("chamfer_accuracy", "chamfer_completeness", "chamfer_protocol"):
+    for k in ("chamfer_accuracy", "chamfer_completeness", "chamfer_protocol", *HULL_KEYS):
         if metrics.get(k) is not None:
             rows.append((k, metrics[k]))
     width = max(len(k) for k, _ in rows)
@@ -281,6 +326,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="GT point cloud for the Chamfer (DTU: stl<scan>_total.ply)")
     parser.add_argument("--variant", default="llvm_ad_rgb", choices=SUPPORTED_VARIANTS,
                         help="Mitsuba variant used for ray casting (default: llvm_ad_rgb)")
+    parser.add_argument("--hull-floor", dest="hull", action=argparse.BooleanOptionalAction, default=True,
+                        help="also score the floor: the visual hull of the dataset's "
+                             "full-resolution masks and a smoothed one (hull_* keys; seconds) "
+                             "(default: on)")
     add_quiet(parser, "print nothing but errors (metrics.json is still written)")
     add_debug(parser)
     args = parser.parse_args(argv)
@@ -291,7 +340,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         set_variant(args.variant)
-        metrics = evaluate(args.out, args.dataset, gt_points=args.gt_points)
+        metrics = evaluate(args.out, args.dataset, gt_points=args.gt_points, hull=args.hull)
     except (EvaluationError, DatasetError, ImageReadError, ValueError) as err:
         print(f"{parser.prog}: error: {err}", file=sys.stderr)
         return 2

@@ -255,6 +255,8 @@ class RunConfig:
     mesh_depth: Literal["median", "mean"] = opt("median", "depth fused into the output mesh")
     mesh_supersample: int = opt(0, "render the mesh's depth at this multiple of the training resolution "
                                    "(0: automatic)", lo=0, hi=8)
+    hull_floor: bool = opt(True, "score the visual hull of the dataset's full-resolution masks, and a "
+                                 "smoothed one, beside the run in metrics.json (hull_*; seconds)")
 
 
 @dataclass

@@ -4,7 +4,8 @@
 marching cubes), ``renders/`` (per test view: RGB, normals, clay, alpha, depth, and a labelled
 comparison grid), ``curves.png`` and ``history.csv`` (the training history), ``summary.png`` (the
 metrics beside a turntable of the mesh and of the normals), ``config.toml`` (written at the
-start) and ``metrics.json``. Every file is written atomically (a temporary name, then a rename).
+start) and ``metrics.json`` (with the visual-hull floor, ``hull_*``, unless ``--no-hull-floor``).
+Every file is written atomically (a temporary name, then a rename).
 """
 
 from __future__ import annotations
@@ -146,7 +147,8 @@ def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
         stage(OUTPUT_STAGES[3])
         result: dict[str, Any] = {"psnr": None, "ssim": None, "normal_mae_deg": None, "chamfer": None}
         if trainer.dataset.test:
-            result.update(evaluate(out, trainer.dataset, write=False, check_run=False))
+            result.update(evaluate(out, trainer.dataset, write=False, check_run=False,
+                                   hull=trainer.config.run.hull_floor))
         result.update(iterations=trainer.iteration, surfels=trainer.surfel_count,
                       wall_seconds=round(wall_seconds, 1))
         tmp = out / "metrics.json.tmp"

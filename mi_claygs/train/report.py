@@ -244,6 +244,10 @@ def metric_lines(metrics: dict[str, Any]) -> list[tuple[str, str]]:
             (f"Chamfer ({PROTOCOLS.get(metrics.get('chamfer_protocol'), 'NeRO')})", num("chamfer", ".4f")),
             ("iterations", num("iterations", "d")), ("surfels", num("surfels", ",d")),
             ("wall time", num("wall_seconds", ".0f", " s"))]
+    for label, key in (("visual hull", "hull"), ("smoothed hull", "hull_smooth")):   # the floor
+        c, n = num(f"{key}_chamfer", ".4f"), num(f"{key}_normal_mae_deg", ".2f", " deg")
+        if c is not None or n is not None:
+            rows.append((label, f"{c or '-'}, {n or '-'}"))
     return [(k, "-" if v is None else v) for k, v in rows]
 
 

@@ -1,0 +1,131 @@
+"""The visual-hull floor in the evaluation: the hull of the dataset's full-resolution masks and
+a smoothed one, scored with the reconstruction's metrics into ``metrics.json`` (``hull_*``),
+even where the training is downscaled; off with ``--no-hull-floor``."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mi_claygs.evaluate import HULL_KEYS, evaluate, format_table, hull_metrics
+from mi_claygs.geometry.hull import MAX_RESOLUTION, floor_meshes, floor_resolution, mesh_normal_maps
+from mi_claygs.metrics import normal_mae_deg
+
+
+@pytest.fixture(scope="module")
+def sphere(tmp_path_factory, variant):
+    """A chrome sphere, 24 + 3 views at 48² (the hull of a convex object is the object, up to
+    the carving's facets and the voxels)."""
+    from mi_claygs.data import load_dataset
+    from mi_claygs.synth.materials import resolve_material
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+
+    cfg = replace(default_scene_config(), mesh="sphere", material=resolve_material("chrome"),
+                  material_name="chrome", views=24, test_views=3, width=48, height=48, spp=2,
+                  clay_spp=2, max_depth=2)
+    folder = tmp_path_factory.mktemp("floor") / "sphere"
+    render_dataset(cfg, folder, progress=False)
+    return load_dataset(folder)
+
+
+def _out_with(mesh_path, folder):
+    """An output folder holding only ``mesh.ply`` (the evaluation needs no more)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copy(mesh_path, folder / "mesh.ply")
+    return folder
+
+
+def test_the_resolution_follows_the_masks_pixels():
+    from mi_claygs.data.cameras import Camera
+
+    class Data:   # what floor_resolution reads: the bounding sphere and the training cameras
+        def __init__(self, side):
+            cam = Camera.look_at([0, 0, 4.0], [0, 0, 0], [0, 1, 0], fov_deg=40, width=side, height=side)
+            self.train = [type("V", (), {"camera": cam})()]
+
+        def bounding_sphere(self):
+            return np.zeros(3), 1.0
+
+    # 4 tan(20 deg) * 2 / side wide pixels at the centre, 2.2 radii of cube: about 0.75 side.
+    assert floor_resolution(Data(128)) == 97
+    assert floor_resolution(Data(256)) == 192 == MAX_RESOLUTION
+    assert floor_resolution(Data(1024)) == MAX_RESOLUTION and floor_resolution(Data(32)) == 64
+
+
+def test_normal_maps_of_the_true_mesh_are_the_datasets_true_normals(sphere):
+    """The slow, obviously right twin: the synthetic dataset's normal maps were rendered from
+    its mesh by Mitsuba's AOV integrator; the floor's renderer must give the same."""
+    import trimesh
+
+    gt = trimesh.load(sphere.mesh_path, force="mesh", process=False)
+    maps = mesh_normal_maps(gt, [v.camera for v in sphere.test])
+    for n, v in zip(maps, sphere.test):
+        # 1.34 deg measured: both average random positions in pixels 3.5 deg of the sphere wide
+        # (the truth at 2 spp); a mirrored or an inward normal is off by tens of degrees.
+        assert normal_mae_deg(n, v.normals(), v.mask() > 0.5) < 2.0
+        assert np.mean((np.linalg.norm(n, axis=-1) > 0.5) != (v.mask() > 0.5)) < 0.02
+
+
+def test_the_floor_is_scored_beside_the_method(sphere, tmp_path):
+    out = _out_with(sphere.mesh_path, tmp_path / "truth")   # a perfect "reconstruction"
+    m = evaluate(out, sphere, check_run=False)
+    assert set(HULL_KEYS) <= set(m) and all(isinstance(m[k], float) for k in HULL_KEYS)
+    assert m["chamfer"] < 0.002 and m["hull_resolution"] == floor_resolution(sphere) == 64
+    # The hull of a sphere from 24 views is near it, but not as near as the sphere itself.
+    assert m["chamfer"] < m["hull_chamfer"] < 0.03
+    # Smoothing rounds off the carving's facets: better normals on a convex object.
+    assert m["hull_smooth_normal_mae_deg"] < m["hull_normal_mae_deg"] < 20
+    assert 0 < m["hull_seconds"] < 120
+    assert json.loads((out / "metrics.json").read_text())["hull_chamfer"] == m["hull_chamfer"]
+    table = format_table(m)
+    assert "hull_smooth_normal_mae_deg" in table and "hull_chamfer" in table
+    # Off: no floor computed, and no key written by this evaluation.
+    off = evaluate(_out_with(sphere.mesh_path, tmp_path / "off"), sphere, check_run=False, hull=False)
+    assert not set(HULL_KEYS) & set(off)
+
+
+def test_no_masks_leaves_the_floor_empty_with_a_note(sphere):
+    opaque = sphere.replace_views(lambda v: replace(v, load_rgba=lambda v=v: np.concatenate(
+        [v.rgba()[..., :3], np.ones_like(v.rgba()[..., 3:])], -1)))
+    with pytest.raises(ValueError, match="no masks"):
+        floor_meshes(opaque)
+    m = hull_metrics(opaque)
+    assert all(m[k] is None for k in HULL_KEYS) and "no masks" in m["hull_note"]
+
+
+def test_a_downscaled_run_is_floored_at_the_datasets_resolution(sphere, tmp_path):
+    from mi_claygs.train import apply_overrides, preset
+    from mi_claygs.train.outputs import write_outputs
+    from mi_claygs.train.trainer import Trainer
+
+    c = preset("fast")
+    c.data.res = 2   # trains at 24², the floor stays at 48²
+    c.model.surfels, c.model.env_height, c.render.max_hits = 600, 8, 24
+    c.schedule.iters, c.schedule.clay_iters = 2, 1
+    c.densify = replace(c.densify, densify_from=100, densify_until=100)
+    c.run.out, c.run.mesh_resolution = str(tmp_path / "run"), 48
+    from mi_claygs.clay import attach_clay
+
+    tr = Trainer(apply_overrides(c, {}, source="test"), attach_clay(sphere, "rendered"), progress=False)
+    assert tr.views[0].camera.width == 24
+    tr.train()
+    m = write_outputs(tr, tmp_path / "run", wall_seconds=1.0)
+    assert m["hull_resolution"] == floor_resolution(sphere)
+    assert m["hull_chamfer"] == pytest.approx(hull_metrics(sphere)["hull_chamfer"])
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["hull_chamfer"] == m["hull_chamfer"]
+
+
+def test_the_command_line_switch(sphere, tmp_path, capsys):
+    from mi_claygs.evaluate import main
+
+    out = _out_with(sphere.mesh_path, tmp_path / "cli")
+    assert main([str(out), str(sphere.root), "--no-hull-floor"]) == 0
+    assert "hull_chamfer" not in capsys.readouterr().out
+    assert "hull_chamfer" not in json.loads((out / "metrics.json").read_text())
+    assert main([str(out), str(sphere.root)]) == 0
+    printed = capsys.readouterr().out
+    assert "hull_chamfer" in printed and "hull_smooth_normal_mae_deg" in printed
