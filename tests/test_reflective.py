@@ -7,6 +7,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from mi_claygs.render.base import MIN_TRANSMITTANCE
 from mi_claygs.scene import perspective_sensor, surfel_scene
 from mi_claygs.surfels import SurfelSet
 
@@ -389,7 +390,7 @@ def test_forward_shaded_clay_against_a_numpy_twin(variant):
                 want[r] += alpha[r, i] * T * rho * E[r, i]
                 T *= 1.0 - alpha[r, i]
                 hits[r] += 1
-                if T <= 1e-3:
+                if T <= MIN_TRANSMITTANCE:   # the integrators' early termination
                     break
         assert (hits >= 2).mean() > 0.9
         # Measured: 2e-7 (SH light); 0.0026 at most from the projection (environment).
@@ -485,7 +486,7 @@ def test_forward_shaded_clay_with_surfel_albedo(variant):
             want[r] += alpha[r, i] * T * rho_i[i] * E[r, i]
             want_rho[r] += alpha[r, i] * T * rho_i[i]
             T *= 1.0 - alpha[r, i]
-            if T <= 1e-3:
+            if T <= MIN_TRANSMITTANCE:
                 break
     assert np.abs(got - want).max() < 1e-5, np.abs(got - want).max()
     for c in (1, 2, 3):

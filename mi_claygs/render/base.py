@@ -51,12 +51,17 @@ def aov_channel(integrator: Any, name: str) -> int:
     return 3 + names.index(name)
 
 
+#: The integrators' default early termination: a ray stops once its transmittance is below this
+#: (what is behind adds at most 1% to a pixel; measured on the default command in docs/results.md).
+MIN_TRANSMITTANCE = 1e-2
+
+
 def read_march_options(props: mi.Properties, plugin: str, *, median: bool = False) -> MarchOptions:
     """The traversal options shared by every integrator, from its properties."""
     try:
         return MarchOptions(
             max_hits=prop(props, plugin, "max_hits", int, 256),
-            min_transmittance=prop(props, plugin, "min_transmittance", float, 1e-3),
+            min_transmittance=prop(props, plugin, "min_transmittance", float, MIN_TRANSMITTANCE),
             alpha_max=prop(props, plugin, "alpha_max", float, 0.99),
             median=median,
         )
