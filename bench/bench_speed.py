@@ -12,7 +12,8 @@ wall time on shared cores) and of wall seconds per iteration, and the ratio base
     python bench/bench_speed.py --baseline 4992f6d --res 128,256 --surfels 20000,50000
 
 The baseline runs from a temporary ``git worktree`` (this script's own copy times it, so it
-can be older than the script).
+can be older than the script); so does ``--head REV`` (default: the working tree), which keeps
+edits made while the bench runs out of its timings.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--baseline", required=True, help="the commit to compare against (e.g. 4992f6d)")
+    p.add_argument("--head", default=None, help="the commit to time against it (default: the working tree)")
     p.add_argument("--res", default="128", help="image sizes, comma-separated")
     p.add_argument("--surfels", default="20000", help="initial surfel counts, comma-separated")
     p.add_argument("--phases", default="clay,rgb", help="clay (both branches), rgb (reflective only)")
@@ -94,24 +96,33 @@ def main(argv: list[str] | None = None) -> int:
     phases = [x for x in args.phases.split(",") if x]
     if not phases or set(phases) - {"clay", "rgb"}:
         p.error("--phases takes clay and/or rgb")
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                          text=True).stdout.strip()
+    head = subprocess.run(["git", "rev-parse", "--short", args.head or "HEAD"], cwd=ROOT,
+                          capture_output=True, text=True).stdout.strip()
     t0 = time.perf_counter()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        base = Path(tmp) / "baseline"
-        r = subprocess.run(["git", "worktree", "add", "--detach", "-f", str(base), args.baseline],
-                           cwd=ROOT, capture_output=True, text=True)
-        if r.returncode != 0:
-            p.error(f"--baseline {args.baseline}: git worktree add failed: {r.stderr.strip()}")
+        base, tip = Path(tmp) / "baseline", ROOT
+        trees = [(base, args.baseline, "--baseline")]
+        if args.head:
+            tip = Path(tmp) / "head"
+            trees.append((tip, args.head, "--head"))
+        for tree, rev, flag in trees:
+            r = subprocess.run(["git", "worktree", "add", "--detach", "-f", str(tree), rev],
+                               cwd=ROOT, capture_output=True, text=True)
+            if r.returncode != 0:
+                p.error(f"{flag} {rev}: git worktree add failed: {r.stderr.strip()}")
+            (tree / "bench" / "common.py").write_text((ROOT / "bench" / "common.py").read_text())
+            # One copy of the generated scenes for every tree: both time the same data.
+            (ROOT / "bench" / "results").mkdir(exist_ok=True)
+            if not (tree / "bench" / "results").exists():
+                (tree / "bench" / "results").symlink_to(ROOT / "bench" / "results")
         try:
-            (base / "bench" / "common.py").write_text((ROOT / "bench" / "common.py").read_text())
             for res in sizes:
                 for n in counts:
                     for phase in phases:
                         got: dict[str, list] = {"head": [], "base": []}
                         for _ in range(args.reps):
-                            for key, tree in (("base", base), ("head", ROOT)):
+                            for key, tree in (("base", base), ("head", tip)):
                                 got[key].append(measure(tree, res, n, phase, args.warmup, args.iters))
                         row = {"res": res, "surfels": n, "phase": phase}
                         for key in ("base", "head"):
@@ -122,8 +133,9 @@ def main(argv: list[str] | None = None) -> int:
                         rows.append(row)
                         print(row, flush=True)
         finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT,
-                           capture_output=True)
+            for tree, _, _ in trees:
+                subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT,
+                               capture_output=True)
     lines = [f"# Iteration speed: HEAD ({head}) against {args.baseline}", "",
              "| image | surfels | phase | baseline CPU s | HEAD CPU s | CPU ratio | baseline wall s | "
              "HEAD wall s | wall ratio |", "|---" * 9 + "|"]
