@@ -60,9 +60,10 @@ __all__ = ["NO_SURFEL", "RECORD_LIMIT", "FeatureFn", "FeatureGroup", "Hit", "Mar
 #: Sentinel for "no surfel hit yet".
 NO_SURFEL = 0xFFFFFFFF
 
-#: The most entries (rays x ``max_hits``, 4 bytes each) a march's hit record may take; a larger
-#: render is not recorded and its adjoint traces the rays again.
-RECORD_LIMIT = 1 << 26
+#: The most entries (rays x ``max_hits``, 4 bytes each) a march's hit record may take (512 MB:
+#: an 800 x 800 view at one sample per pixel and 128 hits fits); a larger render is not
+#: recorded and its adjoint traces the rays again.
+RECORD_LIMIT = 1 << 27
 
 
 @dataclass(frozen=True)
