@@ -175,18 +175,23 @@ def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, A
 
     t0 = time.perf_counter()
     res: dict[str, Any] = dict.fromkeys(HULL_KEYS)
+    views = [(v, n) for v in dataset.test if (n := v.normals()) is not None]   # with true normals
+    truth = gt_points is not None or bool(dataset.metadata.get("eval_pts")) or (
+        dataset.format != "dtu" and dataset.mesh_path is not None and Path(dataset.mesh_path).is_file())
+    if not views and not truth:   # carving would cost seconds for nothing
+        return {**res, "hull_note": "nothing to score the visual hull against (no true mesh or "
+                                    "points, no normal maps)"}
     resolution = floor_resolution(dataset)
     try:
         meshes = floor_meshes(dataset, resolution=resolution)
     except ValueError as e:   # no masks (a COLMAP scene), or masks that carve everything
         return {**res, "hull_note": str(e)}
-    views = [v for v in dataset.test if v.normals() is not None]
     for name, mesh in meshes.items():
         res[f"{name}_chamfer"] = geometry_metrics(mesh, dataset, gt_points=gt_points)["chamfer"]
         if views:
-            maps = mesh_normal_maps(mesh, [v.camera for v in views])
+            maps = mesh_normal_maps(mesh, [v.camera for v, _ in views])
             res[f"{name}_normal_mae_deg"] = float(np.mean(
-                [normal_mae_deg(n, v.normals(), v.mask() > 0.5) for n, v in zip(maps, views)]))
+                [normal_mae_deg(p, n, v.mask() > 0.5) for p, (v, n) in zip(maps, views)]))
     res.update(hull_resolution=resolution, hull_seconds=round(time.perf_counter() - t0, 1))
     return res
 

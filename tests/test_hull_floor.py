@@ -95,6 +95,10 @@ def test_no_masks_leaves_the_floor_empty_with_a_note(sphere):
         floor_meshes(opaque)
     m = hull_metrics(opaque)
     assert all(m[k] is None for k in HULL_KEYS) and "no masks" in m["hull_note"]
+    # Nothing to score against (no true mesh, no normal maps): no carving at all.
+    bare = replace(sphere.replace_views(lambda v: replace(v, normal_path=None)), mesh_path=None)
+    m = hull_metrics(bare)
+    assert all(m[k] is None for k in HULL_KEYS) and "nothing to score" in m["hull_note"]
 
 
 def test_a_downscaled_run_is_floored_at_the_datasets_resolution(sphere, tmp_path):
