@@ -49,7 +49,10 @@ def test_shipped_model_is_found_and_described():
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """A rendered view of a held-out mesh (the dimpled sphere) and light (the generated studio)."""
+    import mi_claygs
     from mi_claygs.data.loaders import load_dataset
+
+    mi_claygs.set_variant("llvm_ad_rgb")
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
     cfg = replace(default_scene_config(), views=2, test_views=0, width=96, height=96, spp=32,
@@ -192,3 +195,15 @@ def test_train_command_errors_are_one_line(pairs, tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1
     r = run("--pairs", str(pairs), "--out", str(tmp_path / "m"), "--res", "30")
     assert r.returncode == 2 and "multiple of" in r.stderr
+
+
+def test_a_dataset_without_clay_names_the_sources_and_translate(scene, tmp_path):
+    import shutil
+
+    from mi_claygs.data.loaders import load_dataset
+
+    photos = tmp_path / "photos"
+    shutil.copytree(scene.root, photos, ignore=shutil.ignore_patterns("clay", "mesh_gt.ply"))
+    with pytest.raises(ClayError, match=r"--clay translate.*'translate'"):
+        attach_clay(load_dataset(photos), "rendered")
+    assert attach_clay(load_dataset(photos), "translate").train[0].has_clay

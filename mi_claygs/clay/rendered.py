@@ -18,7 +18,7 @@ import numpy as np
 from ..data.dataset import Dataset, View
 from ..imageio import linear_to_srgb
 from ..parameters import CLAY_REFLECTANCE
-from .registry import ClayError
+from .registry import ClayError, registered_clay_sources
 
 CLAY_DIR = "clay"
 OPTIONS = ("render",)
@@ -62,7 +62,7 @@ class RenderedClay:
                 f"(missing e.g. {missing[:3]}) and no ground-truth mesh to render them from; "
                 f"use --clay translate (the package's compact image-to-clay translator), "
                 f"--clay folder:PATH with images from another model, or --clay none (no clay "
-                f"branch; also --init-carve 0)")
+                f"branch; also --init-carve 0); the clay sources: {registered_clay_sources()}")
         images = self.render(dataset)
 
         def rendered(v: View) -> View:
