@@ -98,17 +98,37 @@ def timing(translator, photo: np.ndarray, mask: np.ndarray) -> dict:
     return out
 
 
+def figure(translator, pairs: Path, path: Path, count: int = 6) -> None:
+    """Rows photo / translated / exact clay for the first ``count`` pairs, as one PNG."""
+    from mi_claygs.imageio import read_image, write_png
+
+    cols = []
+    for photo_file in sorted((pairs / "photo").glob("*.png"))[:count]:
+        photo = read_image(photo_file, channels=3)
+        mask = read_image(pairs / "mask" / photo_file.name, channels=1)[..., 0]
+        clay = read_image(pairs / "clay" / photo_file.name, channels=3)
+        cols.append(np.concatenate([photo, translator.translate(photo, mask), clay], axis=0))
+    write_png(path, np.concatenate(cols, axis=1))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--pairs", type=Path, required=True)
     ap.add_argument("--datasets", type=Path, nargs="*", default=[])
     ap.add_argument("--model", default=None)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--figure", type=Path, default=None, help="also draw photo / translated / exact rows")
+    ap.add_argument("--variant", default="llvm_ad_rgb", help="Mitsuba variant of the consistency ray casts")
     args = ap.parse_args(argv)
+    import mi_claygs
+
+    mi_claygs.set_variant(args.variant)
     from mi_claygs.clay.compact import CompactTranslator
     from mi_claygs.imageio import read_image
 
     tr = CompactTranslator(args.model)
+    if args.figure:
+        figure(tr, args.pairs, args.figure)
     report = {"model": str(tr.path), "fidelity": fidelity(tr, args.pairs),
               "consistency": {d.name: consistency(tr, d) for d in args.datasets}}
     first = sorted((args.pairs / "photo").glob("*.png"))[0]
