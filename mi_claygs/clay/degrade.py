@@ -18,10 +18,10 @@ is as repeatable as one with exact clay and the clay's robustness can be measure
 Everything is done on the display (sRGB) values the fidelity metrics compare
 (:mod:`mi_claygs.fidelity`), inside the view's mask (coverage-weighted: the background stays
 as the source gives it), and clipped to [0, 1]. LEVEL 1 (the default) is calibrated to about
-23 dB PSNR over the object against the exact clay (docs/protocol.md, "Degraded clay": 21.2,
-22.6 and 26.1 dB on three of the test set's objects at 256², 24.8 dB on the default scene; over
-whole images 29-36 dB, where the paper's translator reports 24.3 dB on its own framing). LEVEL
-scales every strength linearly (0: the exact clay).
+23 dB PSNR over the object against the exact clay (docs/protocol.md, "Degraded clay": 22.3-24.9
+dB on the four development objects at 256², 24.8 dB on the default scene, 21.2-26.1 dB on three
+test objects; over whole images 30-36 dB, where the paper's translator reports 24.3 dB on its own
+framing). LEVEL scales every strength linearly (0: the exact clay).
 """
 
 from __future__ import annotations
