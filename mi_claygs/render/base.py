@@ -52,8 +52,9 @@ def aov_channel(integrator: Any, name: str) -> int:
 
 
 #: The integrators' default early termination: a ray stops once its transmittance is below this
-#: (what is behind adds at most 1% to a pixel; measured on the default command in docs/results.md).
-MIN_TRANSMITTANCE = 1e-2
+#: (1e-2 measured 1.22x faster per clay-phase iteration; not the default until its check on the
+#: default command, docs/results.md).
+MIN_TRANSMITTANCE = 1e-3
 
 
 def read_march_options(props: mi.Properties, plugin: str, *, median: bool = False) -> MarchOptions:

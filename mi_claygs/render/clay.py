@@ -49,7 +49,7 @@ order given (like Mitsuba's ``aov`` integrator).
    - Hit budget per ray. (Default: 256)
  * - min_transmittance
    - |float|
-   - Early termination: a ray stops once its transmittance is below this. (Default: 1e-2)
+   - Early termination: a ray stops once its transmittance is below this. (Default: 1e-3)
  * - alpha_max
    - |float|
    - Clamp of alpha_i. (Default: 0.99)
