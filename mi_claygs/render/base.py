@@ -91,7 +91,13 @@ def integrator_base() -> type:
 
         def _primal(self, scene: mi.Scene, sampler: Any, ray: mi.Ray3f):
             """``sample``'s primal pass, its camera rays' march recording the hits that the
-            adjoint replays (``MarchOptions.record``): (L, valid, aovs, state)."""
+            adjoint replays (``MarchOptions.record``): (L, valid, aovs, state). An integrator
+            of one's own that implements only ``sample`` (no ``primary``/``finish_primal``
+            split) gets its own primal pass, and its adjoint traces the rays again."""
+            if not (hasattr(self, "primary") and hasattr(self, "finish_primal")):
+                return self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
+                                   depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
+                                   active=mi.Bool(True))
             shape, features, options = self.primary(scene)
             active = mi.Bool(True)
             res = march(dr.ADMode.Primal, scene, shape, ray, active, features, features.count,
