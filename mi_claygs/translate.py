@@ -45,6 +45,16 @@ def translate_folder(root: Path, translator, out: Path, *, splits: Sequence[str]
     return len(views)
 
 
+def _require_torch(prog: str, what: str) -> None:
+    """Fails with the install command when torch (the ``[translate]`` extra) is missing."""
+    from .cli import fail
+
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        fail(prog, f"{what} needs torch: bash setup.sh --with translate")
+
+
 def _train(argv: Sequence[str]) -> int:
     from .cli import Parser, add_debug, add_quiet, fail, guarded, prog
     from .clay.compact_train import TrainSettings
@@ -71,10 +81,7 @@ def _train(argv: Sequence[str]) -> int:
     args = p.parse_args(argv)
 
     def run() -> int:
-        try:
-            import torch  # noqa: F401
-        except ImportError:
-            fail(p.prog, "training needs torch: bash setup.sh --with translate")
+        _require_torch(p.prog, "training")
         from .clay.compact_train import train
         try:
             settings = TrainSettings(epochs=args.epochs, batch=args.batch, res=args.res,
@@ -104,10 +111,8 @@ def _export(argv: Sequence[str]) -> int:
     args = p.parse_args(argv)
 
     def run() -> int:
-        try:
-            from .clay.compact_train import export
-        except ImportError:
-            fail(p.prog, "exporting needs torch: bash setup.sh --with translate")
+        _require_torch(p.prog, "exporting")
+        from .clay.compact_train import export
         try:
             print(f"wrote {export(args.model)}")
         except ClayError as err:

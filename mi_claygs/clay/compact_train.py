@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..imageio import _tmp_path
 from .compact import FORMAT, META_FILE, MODEL_FILE, frame_of, network_input
 from .registry import ClayError
 
@@ -159,7 +160,7 @@ def validate(model, val: PairSet, batch: int = 32, flip: bool = False) -> dict[s
 def _save(obj: Any, path: Path) -> None:
     import torch
 
-    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
+    tmp = _tmp_path(path)
     torch.save(obj, tmp)
     os.replace(tmp, path)
 
@@ -168,13 +169,13 @@ def write_model(model, out: Path, settings: TrainSettings, info: dict[str, Any])
     """``out/model.onnx`` and ``out/model.json`` (atomically, the JSON last)."""
     from .unet import export_onnx, parameter_count
 
-    tmp = out / f"model.tmp{os.getpid()}.onnx"
+    tmp = _tmp_path(out / MODEL_FILE)
     export_onnx(model, tmp, settings.res)
     os.replace(tmp, out / MODEL_FILE)
     meta = {"format": FORMAT, "version": 1, "input_size": settings.res,
             "margin": settings.margin, "flip": settings.flip, "widths": list(settings.widths),
             "parameters": parameter_count(model), **info}
-    tmp_json = out / f"model.tmp{os.getpid()}.json"
+    tmp_json = _tmp_path(out / META_FILE)
     tmp_json.write_text(json.dumps(meta, indent=1) + "\n")
     os.replace(tmp_json, out / META_FILE)
     return out
@@ -277,8 +278,9 @@ def train(pairs: str | os.PathLike, out: str | os.PathLike, settings: TrainSetti
         "val_meshes": sorted(set(val_set.meshes)), "epochs": settings.epochs, "steps": steps,
         "batch": settings.batch, "crop": settings.crop, "lr": settings.lr,
         "seconds": round(seconds, 1), "threads": torch.get_num_threads(),
-        "validation": {**validate(model, val_set), "with_flip": validate(model, val_set,
-                                                                        flip=True)}}}
+        "validation": {"psnr_object": history[-1]["psnr_object"],
+                       "psnr_image": history[-1]["psnr_image"],
+                       "with_flip": validate(model, val_set, flip=True)}}}
     write_model(model, out, settings, info)
     return info["training"]
 
