@@ -9,14 +9,15 @@ import numpy as np
 from .surfels import SurfelSet
 
 
-def surfels_shape(surfels: SurfelSet, *, kappa: float = 3.0) -> Any:
-    """A ``surfels`` shape holding ``surfels`` (for ``mi.load_dict`` scene dicts).
+def surfels_shape(surfels: SurfelSet, *, kappa: float = 3.0, proxy: str = "triangle") -> Any:
+    """A ``surfels`` shape holding ``surfels`` (for ``mi.load_dict`` scene dicts), traced
+    through ``proxy`` (``"triangle"`` or ``"quad"``, see the shape's documentation).
 
     Requires :func:`mi_claygs.register` for the active variant.
     """
     import mitsuba as mi
 
-    shape = mi.load_dict({"type": "surfels", "count": 1, "kappa": kappa})
+    shape = mi.load_dict({"type": "surfels", "count": 1, "kappa": kappa, "proxy": proxy})
     shape.set_surfels(surfels)
     return shape
 

@@ -1,7 +1,8 @@
 """The ``surfels`` Mitsuba shape: 2D Gaussian surfels with principled attributes.
 
 The shape is a Python subclass of ``mi.Mesh``: its triangles are a ray-tracing
-*proxy* (one quad per surfel spanning +-kappa sigma along both tangents), and the
+*proxy* (one triangle per surfel, circumscribing its cut-off ellipse of +-kappa sigma along
+both tangents; or a quad, ``proxy="quad"``), and the
 exact 2DGS ray-plane intersection is recomputed in Dr.Jit by
 :mod:`mi_claygs.render.traversal`. The proxy is derived data, rebuilt in
 ``parameters_changed`` whenever the geometry changes; Mitsuba then rebuilds
@@ -55,8 +56,14 @@ A set of 2D Gaussian surfels (2DGS) with principled-BSDF attributes.
      freshly initialised set (a file keeps its own). (Default: 0, 0)
  * - kappa
    - |float|
-   - Cut-off radius of each Gaussian in sigmas; the proxy quad spans
-     +-kappa sigma. (Default: 3.0)
+   - Cut-off radius of each Gaussian in sigmas; the proxy covers the
+     ellipse of +-kappa sigma. (Default: 3.0)
+ * - proxy
+   - |string|
+   - Ray-tracing proxy of each surfel: ``triangle`` (one triangle circumscribing
+     the cut-off ellipse: half the primitives of a quad for the BVH to build) or
+     ``quad`` (two). Renders do not depend on it: hits outside the cut-off add
+     nothing and do not count. (Default: triangle)
  * - centers
    - |tensor| [N, 3]
    - Surfel centres. *(differentiable, discontinuous)*
@@ -118,6 +125,16 @@ def _resolve(path: str) -> Path:
     return resolved
 
 
+_R3 = math.sqrt(3.0)
+
+#: Each proxy's corners (in units of kappa sigma along the two tangents) and triangles. Both
+#: cover the unit disk: the quad's square, the equilateral triangle whose incircle it is.
+PROXIES: dict[str, tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int, int], ...]]] = {
+    "triangle": (((0.0, 2.0), (-_R3, -1.0), (_R3, -1.0)), ((0, 1, 2),)),
+    "quad": (((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)), ((0, 1, 2), (0, 2, 3))),
+}
+
+
 @per_variant
 def surfels_class() -> type:
     """The ``Surfels`` shape class for the active Mitsuba variant."""
@@ -131,10 +148,18 @@ def surfels_class() -> type:
             kappa = prop(props, "surfels", "kappa", float, 3.0)
             if not (kappa > 0.5 and math.isfinite(kappa)):
                 raise ValueError(f"surfels: kappa={kappa} must be a finite number > 0.5 (default 3)")
+            proxy = prop(props, "surfels", "proxy", str, "triangle")
+            if proxy not in PROXIES:
+                raise ValueError(f"surfels: proxy={proxy!r} is not one of {', '.join(PROXIES)} "
+                                 f"(default triangle)")
             surfel_set = _surfels_from_props(props)
             n = len(surfel_set)
-            super().__init__(props.id() or "surfels", 4 * n, 2 * n, props)
+            corners, tris = PROXIES[proxy]
+            super().__init__(props.id() or "surfels", len(corners) * n, len(tris) * n, props)
             self.kappa = kappa
+            self.proxy = proxy
+            #: ``prim_index >> proxy_shift`` is the surfel of a proxy hit.
+            self.proxy_shift = len(tris).bit_length() - 1
             self._faces_for = -1
             self._in_rebuild = False
             self.set_surfels(surfel_set)
@@ -209,26 +234,28 @@ def surfels_class() -> type:
                         f"(N = {n} from 'centers'); resize every per-surfel parameter together")
 
         def _rebuild_proxy(self) -> None:
-            """Recomputes the quad proxy from centres, rotations and scales."""
+            """Recomputes the proxy from centres, rotations and scales."""
             n = self.surfel_count()
+            corners, tris = PROXIES[self.proxy]
+            nv, nf = len(corners), len(tris)
             with dr.suspend_grad():
                 idx = dr.arange(mi.UInt32, n)
                 p = dr.gather(mi.Point3f, self.centers.array, idx)
                 tu, tv, _ = frame(dr.gather(mi.Vector4f, self.quaternions.array, idx))
                 s = dr.exp(dr.gather(mi.Vector2f, self.log_scales.array, idx)) * self.kappa
-                verts = dr.zeros(mi.Float, 12 * n)
-                for k, (a, b) in enumerate(((-1, -1), (1, -1), (1, 1), (-1, 1))):
-                    dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), 4 * idx + k)
+                verts = dr.zeros(mi.Float, 3 * nv * n)
+                for k, (a, b) in enumerate(corners):
+                    dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), nv * idx + k)
                 params = None
                 self._in_rebuild = True
                 try:
                     params = mi.traverse(self)
                     params["vertex_positions"] = verts
                     if self._faces_for != n:
-                        faces = dr.zeros(mi.UInt32, 6 * n)
-                        for k, tri in enumerate(((0, 1, 2), (0, 2, 3))):
-                            dr.scatter(faces, mi.Vector3u(4 * idx + tri[0], 4 * idx + tri[1],
-                                                          4 * idx + tri[2]), 2 * idx + k)
+                        faces = dr.zeros(mi.UInt32, 3 * nf * n)
+                        for k, tri in enumerate(tris):
+                            dr.scatter(faces, mi.Vector3u(nv * idx + tri[0], nv * idx + tri[1],
+                                                          nv * idx + tri[2]), nf * idx + k)
                         params["faces"] = faces
                     # Evaluated and waited for here, where Dr.Jit lets go of the GIL while it waits:
                     # Mesh's parameters_changed waits for them holding the GIL, and a scene loading
@@ -243,7 +270,7 @@ def surfels_class() -> type:
                 self._faces_for = n
 
         def to_string(self) -> str:
-            return f"Surfels[count={self.surfel_count()}, kappa={self.kappa}, " \
+            return f"Surfels[count={self.surfel_count()}, kappa={self.kappa}, proxy={self.proxy}, " \
                    f"sh_degree={self.sh_degree()}, ind_degree={self.ind_degree()}]"
 
     return Surfels

@@ -37,8 +37,8 @@ def _gradients(scene, shape, ray, groups, options, seeds, med_seeds):
 @pytest.mark.parametrize("median", [False, True])
 def test_replayed_adjoint_equals_the_re_trace(variant, median):
     """Two feature groups (one with its geometry detached), the median depth's adjoint, 40
-    overlapping surfels whose quads' corners the rays also meet (hits of alpha 0, which the record
-    leaves out): every parameter's gradient equals the re-trace's to float rounding."""
+    overlapping surfels whose proxies' corners the rays also meet (hits outside the cut-off, which
+    the record leaves out): every parameter's gradient equals the re-trace's to float rounding."""
     scene = scene_of(random_surfels(40, seed=11, spread=0.35))
     shape = find_surfels(scene)
     o, d = ray_grid((0.15, -0.3, 3.0), 20, half=0.6)
@@ -53,7 +53,7 @@ def test_replayed_adjoint_equals_the_re_trace(variant, median):
                                     med_seeds)
     assert traced[0].record is None and replayed[0].record is not None
     hits, kept = np.array(replayed[0].hits), np.array(replayed[0].recorded)
-    assert (kept <= hits).all() and (kept < hits).any() and kept.max() > 5   # alpha-0 hits were left out
+    assert (kept == hits).all() and kept.max() > 5   # the record holds the composited hits only
     for a, b in zip(traced[0].blend + traced[1].blend, replayed[0].blend + replayed[1].blend):
         np.testing.assert_array_equal(np.array(a), np.array(b))   # recording changes no value
     for k in KEYS:
@@ -93,3 +93,43 @@ def test_the_training_render_replays(variant):
     res = march(dr.ADMode.Primal, scene, find_surfels(scene), to_ray(*ray_grid((0, 0, 3), 4)),
                 mi.Bool(True), clay_features, 8)
     assert res.record is None   # a plain primal march records nothing
+
+
+@pytest.mark.parametrize("record", [False, True])
+def test_the_proxy_shape_changes_nothing(variant, record):
+    """The same surfels traced through one triangle each (the default) and through quads: the
+    proxy hits outside the cut-off differ (a triangle's corners reach further), but they add
+    nothing and count for nothing, so blends, transmittance, hit counts, the median depth and
+    every gradient agree to float rounding."""
+    from mi_claygs.scene import surfels_shape
+
+    s = random_surfels(40, seed=3, spread=0.35)
+    o, d = ray_grid((0.1, -0.25, 3.0), 20, half=1.0)
+    ray = to_ray(o, d)
+    groups = [FeatureGroup(clay_features, 8), FeatureGroup(clay_features, 8, frozenset({"p", "t", "s"}))]
+    rng = np.random.default_rng(9)
+    seeds = [[mi.Float(rng.normal(size=len(o)).astype(np.float32)) for _ in range(8)] for _ in groups]
+    med_seeds = [mi.Float(rng.normal(size=len(o)).astype(np.float32)), None]
+    options = MarchOptions(median=True, record=record, max_hits=6)   # the budget binds on some rays
+    out = {}
+    for proxy in ("triangle", "quad"):
+        scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(s, proxy=proxy)})
+        shape = find_surfels(scene)
+        assert shape.proxy == proxy and shape.face_count() == {"triangle": 40, "quad": 80}[proxy]
+        out[proxy] = _gradients(scene, shape, ray, groups, options, seeds, med_seeds)
+    (tri, g_tri), (quad, g_quad) = out["triangle"], out["quad"]
+    hits = np.array(tri[0].hits)
+    assert (hits == 6).any() and (hits < 6).any() and (hits == 0).any()
+    np.testing.assert_array_equal(hits, np.array(quad[0].hits))
+    for a, b in zip(tri[0].blend + tri[1].blend + [tri[0].transmittance, tri[0].median_t],
+                    quad[0].blend + quad[1].blend + [quad[0].transmittance, quad[0].median_t]):
+        np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-5, atol=1e-6)
+    for k in KEYS:
+        scale = float(np.abs(g_quad[k]).max())
+        assert scale > 0, k
+        np.testing.assert_allclose(g_tri[k], g_quad[k], rtol=1e-4, atol=1e-5 * scale, err_msg=k)
+
+
+def test_an_unknown_proxy_is_named(variant):
+    with pytest.raises(Exception, match=r"proxy='disk' is not one of triangle, quad"):   # Mitsuba wraps it
+        mi.load_dict({"type": "surfels", "count": 4, "proxy": "disk"})

@@ -35,13 +35,18 @@ Differentiation (PRB style, no AD through the loop)
 Median depth (2DGS): the depth of the last hit while the transmittance
 before it is above 0.5; its derivative flows to that hit's depth only.
 
+Hits outside the cut-off
+    The proxy is larger than the cut-off disk (a triangle or a quad around
+    it), so some proxy hits land outside it: they add nothing, and they count
+    neither towards ``max_hits`` nor as the median depth's hit. What a march
+    computes therefore does not depend on the proxy's shape.
+
 Replaying the hits (``MarchOptions.record``)
-    A primal march can record, per ray, the surfels it composited that can
-    contribute (those met inside their cut-off, and any median-depth
-    candidate), in order. The backward pass then replays them from the record
-    instead of tracing the rays again: the same hits in the same order, less
-    the ones whose alpha is 0 (they add exactly nothing), so the same
-    gradients without a single proxy ray cast.
+    A primal march can record, per ray, the surfels it composited (those met
+    inside their cut-off), in order. The backward pass then replays them from
+    the record instead of tracing the rays again: the same hits in the same
+    order, less the proxy hits outside the cut-off (they add exactly nothing),
+    so the same gradients without a single proxy ray cast.
 """
 
 from __future__ import annotations
@@ -213,6 +218,7 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
     o = mi.Point3f(dr.detach(ray.o))
     d = mi.Vector3f(dr.detach(ray.d))
     shape_ptr = mi.ShapePtr(shape)
+    shift = getattr(shape, "proxy_shift", 1)   # proxy primitives per surfel: 1 << shift
     scale = dr.max(dr.abs(o)) + 1.0
     median = options.median
     zeros = lambda: [mi.Float(0.0) for _ in range(n_features)]  # noqa: E731
@@ -262,9 +268,9 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
     def body(active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k,
              kept, med_slot):
         seg = mi.Ray3f(dr.fma(d, t_launch, o), d)
-        pi = scene.ray_intersect_preliminary(seg, coherent=(hits == 0), active=active)
+        pi = scene.ray_intersect_preliminary(seg, coherent=(t_launch == 0.0), active=active)
         active = active & pi.is_valid() & (pi.shape == shape_ptr)
-        sid = pi.prim_index >> 1
+        sid = pi.prim_index >> shift
 
         # Met the surfel composited last again: step further past it.
         again = active & (sid == last_id)
@@ -281,13 +287,16 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
         a_d = dr.detach(a)
         w = T * a_d
 
+        # Only hits inside the cut-off count (towards the budget, as the median): what lies
+        # outside adds nothing, so the result does not depend on the proxy's shape.
+        inside = new & hit.valid
         take = None
         if median and is_primal:
-            take = new & (T > 0.5)
+            take = inside & (T > 0.5)
             med_t[take] = dr.detach(hit.t)
             med_k[take] = hits
         if record:   # what can contribute: met inside the cut-off, or the median candidate
-            keep = new & (hit.valid if take is None else hit.valid | take)
+            keep = inside
             dr.scatter(rec, sid, dr.fma(kept, n_rays, lane), keep)
             if take is not None:
                 med_slot[take] = kept
@@ -302,7 +311,7 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
                 for c in range(n_features):
                     B[c][new] = dr.fma(w, f_d[c], B[c])
                 surrogate = adjoint_surrogate(spans, hits_g, f, f_d, T, a_d, B, B_final, dB, d_med,
-                                              (hits == k_med) if median else None, new)
+                                              (inside & (hits == k_med)) if median else None, new)
                 dr.backward_from(surrogate, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         else:  # forward
             with dr.resume_grad():
@@ -312,7 +321,7 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
                 tangents = dr.forward_to(a, *f, *extra, flags=dr.ADFlag.ClearEdges | dr.ADFlag.ClearInput)
             da, df = tangents[0], list(tangents[1:1 + n_features])
             if median:
-                med_t[new & (hits == k_med)] = tangents[-1]  # holds the median's tangent
+                med_t[inside & (hits == k_med)] = tangents[-1]  # holds the median's tangent
             dw = T * da - w * S
             for c in range(n_features):
                 dBf[c][new] = dBf[c] + w * df[c] + dr.detach(f[c]) * dw
@@ -325,7 +334,7 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
         eps[new] = options.eps_rel * (scale + t_hit)
         t_launch[new] = t_hit + eps
         retries[new] = 0
-        hits[new] = hits + 1
+        hits[inside] = hits + 1
         active &= (T > options.min_transmittance) & (hits < options.max_hits)
         return (active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k,
                 kept, med_slot)
