@@ -135,6 +135,17 @@ PROXIES: dict[str, tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int, 
 }
 
 
+def cheaper_proxy(rays: int, surfels: int) -> str:
+    """The proxy under which a render of ``rays`` rays over ``surfels`` surfels that rebuilds the
+    proxy first (as every training step does) costs less: ``"triangle"`` (half the primitives
+    for Embree to build: 89 against 175 ms at 40k surfels, 2 idle cores) while the surfels
+    outnumber the rays, else ``"quad"`` (its corners reach less far out, so each ray query meets
+    fewer of them: a 256² render of a trained 40k-surfel model takes 1.46 s with quads and 1.6-2.0
+    s with triangles). Measured per step of the default model (``bench_speed``, triangle against
+    quad): 64²/40k 1.4-1.8x faster, 128²/40k 1.0-1.3x, 128²/20k 0.9-1.1x."""
+    return "triangle" if rays <= surfels else "quad"
+
+
 @per_variant
 def surfels_class() -> type:
     """The ``Surfels`` shape class for the active Mitsuba variant."""
@@ -178,6 +189,20 @@ def surfels_class() -> type:
                                  "surfel (check the PLY file or the pruning that emptied it)")
             for name, arr in surfels.as_dict().items():
                 setattr(self, name, mi.TensorXf(arr))
+            self._rebuild_proxy()
+
+        def set_proxy(self, proxy: str) -> None:
+            """Traces the surfels through another proxy (``"triangle"`` or ``"quad"``; renders do
+            not depend on it, their cost does: :func:`cheaper_proxy`). Rebuilds the proxy mesh;
+            in a scene, mark a geometry parameter dirty and ``params.update()`` after it so
+            that the scene rebuilds its BVH."""
+            if proxy not in PROXIES:
+                raise ValueError(f"surfels: proxy={proxy!r} is not one of {', '.join(PROXIES)}")
+            if proxy == self.proxy:
+                return
+            self.proxy = proxy
+            self.proxy_shift = len(PROXIES[proxy][1]).bit_length() - 1
+            self._faces_for = -1   # the faces change with the corners
             self._rebuild_proxy()
 
         def surfels(self) -> SurfelSet:

@@ -49,6 +49,27 @@ def _terms_over_views(tr) -> dict[str, float]:
     return out
 
 
+def test_the_trainer_picks_the_cheaper_proxy(tiny_dataset, tmp_path):
+    """auto trains through triangles while the surfels outnumber a step's rays and renders the
+    results through quads; a fixed proxy stays; the renders are the same under both."""
+    from mi_claygs.shape import cheaper_proxy
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path), tiny_dataset, progress=False)
+    w, h = tr.views[0].sensor.film().crop_size()
+    assert int(w) * int(h) < tr.surfel_count and cheaper_proxy(int(w) * int(h), tr.surfel_count) == "triangle"
+    assert tr.shape.proxy == "triangle" and tr.shape.face_count() == tr.surfel_count
+    tri = tr.render_view(tr.views[0], spp=1)
+    assert tr.pick_proxy(outputs=True) == "quad" and tr.shape.face_count() == 2 * tr.surfel_count
+    quad = tr.render_view(tr.views[0], spp=1)
+    assert tri["alpha"].max() > 0.5
+    for key in ("rgb", "alpha", "depth", "normal", "clay"):
+        np.testing.assert_allclose(tri[key], quad[key], atol=1e-4, err_msg=key)
+    assert cheaper_proxy(65536, 40000) == "quad"
+    fixed = Trainer(tiny_config(tmp_path / "q", proxy="quad"), tiny_dataset, progress=False)
+    assert fixed.shape.proxy == "quad" and fixed.pick_proxy() == "quad"
+
+
 def test_loss_decreases(tiny_dataset, tmp_path):
     """The data terms fall on the same images (every training view): the clay and mask losses
     across the clay phase, the RGB loss across the run. (Not the total: the 2DGS

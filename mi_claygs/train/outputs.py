@@ -128,6 +128,7 @@ def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
 
     try:
         stage(OUTPUT_STAGES[0])
+        trainer.pick_proxy(outputs=True)
         trainer.surfels().save_ply(out / "surfels.ply")
         write_exr(out / "env.exr", trainer.environment())
         clay_light = trainer.clay_light()

@@ -115,11 +115,32 @@ class Trainer:
         self.clay_params = mi.traverse(self.clay)
         self.opt = build.optimizer(c, self.params, self.clay_params, self.radius)
         self.update_params()
+        self.pick_proxy()
 
     def update_params(self) -> None:
         """Writes the optimiser's values into the scene and the clay integrator."""
         self.params.update(self.opt)
         self.clay_params.update(self.opt)
+
+    def pick_proxy(self, *, outputs: bool = False) -> str:
+        """Traces the surfels through the proxy of ``render.proxy`` and returns it. ``auto``: the
+        cheaper one for a training step (:func:`mi_claygs.shape.cheaper_proxy` of its rays and the
+        surfels), or with ``outputs`` for the result renders (many full-size renders, no rebuild
+        between them: the quad). Changes no render, only its cost."""
+        from ..shape import cheaper_proxy
+
+        c = self.config
+        want = c.render.proxy
+        if want == "auto":
+            w, h = self.views[0].sensor.film().crop_size()
+            rays = int(w) * int(h) * c.render.spp * c.schedule.batch_views
+            want = "quad" if outputs else cheaper_proxy(rays, self.surfel_count)
+        shape = self.shape
+        if shape.proxy != want:
+            shape.set_proxy(want)
+            self.params.set_dirty("surfels.centers")   # the scene rebuilds its BVH
+            self.params.update()
+        return want
 
     @property
     def shape(self) -> Any:
@@ -231,6 +252,7 @@ class Trainer:
         done = self.strategy.step_post_update(it + 1, self.densify_state, self.params, self.opt, self.rng)
         if done["cloned"] or done["split"] or done["pruned"]:
             self.densify_state = self.strategy.initialize_state(self.surfel_count)
+            self.pick_proxy()
         if c.render.visibility == "mesh" and (it + 1) % max(c.run.mesh_every, 1) == 0:
             self.update_visibility_mesh()
 
@@ -359,6 +381,7 @@ class Trainer:
     def load_checkpoint(self, path: str | os.PathLike) -> None:
         """Restores a checkpoint written by :meth:`save_checkpoint`."""
         checkpoint.load_checkpoint(self, path)
+        self.pick_proxy()   # for the restored surfel count
 
     # ----------------------------------------------------------- results
 
