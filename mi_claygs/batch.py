@@ -22,8 +22,11 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-#: The metrics of ``metrics.json`` the summary shows.
-SUMMARY_METRICS = ("psnr", "ssim", "normal_mae_deg", "chamfer")
+#: The metrics of ``metrics.json`` the summary shows: the run's, then the floor every method must
+#: beat (docs/protocol.md): the visual hull's Chamfer and the smoothed hull's normal error.
+SUMMARY_METRICS = ("psnr", "ssim", "normal_mae_deg", "chamfer", "hull_chamfer", "hull_smooth_normal_mae_deg")
+#: ``summary.csv`` and ``summary.json`` also keep the other two floor numbers.
+RECORD_METRICS = SUMMARY_METRICS + ("hull_normal_mae_deg", "hull_smooth_chamfer")
 
 
 def run_names(datasets: Sequence[str]) -> list[str]:
@@ -54,7 +57,7 @@ def optimize_job(job: tuple[str, str, list[str]]) -> dict[str, Any]:
     metrics_file = Path(out) / "metrics.json"
     if metrics_file.is_file():
         metrics = json.loads(metrics_file.read_text())
-        row.update({k: metrics.get(k) for k in SUMMARY_METRICS})
+        row.update({k: metrics.get(k) for k in RECORD_METRICS})
     return row
 
 
@@ -97,7 +100,7 @@ def format_summary(rows: Sequence[dict[str, Any]]) -> str:
 def write_summary(root: Path, rows: Sequence[dict[str, Any]]) -> None:
     """``ROOT/summary.csv`` and ``ROOT/summary.json``, atomically."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["dataset", "out", "status", "seconds", *SUMMARY_METRICS],
+    w = csv.DictWriter(buf, fieldnames=["dataset", "out", "status", "seconds", *RECORD_METRICS],
                        extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)

@@ -46,6 +46,7 @@ def test_many_datasets_on_two_dask_workers(llvm, tmp_path, capsys):
     rows = list(csv.DictReader(open(root / "summary.csv")))
     assert [r["dataset"] for r in rows] == [str((tmp_path / m).resolve()) for m in ("sphere", "dimpled")]
     assert all(r["status"] == "done" and r["psnr"] for r in rows)
+    assert all(float(r["hull_chamfer"]) > 0 and float(r["hull_smooth_normal_mae_deg"]) > 0 for r in rows)   # the floor
     for m in ("sphere", "dimpled"):
         assert json.loads((root / m / "metrics.json").read_text())["psnr"] > 0
     assert "sphere" in out and "dimpled" in out and "summary.csv" in out
