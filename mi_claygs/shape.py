@@ -62,8 +62,8 @@ A set of 2D Gaussian surfels (2DGS) with principled-BSDF attributes.
    - |string|
    - Ray-tracing proxy of each surfel: ``triangle`` (one triangle circumscribing
      the cut-off ellipse: half the primitives of a quad for the BVH to build) or
-     ``quad`` (two). Renders do not depend on it: hits outside the cut-off add
-     nothing and do not count. (Default: triangle)
+     ``quad`` (two). Renders equal to float rounding: hits outside the cut-off
+     add nothing and do not count. (Default: triangle)
  * - centers
    - |tensor| [N, 3]
    - Surfel centres. *(differentiable, discontinuous)*
@@ -113,8 +113,9 @@ def find_surfels(scene: Any) -> Any:
 
 
 def bounding_radius(shape: Any) -> float:
-    """Half the diagonal of ``shape``'s bounding box (the scale of the integrators' ray offsets)."""
-    bbox = shape.bbox()
+    """Half the diagonal of ``shape``'s bounding box (the scale of the integrators' ray offsets;
+    for surfels the box of their +-kappa sigma squares, whatever the proxy)."""
+    bbox = shape.surfel_bbox() if hasattr(shape, "surfel_bbox") else shape.bbox()
     return 0.5 * sum(float(bbox.max[i] - bbox.min[i]) ** 2 for i in range(3)) ** 0.5
 
 
@@ -139,11 +140,12 @@ def cheaper_proxy(rays: int, surfels: int) -> str:
     """The proxy under which a render of ``rays`` rays over ``surfels`` surfels that rebuilds the
     proxy first (as every training step does) costs less: ``"triangle"`` (half the primitives
     for Embree to build: 89 against 175 ms at 40k surfels, 2 idle cores) while the surfels
-    outnumber the rays, else ``"quad"`` (its corners reach less far out, so each ray query meets
-    fewer of them: a 256² render of a trained 40k-surfel model takes 1.46 s with quads and 1.6-2.0
-    s with triangles). Measured per step of the default model (``bench_speed``, triangle against
-    quad): 64²/40k 1.4-1.8x faster, 128²/40k 1.0-1.3x, 128²/20k 0.9-1.1x."""
-    return "triangle" if rays <= surfels else "quad"
+    number at least twice the rays, else ``"quad"`` (its corners reach less far out, so each ray
+    query meets fewer of them: a 256² render of a trained 40k-surfel model takes 1.46 s with quads
+    and 1.6-2.0 s with triangles). Measured per step of the default model (``bench_speed``,
+    triangle against quad, clay / RGB phase): 64²/40k 1.43x / 1.79x faster, 128²/40k 1.26x /
+    1.03x, 128²/20k 0.93x / 1.13x."""
+    return "triangle" if surfels >= 2 * rays else "quad"
 
 
 @per_variant
@@ -192,8 +194,8 @@ def surfels_class() -> type:
             self._rebuild_proxy()
 
         def set_proxy(self, proxy: str) -> None:
-            """Traces the surfels through another proxy (``"triangle"`` or ``"quad"``; renders do
-            not depend on it, their cost does: :func:`cheaper_proxy`). Rebuilds the proxy mesh;
+            """Traces the surfels through another proxy (``"triangle"`` or ``"quad"``; renders equal
+            to rounding, their cost differs: :func:`cheaper_proxy`). Rebuilds the proxy mesh;
             in a scene, mark a geometry parameter dirty and ``params.update()`` after it so
             that the scene rebuilds its BVH."""
             if proxy not in PROXIES:
@@ -204,6 +206,11 @@ def surfels_class() -> type:
             self.proxy_shift = len(PROXIES[proxy][1]).bit_length() - 1
             self._faces_for = -1   # the faces change with the corners
             self._rebuild_proxy()
+
+        def surfel_bbox(self) -> Any:
+            """The bounding box of the surfels' +-kappa sigma squares (``mi.ScalarBoundingBox3f``):
+            the same under either proxy (``bbox()`` is the proxy mesh's)."""
+            return self._surfel_bbox
 
         def surfels(self) -> SurfelSet:
             """The current surfels as a NumPy :class:`SurfelSet` (a copy)."""
@@ -268,6 +275,8 @@ def surfels_class() -> type:
                 p = dr.gather(mi.Point3f, self.centers.array, idx)
                 tu, tv, _ = frame(dr.gather(mi.Vector4f, self.quaternions.array, idx))
                 s = dr.exp(dr.gather(mi.Vector2f, self.log_scales.array, idx)) * self.kappa
+                reach = dr.abs(tu) * s.x + dr.abs(tv) * s.y   # the +-kappa sigma square's half-extent
+                box = [[dr.min(p[i] - reach[i]) for i in range(3)], [dr.max(p[i] + reach[i]) for i in range(3)]]
                 verts = dr.zeros(mi.Float, 3 * nv * n)
                 for k, (a, b) in enumerate(corners):
                     dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), nv * idx + k)
@@ -287,8 +296,10 @@ def surfels_class() -> type:
                     # in parallel (mi.load_file) may need that GIL for another Python plugin on the
                     # thread pool the kernels wait for (seen: a claygs integrator built meanwhile
                     # deadlocked about one load in six).
-                    dr.eval(verts, *([faces] if self._faces_for != n else []))
+                    dr.eval(verts, box, *([faces] if self._faces_for != n else []))
                     dr.sync_thread()
+                    self._surfel_bbox = mi.ScalarBoundingBox3f(
+                        mi.ScalarPoint3f([c[0] for c in box[0]]), mi.ScalarPoint3f([c[0] for c in box[1]]))
                     params.update()
                 finally:
                     self._in_rebuild = False

@@ -50,22 +50,26 @@ def _terms_over_views(tr) -> dict[str, float]:
 
 
 def test_the_trainer_picks_the_cheaper_proxy(tiny_dataset, tmp_path):
-    """auto trains through triangles while the surfels outnumber a step's rays and renders the
+    """auto trains through triangles while the surfels number twice a step's rays and renders the
     results through quads; a fixed proxy stays; the renders are the same under both."""
     from mi_claygs.shape import cheaper_proxy
     from mi_claygs.train.trainer import Trainer
 
-    tr = Trainer(tiny_config(tmp_path), tiny_dataset, progress=False)
+    tr = Trainer(tiny_config(tmp_path, surfels=2200), tiny_dataset, progress=False)
     w, h = tr.views[0].sensor.film().crop_size()
-    assert int(w) * int(h) < tr.surfel_count and cheaper_proxy(int(w) * int(h), tr.surfel_count) == "triangle"
+    assert 2 * int(w) * int(h) <= tr.surfel_count and cheaper_proxy(int(w) * int(h), tr.surfel_count) == "triangle"
     assert tr.shape.proxy == "triangle" and tr.shape.face_count() == tr.surfel_count
     tri = tr.render_view(tr.views[0], spp=1)
     assert tr.pick_proxy(outputs=True) == "quad" and tr.shape.face_count() == 2 * tr.surfel_count
     quad = tr.render_view(tr.views[0], spp=1)
     assert tri["alpha"].max() > 0.5
     for key in ("rgb", "alpha", "depth", "normal", "clay"):
-        np.testing.assert_allclose(tri[key], quad[key], atol=1e-4, err_msg=key)
-    assert cheaper_proxy(65536, 40000) == "quad"
+        # Equal to rounding, but for a pixel or two: the two proxies' hit distances round
+        # differently, so the re-launches start a few ulp apart, and two surfels that close along
+        # a ray merge under one proxy and not the other.
+        diff = np.abs(tri[key] - quad[key])
+        assert (diff > 1e-4).mean() < 0.005 and diff.mean() < 1e-4, (key, (diff > 1e-4).mean(), diff.mean())
+    assert cheaper_proxy(65536, 40000) == "quad" and cheaper_proxy(16384, 20000) == "quad"
     fixed = Trainer(tiny_config(tmp_path / "q", proxy="quad"), tiny_dataset, progress=False)
     assert fixed.shape.proxy == "quad" and fixed.pick_proxy() == "quad"
 

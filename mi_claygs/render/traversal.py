@@ -39,7 +39,9 @@ Hits outside the cut-off
     The proxy is larger than the cut-off disk (a triangle or a quad around
     it), so some proxy hits land outside it: they add nothing, and they count
     neither towards ``max_hits`` nor as the median depth's hit. What a march
-    computes therefore does not depend on the proxy's shape.
+    computes therefore does not depend on the proxy's shape (but for rounding:
+    the proxies' hit distances round differently, so the re-launch points,
+    and which of two surfels a few ulp apart along a ray merge, can differ).
 
 Replaying the hits (``MarchOptions.record``)
     A primal march can record, per ray, the surfels it composited (those met

@@ -112,7 +112,7 @@ class RenderConfig:
     visibility: Literal["surfels", "mesh", "off"] = opt("surfels", "visibility of the environment along reflected rays")
     max_hits: int = opt(128, "hit budget per ray (too few: surfels look transparent)", lo=1)
     proxy: Literal["auto", "triangle", "quad"] = opt(
-        "auto", "the surfels' ray-tracing proxy (renders do not depend on it; auto: the cheaper one)")
+        "auto", "the surfels' ray-tracing proxy (renders equal to rounding; auto: the cheaper one)")
     spp: int = opt(1, "samples per pixel per training render", lo=1)
     background: Literal["random", "black", "white"] = opt(
         "random", "background behind masked training views in the losses")
