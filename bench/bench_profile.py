@@ -12,6 +12,8 @@ initial surfels, the clay phase on so that both branches render) it times, each 
 * ``step``: a whole ``Trainer.step`` (both renders, losses, one backward pass, Adam, the
   constraints, the proxy update; no densification: it is off in the timed window);
 * ``adam + update``: the optimiser step and writing the parameters back (the proxy and BVH);
+* ``rebuild``: the proxy and Mitsuba's BVH alone (what every geometry change costs);
+* ``step rgb``: a whole ``Trainer.step`` of the RGB phase (the reflective branch alone);
 * ``host syncs``: how many times a step waits for the device (``dr.sync_thread`` calls are
   not counted: the reads that force evaluation are, through the kernel history).
 
@@ -59,7 +61,7 @@ def profile(data, surfels: int, reps: int) -> dict:
 
     c = preset("default")
     c.data.res, c.model.surfels, c.run.checkpoint_every = 1, surfels, 0
-    c.schedule.iters = c.schedule.clay_iters = 10_000
+    c.schedule.iters, c.schedule.clay_iters = 20_000, 10_000
     c.densify = replace(c.densify, densify_from=10 ** 9)
     tr = Trainer(c, data, progress=False)
     tr.step()
@@ -87,6 +89,10 @@ def profile(data, surfels: int, reps: int) -> dict:
         tr.opt.step()
         tr.update_params()
 
+    def rebuild():   # the proxy and Mitsuba's Embree BVH, as a geometry change makes them
+        tr.params.set_dirty("surfels.centers")
+        tr.params.update()
+
     out = {"surfels": tr.surfel_count, "pixels": view.camera.width * view.camera.height,
            "forward refl": timed(lambda: forward(tr.refl), reps),
            "forward clay": timed(lambda: forward(tr.clay), reps)}
@@ -94,7 +100,13 @@ def profile(data, surfels: int, reps: int) -> dict:
     out["backward clay"] = timed(lambda: backward(tr.clay), reps) - out["forward clay"]
     out["losses"] = timed(losses, reps)
     out["adam + update"] = timed(adam_update, reps)
+    out["rebuild"] = timed(rebuild, reps)
     out["step"] = timed(tr.step, reps)
+    out["proxy"] = tr.shape.proxy
+    clay_it = tr.iteration
+    tr.iteration = c.schedule.clay_iters   # the RGB phase: the reflective branch alone
+    out["step rgb"] = timed(tr.step, reps)
+    tr.iteration = clay_it
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     dr.kernel_history()
     tr.step()
@@ -107,7 +119,8 @@ def profile(data, surfels: int, reps: int) -> dict:
     return out
 
 
-PHASES = ("forward refl", "backward refl", "forward clay", "backward clay", "losses", "adam + update", "step")
+PHASES = ("forward refl", "backward refl", "forward clay", "backward clay", "losses", "adam + update",
+          "rebuild", "step", "step rgb")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,13 +155,18 @@ def main(argv: list[str] | None = None) -> int:
             rows.append({"res": res, **profile(data, n, args.reps)})
             print(rows[-1], flush=True)
     lines = [f"# Where a training iteration's time goes ({mi.variant()}, clay phase, default model)", "",
-             "| image | surfels | " + " | ".join(PHASES) + " | kernels | top-5 kernels' share |",
-             "|---" * (len(PHASES) + 4) + "|"]
+             "| image | surfels | proxy | " + " | ".join(PHASES) + " | kernels | top-5 kernels' share |",
+             "|---" * (len(PHASES) + 5) + "|"]
     for r in rows:
-        lines.append(f"| {r['res']}² | {r['surfels']} | " + " | ".join(f"{1000 * r[k]:.0f} ms" for k in PHASES)
+        lines.append(f"| {r['res']}² | {r['surfels']} | {r['proxy']} | "
+                     + " | ".join(f"{1000 * r[k]:.0f} ms" for k in PHASES)
                      + f" | {r['kernels']} | {100 * r['top5 share']:.0f}% |")
-    lines += ["", "Backward: the render with its adjoint, less its forward. Medians of "
-              f"{args.reps} repetitions after 3 warm-up calls each (they compile the kernels)."]
+    lines += ["", "Backward: the render with its adjoint, less its forward. `adam + update`: the "
+              "optimiser step and the parameters written back (with the proxy's rebuild); `rebuild`: "
+              "the proxy and the BVH alone; `step`: a clay-phase `Trainer.step` (both branches from "
+              "one march); `step rgb`: an RGB-phase one; proxy: the one `render.proxy = auto` "
+              f"picked. Medians of {args.reps} repetitions after 3 warm-up calls each (they compile "
+              "the kernels); the kernels are a clay-phase step's."]
     write_results(args.name, "\n".join(lines) + "\n", {"args": vars(args), "rows": rows},
                   time.perf_counter() - t0)
     return 0

@@ -9,9 +9,9 @@ import numpy as np
 from .surfels import SurfelSet
 
 
-def surfels_shape(surfels: SurfelSet, *, kappa: float = 3.0, proxy: str = "triangle") -> Any:
+def surfels_shape(surfels: SurfelSet, *, kappa: float = 3.0, proxy: str = "quad") -> Any:
     """A ``surfels`` shape holding ``surfels`` (for ``mi.load_dict`` scene dicts), traced
-    through ``proxy`` (``"triangle"`` or ``"quad"``, see the shape's documentation).
+    through ``proxy`` (``"quad"`` or ``"triangle"``, see the shape's documentation).
 
     Requires :func:`mi_claygs.register` for the active variant.
     """

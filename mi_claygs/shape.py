@@ -1,8 +1,8 @@
 """The ``surfels`` Mitsuba shape: 2D Gaussian surfels with principled attributes.
 
 The shape is a Python subclass of ``mi.Mesh``: its triangles are a ray-tracing
-*proxy* (one triangle per surfel, circumscribing its cut-off ellipse of +-kappa sigma along
-both tangents; or a quad, ``proxy="quad"``), and the
+*proxy* (one quad per surfel spanning +-kappa sigma along both tangents, or one triangle around
+that ellipse, ``proxy="triangle"``), and the
 exact 2DGS ray-plane intersection is recomputed in Dr.Jit by
 :mod:`mi_claygs.render.traversal`. The proxy is derived data, rebuilt in
 ``parameters_changed`` whenever the geometry changes; Mitsuba then rebuilds
@@ -60,10 +60,12 @@ A set of 2D Gaussian surfels (2DGS) with principled-BSDF attributes.
      ellipse of +-kappa sigma. (Default: 3.0)
  * - proxy
    - |string|
-   - Ray-tracing proxy of each surfel: ``triangle`` (one triangle circumscribing
-     the cut-off ellipse: half the primitives of a quad for the BVH to build) or
-     ``quad`` (two). Renders equal to float rounding: hits outside the cut-off
-     add nothing and do not count. (Default: triangle)
+   - Ray-tracing proxy of each surfel: ``quad`` (two triangles spanning
+     +-kappa sigma: the cheaper ray queries) or ``triangle`` (one, circumscribing
+     the cut-off ellipse: half the primitives for the BVH to build, the cheaper
+     choice where it is rebuilt for every render, as in training). Renders equal
+     to float rounding: hits outside the cut-off add nothing and do not count.
+     (Default: quad)
  * - centers
    - |tensor| [N, 3]
    - Surfel centres. *(differentiable, discontinuous)*
@@ -161,10 +163,10 @@ def surfels_class() -> type:
             kappa = prop(props, "surfels", "kappa", float, 3.0)
             if not (kappa > 0.5 and math.isfinite(kappa)):
                 raise ValueError(f"surfels: kappa={kappa} must be a finite number > 0.5 (default 3)")
-            proxy = prop(props, "surfels", "proxy", str, "triangle")
+            proxy = prop(props, "surfels", "proxy", str, "quad")
             if proxy not in PROXIES:
                 raise ValueError(f"surfels: proxy={proxy!r} is not one of {', '.join(PROXIES)} "
-                                 f"(default triangle)")
+                                 f"(default quad)")
             surfel_set = _surfels_from_props(props)
             n = len(surfel_set)
             corners, tris = PROXIES[proxy]

@@ -220,7 +220,7 @@ def test_resizing_through_traverse_and_size_mismatch(variant):
         params[f"surfels.{name}"] = mi.TensorXf(arr)
     params.update()
     shape = [s for s in scene.shapes()][0]
-    assert shape.surfel_count() == 9 and shape.face_count() == 9 and shape.vertex_count() == 27   # one proxy triangle each
+    assert shape.surfel_count() == 9 and shape.face_count() == 18 and shape.vertex_count() == 36
     alpha = np.array(mi.render(scene))[..., 3]
     assert alpha.max() > 0.3
     params["surfels.albedo"] = mi.TensorXf(np.zeros((4, 3), np.float32))

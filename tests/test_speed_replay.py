@@ -97,7 +97,7 @@ def test_the_training_render_replays(variant):
 
 @pytest.mark.parametrize("record", [False, True])
 def test_the_proxy_shape_changes_nothing(variant, record):
-    """The same surfels traced through one triangle each (the default) and through quads: the
+    """The same surfels traced through one triangle each and through quads (the default): the
     proxy hits outside the cut-off differ (a triangle's corners reach further), but they add
     nothing and count for nothing, so blends, transmittance, hit counts, the median depth and
     every gradient agree to float rounding."""
