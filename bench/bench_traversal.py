@@ -23,9 +23,9 @@ Hits per ray are counted by each method's own loop: ours with
 transmission, re-launch offset and stopping rule) that counts iterations.
 Throughput is ``rays * mean hits / time`` in Mrays-hits/s. Ours composites
 about twice the hits per ray for the same image (a surfel's alpha is lower
-than a thin ellipsoid's peak, ours stops at T < 1e-3 against 1e-2, and a
-fifth of the quad hits are corners outside the disk), so per-ray-hit
-throughput, not time, is the comparison the target is stated in.
+than a thin ellipsoid's peak, and ours stops at T < 1e-3 against 1e-2; the
+proxy's hits outside the disk count for nothing and are not in the count),
+so per-ray-hit throughput, not time, is the comparison the target is stated in.
 
 Times are medians over ``--reps`` repetitions after two warm-up calls (the
 first one JIT-compiles or loads kernels from Dr.Jit's disk cache; its time
@@ -309,8 +309,8 @@ def markdown(cases: list[CaseResult], info: dict, cfg: BenchConfig) -> str:
         f"at the end (other processes share the cores).",
         "",
         "Ratios: time ours/volprim (< 1: ours faster); per-hit = Mrays·hits/s ours/volprim "
-        "(>= 1: target met). Hits are each loop's primitive intersections (ours: proxy quads, "
-        "in brackets those inside the κσ disk; volprim: ellipsoid shells); Mrh/s = "
+        "(>= 1: target met). Hits are each loop's composited primitives (ours: surfels met inside "
+        "their κσ disk, as counted by the features in brackets; volprim: ellipsoid shells); Mrh/s = "
         "rays × hits/ray / time / 1e6.",
         "",
         "## Forward",

@@ -151,9 +151,9 @@ def _hit_stats(hits: Any, disk: Any = None) -> dict:
 def count_hits_ours(scene: Any) -> dict:
     """Hits per ray of ``claygs_clay``.
 
-    ``hits`` counts the proxy hits the march composites (its loop trips, less
-    re-launches past the surfel hit last); ``disk_hits`` those inside the
-    kappa-sigma disk (the rest are quad corners, composited with alpha 0).
+    ``hits`` counts the surfels the march composites (met inside their
+    kappa-sigma disk: the proxy's hits outside it count for nothing);
+    ``disk_hits`` the same, counted by the features (a check of the first).
     """
     import drjit as dr
     import mitsuba as mi

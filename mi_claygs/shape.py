@@ -278,7 +278,7 @@ def surfels_class() -> type:
                 tu, tv, _ = frame(dr.gather(mi.Vector4f, self.quaternions.array, idx))
                 s = dr.exp(dr.gather(mi.Vector2f, self.log_scales.array, idx)) * self.kappa
                 reach = dr.abs(tu) * s.x + dr.abs(tv) * s.y   # the +-kappa sigma square's half-extent
-                box = [[dr.min(p[i] - reach[i]) for i in range(3)], [dr.max(p[i] + reach[i]) for i in range(3)]]
+                lo, hi = p - reach, p + reach
                 verts = dr.zeros(mi.Float, 3 * nv * n)
                 for k, (a, b) in enumerate(corners):
                     dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), nv * idx + k)
@@ -298,10 +298,12 @@ def surfels_class() -> type:
                     # in parallel (mi.load_file) may need that GIL for another Python plugin on the
                     # thread pool the kernels wait for (seen: a claygs integrator built meanwhile
                     # deadlocked about one load in six).
-                    dr.eval(verts, box, *([faces] if self._faces_for != n else []))
+                    dr.eval(verts, lo, hi, *([faces] if self._faces_for != n else []))   # one kernel
                     dr.sync_thread()
-                    self._surfel_bbox = mi.ScalarBoundingBox3f(
-                        mi.ScalarPoint3f([c[0] for c in box[0]]), mi.ScalarPoint3f([c[0] for c in box[1]]))
+                    box = [dr.min(lo[i]) for i in range(3)] + [dr.max(hi[i]) for i in range(3)]
+                    dr.eval(box)
+                    self._surfel_bbox = mi.ScalarBoundingBox3f(mi.ScalarPoint3f([c[0] for c in box[:3]]),
+                                                               mi.ScalarPoint3f([c[0] for c in box[3:]]))
                     params.update()
                 finally:
                     self._in_rebuild = False
