@@ -138,15 +138,19 @@ PROXIES: dict[str, tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int, 
 }
 
 
+def check_proxy(proxy: str) -> tuple:
+    """``PROXIES[proxy]`` (its corners and triangles), or a one-line error naming the choices."""
+    if proxy not in PROXIES:
+        raise ValueError(f"surfels: proxy={proxy!r} is not one of {', '.join(PROXIES)} (default quad)")
+    return PROXIES[proxy]
+
+
 def cheaper_proxy(rays: int, surfels: int) -> str:
     """The proxy under which a render of ``rays`` rays over ``surfels`` surfels that rebuilds the
     proxy first (as every training step does) costs less: ``"triangle"`` (half the primitives
-    for Embree to build: 89 against 175 ms at 40k surfels, 2 idle cores) while the surfels
-    number at least twice the rays, else ``"quad"`` (its corners reach less far out, so each ray
-    query meets fewer of them: a 256² render of a trained 40k-surfel model takes 1.46 s with quads
-    and 1.6-2.0 s with triangles). Measured per step of the default model (``bench_speed``,
-    triangle against quad, clay / RGB phase): 64²/40k 1.43x / 1.79x faster, 128²/40k 1.26x /
-    1.03x, 128²/20k 0.93x / 1.13x."""
+    for Embree to build) while the surfels number at least twice the rays, else ``"quad"`` (its
+    corners reach less far out, so each ray query meets fewer of them). The factor two and the
+    measurements behind it: docs/results.md, "Iteration speed"."""
     return "triangle" if surfels >= 2 * rays else "quad"
 
 
@@ -164,17 +168,12 @@ def surfels_class() -> type:
             if not (kappa > 0.5 and math.isfinite(kappa)):
                 raise ValueError(f"surfels: kappa={kappa} must be a finite number > 0.5 (default 3)")
             proxy = prop(props, "surfels", "proxy", str, "quad")
-            if proxy not in PROXIES:
-                raise ValueError(f"surfels: proxy={proxy!r} is not one of {', '.join(PROXIES)} "
-                                 f"(default quad)")
+            corners, tris = check_proxy(proxy)
             surfel_set = _surfels_from_props(props)
             n = len(surfel_set)
-            corners, tris = PROXIES[proxy]
             super().__init__(props.id() or "surfels", len(corners) * n, len(tris) * n, props)
             self.kappa = kappa
             self.proxy = proxy
-            #: ``prim_index >> proxy_shift`` is the surfel of a proxy hit.
-            self.proxy_shift = len(tris).bit_length() - 1
             self._faces_for = -1
             self._in_rebuild = False
             self.set_surfels(surfel_set)
@@ -200,19 +199,23 @@ def surfels_class() -> type:
             to rounding, their cost differs: :func:`cheaper_proxy`). Rebuilds the proxy mesh;
             in a scene, mark a geometry parameter dirty and ``params.update()`` after it so
             that the scene rebuilds its BVH."""
-            if proxy not in PROXIES:
-                raise ValueError(f"surfels: proxy={proxy!r} is not one of {', '.join(PROXIES)}")
+            check_proxy(proxy)
             if proxy == self.proxy:
                 return
             self.proxy = proxy
-            self.proxy_shift = len(PROXIES[proxy][1]).bit_length() - 1
             self._faces_for = -1   # the faces change with the corners
             self._rebuild_proxy()
 
+        @property
+        def proxy_shift(self) -> int:
+            """``prim_index >> proxy_shift`` is the surfel of a proxy hit."""
+            return len(PROXIES[self.proxy][1]).bit_length() - 1
+
         def surfel_bbox(self) -> Any:
             """The bounding box of the surfels' +-kappa sigma squares (``mi.ScalarBoundingBox3f``):
-            the same under either proxy (``bbox()`` is the proxy mesh's)."""
-            return self._surfel_bbox
+            the same under either proxy. The quad proxy's mesh is those squares, so its
+            ``bbox()``; a triangle proxy's box, larger, is computed with each rebuild."""
+            return self.bbox() if self.proxy == "quad" else self._surfel_bbox
 
         def surfels(self) -> SurfelSet:
             """The current surfels as a NumPy :class:`SurfelSet` (a copy)."""
@@ -277,8 +280,6 @@ def surfels_class() -> type:
                 p = dr.gather(mi.Point3f, self.centers.array, idx)
                 tu, tv, _ = frame(dr.gather(mi.Vector4f, self.quaternions.array, idx))
                 s = dr.exp(dr.gather(mi.Vector2f, self.log_scales.array, idx)) * self.kappa
-                reach = dr.abs(tu) * s.x + dr.abs(tv) * s.y   # the +-kappa sigma square's half-extent
-                lo, hi = p - reach, p + reach
                 verts = dr.zeros(mi.Float, 3 * nv * n)
                 for k, (a, b) in enumerate(corners):
                     dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), nv * idx + k)
@@ -298,12 +299,16 @@ def surfels_class() -> type:
                     # in parallel (mi.load_file) may need that GIL for another Python plugin on the
                     # thread pool the kernels wait for (seen: a claygs integrator built meanwhile
                     # deadlocked about one load in six).
-                    dr.eval(verts, lo, hi, *([faces] if self._faces_for != n else []))   # one kernel
+                    dr.eval(verts, *([faces] if self._faces_for != n else []))
                     dr.sync_thread()
-                    box = [dr.min(lo[i]) for i in range(3)] + [dr.max(hi[i]) for i in range(3)]
-                    dr.eval(box)
-                    self._surfel_bbox = mi.ScalarBoundingBox3f(mi.ScalarPoint3f([c[0] for c in box[:3]]),
-                                                               mi.ScalarPoint3f([c[0] for c in box[3:]]))
+                    if self.proxy != "quad":   # see surfel_bbox
+                        reach = dr.abs(tu) * s.x + dr.abs(tv) * s.y   # the square's half-extent
+                        lo, hi = p - reach, p + reach
+                        dr.eval(lo, hi)
+                        box = [dr.min(lo[i]) for i in range(3)] + [dr.max(hi[i]) for i in range(3)]
+                        dr.eval(box)
+                        self._surfel_bbox = mi.ScalarBoundingBox3f(
+                            mi.ScalarPoint3f([c[0] for c in box[:3]]), mi.ScalarPoint3f([c[0] for c in box[3:]]))
                     params.update()
                 finally:
                     self._in_rebuild = False

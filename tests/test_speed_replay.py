@@ -116,8 +116,12 @@ def test_the_proxy_shape_changes_nothing(variant, record):
         scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(s, proxy=proxy)})
         shape = find_surfels(scene)
         assert shape.proxy == proxy and shape.face_count() == {"triangle": 40, "quad": 80}[proxy]
+        out[proxy + " box"] = shape.surfel_bbox()   # the secondary rays' offsets scale with it
         out[proxy] = _gradients(scene, shape, ray, groups, options, seeds, med_seeds)
     (tri, g_tri), (quad, g_quad) = out["triangle"], out["quad"]
+    for k in range(3):
+        assert out["triangle box"].min[k] == pytest.approx(out["quad box"].min[k], abs=1e-6)
+        assert out["triangle box"].max[k] == pytest.approx(out["quad box"].max[k], abs=1e-6)
     hits = np.array(tri[0].hits)
     assert (hits == 6).any() and (hits < 6).any() and (hits == 0).any()
     np.testing.assert_array_equal(hits, np.array(quad[0].hits))
@@ -133,3 +137,6 @@ def test_the_proxy_shape_changes_nothing(variant, record):
 def test_an_unknown_proxy_is_named(variant):
     with pytest.raises(Exception, match=r"proxy='disk' is not one of triangle, quad"):   # Mitsuba wraps it
         mi.load_dict({"type": "surfels", "count": 4, "proxy": "disk"})
+    shape = mi.load_dict({"type": "surfels", "count": 4})
+    with pytest.raises(ValueError, match=r"proxy='disk' is not one of triangle, quad"):
+        shape.set_proxy("disk")
