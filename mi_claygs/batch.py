@@ -24,7 +24,8 @@ from typing import Any, Sequence
 
 #: The metrics of ``metrics.json`` the summary shows: the run's, then the floor every method must
 #: beat (docs/protocol.md): the visual hull's Chamfer and the smoothed hull's normal error.
-SUMMARY_METRICS = ("psnr", "ssim", "normal_mae_deg", "chamfer", "hull_chamfer", "hull_smooth_normal_mae_deg")
+SUMMARY_METRICS = ("psnr", "ssim", "normal_mae_deg", "mesh_normal_mae_deg", "chamfer", "hull_chamfer",
+                   "hull_smooth_normal_mae_deg")
 #: ``summary.csv`` and ``summary.json`` also keep the other two floor numbers.
 RECORD_METRICS = SUMMARY_METRICS + ("hull_normal_mae_deg", "hull_smooth_chamfer")
 

@@ -22,6 +22,8 @@ Metrics (``null`` when they cannot be computed):
 * ``normal_mae_deg`` -- mean over test views of the per-view mean angular error
   inside the ground-truth mask where the dataset has normal maps; needs the
   normal renders.
+* ``mesh_normal_mae_deg`` -- the same error of ``mesh.ply``'s own interpolated normals,
+  rendered from the test cameras (as the floor's meshes are scored, below).
 * ``chamfer`` -- NeRO protocol (:func:`~mi_claygs.metrics.chamfer_nero`, test
   cameras, or the training cameras when there is no test split) against the
   dataset's GT mesh, or NeRO's ``eval_pts.ply``; DTU protocol
@@ -160,6 +162,22 @@ def geometry_metrics(mesh, dataset, *, gt_points: np.ndarray | None = None) -> d
     return res
 
 
+def mesh_normal_mae(mesh, dataset) -> float | None:
+    """The normal MAE of a mesh itself: its interpolated normals rendered from the test views
+    with true normals (:func:`mi_claygs.geometry.hull.mesh_normal_maps`), each view's mean angle
+    inside its true mask, averaged; ``None`` without such views. The floor's meshes are scored
+    so, and the reconstruction's ``mesh.ply`` too (``mesh_normal_mae_deg``), beside the
+    surfels' rendered normals (``normal_mae_deg``)."""
+    from .geometry.hull import mesh_normal_maps
+    from .metrics import normal_mae_deg
+
+    views = [(v, n) for v in dataset.test if (n := v.normals()) is not None]
+    if not views:
+        return None
+    maps = mesh_normal_maps(mesh, [v.camera for v, _ in views])
+    return float(np.mean([normal_mae_deg(p, n, v.mask() > 0.5) for p, (v, n) in zip(maps, views)]))
+
+
 def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, Any]:
     """The visual-hull floor (:data:`HULL_KEYS`, ``None`` where not computable): the hull of the
     dataset's full-resolution masks and a smoothed copy
@@ -170,8 +188,7 @@ def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, A
     carve everything away), ``None`` values and ``hull_note`` saying why."""
     import time
 
-    from .geometry.hull import floor_meshes, floor_resolution, mesh_normal_maps
-    from .metrics import normal_mae_deg
+    from .geometry.hull import floor_meshes, floor_resolution
 
     t0 = time.perf_counter()
     res: dict[str, Any] = dict.fromkeys(HULL_KEYS)
@@ -188,10 +205,7 @@ def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, A
         return {**res, "hull_note": str(e)}
     for name, mesh in meshes.items():
         res[f"{name}_chamfer"] = geometry_metrics(mesh, dataset, gt_points=gt_points)["chamfer"]
-        if views:
-            maps = mesh_normal_maps(mesh, [v.camera for v, _ in views])
-            res[f"{name}_normal_mae_deg"] = float(np.mean(
-                [normal_mae_deg(p, n, v.mask() > 0.5) for p, (v, n) in zip(maps, views)]))
+        res[f"{name}_normal_mae_deg"] = mesh_normal_mae(mesh, dataset)
     res.update(hull_resolution=resolution, hull_seconds=round(time.perf_counter() - t0, 1))
     return res
 
@@ -279,6 +293,7 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
                                   f"delete it")
     metrics.update(image_metrics(out, dataset))
     metrics.update(geometry_metrics(mesh, dataset, gt_points=pts))
+    metrics["mesh_normal_mae_deg"] = mesh_normal_mae(mesh, dataset)
     if hull:
         metrics.update(hull_metrics(dataset, gt_points=pts))
     metrics["dataset"] = str(dataset.root)
@@ -294,7 +309,8 @@ def format_table(metrics: dict[str, Any]) -> str:
     """The metric keys as an aligned two-column table (the hull floor's after them, where
     scored)."""
     rows = [(k, metrics.get(k)) for k in METRIC_KEYS]
-    for k in ("chamfer_accuracy", "chamfer_completeness", "chamfer_protocol", *HULL_KEYS):
+    for k in ("mesh_normal_mae_deg", "chamfer_accuracy", "chamfer_completeness", "chamfer_protocol",
+              *HULL_KEYS):
         if metrics.get(k) is not None:
             rows.append((k, metrics[k]))
     width = max(len(k) for k, _ in rows)

@@ -79,10 +79,14 @@ def test_the_floor_is_scored_beside_the_method(sphere, tmp_path):
     assert m["chamfer"] < m["hull_chamfer"] < 0.03
     # Smoothing rounds off the carving's facets: better normals on a convex object.
     assert m["hull_smooth_normal_mae_deg"] < m["hull_normal_mae_deg"] < 20
+    # The run's mesh is scored as the floor's are: the true mesh's normals are the true normals.
+    assert isinstance(m["mesh_normal_mae_deg"], float) and m["mesh_normal_mae_deg"] < 2.0
+    assert m["mesh_normal_mae_deg"] < m["hull_smooth_normal_mae_deg"]
     assert 0 < m["hull_seconds"] < 120
     assert json.loads((out / "metrics.json").read_text())["hull_chamfer"] == m["hull_chamfer"]
     table = format_table(m)
     assert "hull_smooth_normal_mae_deg" in table and "hull_chamfer" in table
+    assert "mesh_normal_mae_deg" in table
     # Off: no floor computed, and no key written by this evaluation.
     off = evaluate(_out_with(sphere.mesh_path, tmp_path / "off"), sphere, check_run=False, hull=False)
     assert not set(HULL_KEYS) & set(off)
