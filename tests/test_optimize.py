@@ -858,6 +858,33 @@ def test_fused_mesh_renders_finer_median_depth(tiny_dataset, tmp_path, monkeypat
         tiny_config(tmp_path, mesh_supersample=9).validate()
 
 
+def test_mesh_refined_onto_the_surfels_is_closer_to_the_truth(tiny_dataset, tmp_path):
+    """Surfels placed on the true surface: the mesh moved onto their planes (run.mesh_refine
+    'surfels', the default) lies closer to the truth than the fused depth's own surface
+    ('none'), in Chamfer and in the mesh's normals; an unknown choice is named."""
+    import trimesh
+
+    from mi_claygs.evaluate import mesh_normal_mae
+    from mi_claygs.metrics import chamfer_nero
+    from mi_claygs.train.outputs import fuse_mesh
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path, init="mesh", surfels=3000, max_hits=64), tiny_dataset,
+                 progress=False)
+    assert tr.config.run.mesh_refine == "surfels"
+    gt = trimesh.load(tiny_dataset.mesh_path, force="mesh")
+    cams = [v.camera for v in tiny_dataset.test]
+    got = {}
+    for refine in ("none", "surfels"):
+        mesh = fuse_mesh(tr, resolution=96, supersample=3, refine=refine)
+        got[refine] = chamfer_nero(mesh, gt, cams).chamfer, mesh_normal_mae(mesh, tiny_dataset)
+    print(f"\n(Chamfer, mesh normal MAE): {got}")
+    assert got["surfels"][0] < 0.9 * got["none"][0]
+    assert got["surfels"][1] < got["none"][1]
+    with pytest.raises(ValueError, match="mesh_refine='imls' is not one of surfels, none"):
+        tiny_config(tmp_path, mesh_refine="imls").validate()
+
+
 def test_transparent_surfels_fail_the_mesh_with_the_cause(tiny_dataset, tmp_path):
     """Surfels too transparent to show a surface (an opacity reset not recovered, rays out of
     hits) make the mesh's fusion fail with what it saw and what to change, not with a hint at

@@ -12,7 +12,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ..data.cameras import NEAR_CLIP, Camera
-from .tsdf import MASK_THRESHOLD, FusionError, extract_mesh
+from .tsdf import MASK_THRESHOLD, FusionError, TSDFVolume, extract_mesh
 
 #: ``render(camera) -> (depth, alpha)``, each [H, W]: the ray distance from the camera's near
 #: plane (0 where nothing is hit) and the coverage.
@@ -22,7 +22,8 @@ DepthRender = Callable[[Camera], tuple[np.ndarray, np.ndarray]]
 def fuse_rendered(cameras: Sequence[Camera], render: DepthRender, *, center: np.ndarray,
                   radius: float, resolution: int, supersample: int = 1,
                   near_clip: float = NEAR_CLIP, masks: Sequence[np.ndarray] | None = None,
-                  advice: str = "", subject: str = "the rendered depth is") -> Any:
+                  advice: str = "", subject: str = "the rendered depth is",
+                  refine: Callable[[TSDFVolume], TSDFVolume] | None = None) -> Any:
     """TSDF fusion of the depth that ``render`` gives for each camera, on the bounding cube of
     the scene (1.1 ``radius`` about ``center``, ``resolution`` voxels a side).
 
@@ -37,6 +38,8 @@ def fuse_rendered(cameras: Sequence[Camera], render: DepthRender, *, center: np.
             the masks (transparent surfels) is told apart from a fusion failure.
         advice: what to tell the user in that case (e.g. the options that make surfels opaque).
         subject: what renders transparent, in that message (``"the surfels render"``).
+        refine: changes the fused volume before marching cubes (see
+            :func:`~mi_claygs.geometry.tsdf.extract_mesh`).
 
     Returns:
         A ``trimesh.Trimesh``.
@@ -55,7 +58,7 @@ def fuse_rendered(cameras: Sequence[Camera], render: DepthRender, *, center: np.
     bbox = (center - 1.1 * radius, center + 1.1 * radius)
     try:
         return extract_mesh(depths, alphas, cams, bbox=bbox, voxel_size=2.2 * radius / resolution,
-                            near_clip=near_clip)
+                            near_clip=near_clip, refine=refine)
     except FusionError as e:
         if masks is None:
             raise

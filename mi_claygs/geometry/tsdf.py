@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -381,8 +381,10 @@ def extract_mesh(depths: Sequence[np.ndarray], alphas: Sequence[np.ndarray] | No
                  cameras: Sequence[Camera], *, bbox: tuple[np.ndarray, np.ndarray] | None = None,
                  voxel_size: float | None = None, trunc: float | None = None,
                  depth_kind: str = "ray_distance", near_clip: float = 0.0,
-                 max_voxels: int = DEFAULT_MAX_VOXELS, clean: bool = True):
-    """Depth maps → TSDF → marching cubes → (largest component, no degenerate faces).
+                 max_voxels: int = DEFAULT_MAX_VOXELS, clean: bool = True,
+                 refine: Callable[[TSDFVolume], TSDFVolume] | None = None):
+    """Depth maps → TSDF (→ ``refine``) → marching cubes → (largest component, no degenerate
+    faces).
 
     Args:
         depths: per view ``[H, W]`` depth (see :func:`fuse_tsdf`).
@@ -395,6 +397,8 @@ def extract_mesh(depths: Sequence[np.ndarray], alphas: Sequence[np.ndarray] | No
         near_clip: add back a Mitsuba sensor's near-plane offset to ray distances.
         max_voxels: grid size cap for the automatic voxel size.
         clean: apply :func:`mi_claygs.geometry.clean.clean_mesh`.
+        refine: changes the fused volume before marching cubes (e.g. the surfels' own distance,
+            :func:`mi_claygs.geometry.surfel_sdf.refine_volume`).
 
     Returns:
         ``trimesh.Trimesh`` in world coordinates.
@@ -403,6 +407,8 @@ def extract_mesh(depths: Sequence[np.ndarray], alphas: Sequence[np.ndarray] | No
 
     volume = fuse_tsdf(depths, alphas, cameras, bbox=bbox, voxel_size=voxel_size, trunc=trunc,
                        depth_kind=depth_kind, near_clip=near_clip, max_voxels=max_voxels)
+    if refine is not None:
+        volume = refine(volume)
     mesh = marching_cubes(volume)
     return clean_mesh(mesh) if clean else mesh
 

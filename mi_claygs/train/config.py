@@ -255,6 +255,8 @@ class RunConfig:
     mesh_every: int = opt(500, "extract a mesh for --visibility mesh every this many iterations", lo=1)
     mesh_resolution: int = opt(192, "voxels along the longest side of the output mesh's TSDF grid", lo=8)
     mesh_depth: Literal["median", "mean"] = opt("median", "depth fused into the output mesh")
+    mesh_refine: Literal["surfels", "none"] = opt("surfels", "move the fused mesh onto the surfels' own planes "
+                                                            "(surfels) or keep the fused depth's surface (none)")
     mesh_supersample: int = opt(0, "render the mesh's depth at this multiple of the training resolution "
                                    "(0: automatic)", lo=0, hi=8)
     hull_floor: bool = opt(True, "score the visual hull of the dataset's full-resolution masks, and a "

@@ -69,7 +69,8 @@ def mesh_supersample(trainer: Any, resolution: int) -> int:
 
 
 def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
-              depth: str | None = None, render: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = None):
+              depth: str | None = None, render: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = None,
+              refine: str | None = None):
     """TSDF fusion of the surfels' depth seen from the trainer's training views
     (:func:`mi_claygs.geometry.fusion.fuse_rendered`).
 
@@ -81,9 +82,21 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
         depth: ``"median"`` or ``"mean"`` (default ``run.mesh_depth``).
         render: instead of the surfels, fuse what ``render(sensor) -> (depth, alpha)`` gives
             (each [H, W]: ray distance from the near plane, 0 where nothing is hit; coverage)
-            on the same grid, e.g. the true surface's depth.
+            on the same grid, e.g. the true surface's depth (never refined).
+        refine: ``"surfels"`` moves the fused surface onto the surfels' own planes
+            (:func:`mi_claygs.geometry.surfel_sdf.refine_volume`), ``"none"`` keeps it (default
+            ``run.mesh_refine``).
     """
     import mitsuba as mi
+
+    refine_with = None
+    if render is None and (refine or trainer.config.run.mesh_refine) == "surfels":
+        from ..geometry.surfel_sdf import refine_volume
+
+        s = trainer.surfels()
+
+        def refine_with(volume):
+            return refine_volume(volume, s.centers, s.normals, s.scales, s.opacities)[0]
 
     if render is None:
         aov = {"median": "median_depth", "mean": "depth"}[depth or trainer.config.run.mesh_depth]
@@ -103,7 +116,8 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
         lambda cam: render(cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)),
         center=trainer.center, radius=trainer.radius, resolution=res,
         supersample=supersample or mesh_supersample(trainer, res),
-        masks=[v.mask for v in trainer.views], advice=advice, subject="the surfels render")
+        masks=[v.mask for v in trainer.views], advice=advice, subject="the surfels render",
+        refine=refine_with)
 
 
 def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
