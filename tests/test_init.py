@@ -93,3 +93,32 @@ def test_shell_outside_the_hull_or_out_of_range_names_the_fix(kwargs, match):
     from mi_claygs.train.init import initial_surfels
     with pytest.raises(ValueError, match=match):
         initial_surfels(sphere_dataset(6, 16), count=100, opacity=0.5, ind_degree=0, seed=0, **kwargs)
+
+
+def test_hull_start_is_carved_on_the_floors_grid_and_finer_is_closer():
+    """``hull_resolution`` 0 (the config's default) carves the start's hull on the floor's
+    grid (:func:`~mi_claygs.geometry.hull.floor_resolution`, about one mask pixel a voxel): the
+    very hull the run is scored against. Its surfels lie closer to the sphere, and face it
+    better, than on a grid of a quarter of the voxels."""
+    from mi_claygs.geometry.hull import floor_resolution
+    from mi_claygs.surfels import SurfelSet
+    from mi_claygs.train.init import initial_surfels
+
+    ds = sphere_dataset(24, 64)
+    res = floor_resolution(ds)
+    auto = initial_surfels(ds, method="hull", count=3000, opacity=0.5, ind_degree=0, seed=1)
+    same = SurfelSet.on_mesh(hull_mesh(ds, resolution=res), 3000, seed=1)
+    assert np.array_equal(auto.centers, same.centers)
+    coarse = initial_surfels(ds, method="hull", count=3000, opacity=0.5, ind_degree=0, seed=1,
+                             hull_resolution=res // 4)
+
+    def errors(s):
+        r = np.linalg.norm(s.centers, axis=1)
+        n = s.normals / np.linalg.norm(s.normals, axis=1, keepdims=True)
+        angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, s.centers) / r, -1, 1)))
+        return np.abs(r - 1).mean(), angle.mean()
+
+    (d_auto, a_auto), (d_coarse, a_coarse) = errors(auto), errors(coarse)
+    print(f"\ngrid {res}: |r - 1| {d_auto:.4f}, angle {a_auto:.2f} deg; grid {res // 4}: "
+          f"{d_coarse:.4f}, {a_coarse:.2f} deg")
+    assert d_auto < 0.8 * d_coarse and a_auto < 0.8 * a_coarse

@@ -94,6 +94,8 @@ class ModelConfig:
                 "or the true mesh (debugging)")
     init_shell: float = opt(0.0, "spread half of the hull's surfels through a shell this thick under it "
                                  "(bounding radii; 0: off)")
+    init_hull_resolution: int = opt(0, "voxels along the side of the visual hull the surfels start on (0: "
+                                       "automatic, about one mask pixel a voxel, the floor's grid)", lo=0)
     init_carve: float = opt(0.12, "carve the hull with the clay images, at most this deep (bounding radii; 0: off)")
     init_opacity: float = opt(0.5, "initial opacity, in (0, 1)", lo=0, hi=1, lo_open=True, hi_open=True)
     ind_degree: int = opt(1, "degree of the indirect-light SH (0..3)", lo=0, hi=3)

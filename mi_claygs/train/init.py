@@ -89,7 +89,7 @@ CARVE_SMOOTH = 0.08
 
 def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float,
                     ind_degree: int, seed: int, shell: float = 0.0,
-                    carve: float = 0.0) -> SurfelSet:
+                    carve: float = 0.0, hull_resolution: int = 0) -> SurfelSet:
     """The initial surfel set for ``method`` (``hull``, ``sphere``, ``points``, ``mesh``).
 
     ``shell`` (``hull`` only) spreads half of the surfels through a shell under the visual
@@ -100,6 +100,10 @@ def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float
     ``carve`` (``hull`` only) first moves each surfel down to the depth, at most this fraction
     of the bounding radius under the hull, where the clay images agree best
     (:func:`~mi_claygs.train.carve.clay_carve_depths`); the shell, if any, lies under that.
+
+    ``hull_resolution`` (``hull`` only): voxels along the side of the hull's grid; 0: the
+    floor's (:func:`mi_claygs.geometry.hull.floor_resolution`, about one mask pixel a voxel, so
+    the start is the very hull the run is scored against).
 
     Raises:
         ValueError: the method needs what the dataset lacks (masks, points, a mesh, clay
@@ -114,7 +118,9 @@ def initial_surfels(dataset: Dataset, *, method: str, count: int, opacity: float
             raise ValueError("init 'hull' needs masks, but the dataset's images have none; "
                              "use --init sphere or --init points")
         radius = dataset.bounding_sphere()[1]
-        hull = hull_mesh(dataset)
+        from ..geometry.hull import floor_resolution
+
+        hull = hull_mesh(dataset, resolution=hull_resolution or floor_resolution(dataset))
         offset = None
         if carve > 0:
             from .carve import clay_carve_depths

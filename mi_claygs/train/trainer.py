@@ -99,6 +99,7 @@ class Trainer:
         surfels = initial_surfels(self.dataset, method=c.model.init, count=c.model.surfels,
                                   opacity=c.model.init_opacity, ind_degree=c.model.ind_degree,
                                   seed=c.run.seed, shell=c.model.init_shell,
+                                  hull_resolution=c.model.init_hull_resolution,
                                   carve=c.carve)
         self.refl = build.reflective_integrator(c)
         self.clay = build.clay_integrator(c)
