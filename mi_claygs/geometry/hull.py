@@ -2,8 +2,8 @@
 
 Every method must beat the visual hull of the dataset's masks -- at their full resolution, even
 where the training is downscaled -- in Chamfer and in normals, or the appearance and the clay have
-not earned their keep. :func:`floor_meshes` carves it (:func:`mi_claygs.train.init.hull_mesh`, the
-one visual hull, on a grid whose voxel is about one pixel of the masks at the object) and smooths a
+not earned their keep. :func:`floor_meshes` carves it (:func:`hull_mesh`, the one visual hull, also the
+surfels' start, on a grid whose voxel is about one pixel of the masks at the object) and smooths a
 copy; :func:`mesh_normal_maps` renders a mesh's interpolated normals from cameras, as the test
 views' true normals are rendered, for the normal error. :func:`mi_claygs.evaluate.hull_metrics`
 scores both into ``metrics.json`` (``hull_*``, ``hull_smooth_*``).
@@ -17,6 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..data.cameras import Camera
+from ..imageio import sample_bilinear
 
 #: The floor's grid: voxels along the bounding cube's side at most (the carving's cost grows
 #: with its cube: 10 s at 128, 19 s at 192, 51 s at 256 for 80 views of 256², 2 shared cores).
@@ -35,6 +36,74 @@ SMOOTH_LAMBDA = 0.5
 SMOOTH_MU = -0.53
 #: Samples per pixel of the normal renders (the dataset's true normals are averaged alike).
 NORMAL_SPP = 4
+
+
+def hull_field(dataset: Any, *, resolution: int = 96,
+               max_views: int = 64) -> tuple[np.ndarray, np.ndarray, float]:
+    """The soft visual hull: at each voxel centre, the smallest mask value over the views,
+    each view's mask bilinearly interpolated at the centre's projection.
+
+    A mask's pixels hold coverage, so the true silhouette passes where the interpolated
+    coverage is 0.5, between pixels: the field's 0.5 level follows it to a fraction of a pixel.
+    Carving with a nearest-pixel test instead (a voxel survives a view if its pixel's
+    coverage exceeds 0.5) misplaces the silhouette by up to half a pixel in every view, and the
+    intersection over all views keeps each view's error inwards. Measured at 64 x 64 (the
+    bench's gold knot, 24 views, and chrome dimpled sphere, 32 views): the binary hull's surface
+    lay a median 0.011 / 0.014 bounding radii from the true surface, 79% / 68% of it inside, with
+    Chamfer 0.0170 / 0.0222; this field's 0.5 level lies 0.0034 / 0.0041 from it (61% / 57%
+    inside), Chamfer 0.0068 / 0.0147. What remains on the sphere is its dimples, which no
+    silhouette shows.
+
+    Args:
+        dataset: views with masks (alpha); views without a mask carve nothing.
+        resolution: voxels along each side of the bounding cube (1.1 bounding radii each way).
+        max_views: use at most this many views (evenly spaced).
+
+    Returns:
+        ``(field [R, R, R] float32 in [0, 1], origin [3], voxel size)``; voxel (i, j, k) is
+        centred at ``origin + (i, j, k) + 0.5`` voxels. Parts of the grid no view sees stay 1.
+    """
+    center, radius = dataset.bounding_sphere()
+    half = 1.1 * radius
+    origin = center - half
+    voxel = 2 * half / resolution
+    g = (np.arange(resolution) + 0.5) * voxel
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1) + origin
+    field = np.ones(len(pts), np.float32)
+    alive = np.arange(len(pts))   # voxels not yet carved to 0 (the only ones a view can change)
+    views = dataset.train[:: max(1, len(dataset.train) // max_views)]
+    for view in views:
+        mask = np.asarray(view.mask(), np.float32)
+        if mask.min() >= 1.0:
+            continue
+        uv, z = view.camera.project(pts[alive])
+        inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < mask.shape[1]) \
+            & (uv[:, 1] < mask.shape[0])
+        idx = alive[inside]
+        field[idx] = np.minimum(field[idx], sample_bilinear(mask, uv[inside]))
+        alive = alive[field[alive] > 0]
+    return field.reshape(resolution, resolution, resolution), origin, voxel
+
+
+def hull_mesh(dataset: Any, *, resolution: int = 96, level: float = 0.5):
+    """The visual hull as a triangle mesh: the ``level`` set of :func:`hull_field` (marching
+    cubes, so the surface lies between voxel centres), largest component."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    field, origin, voxel = hull_field(dataset, resolution=resolution)
+    if (field > level).sum() < 8:
+        raise ValueError("visual hull: the masks carve away everything; check the cameras "
+                         "and masks of the dataset, or use --init sphere")
+    vol = np.pad(field, 1)   # zero outside the grid: the surface closes
+    # The field is high inside: faces towards increasing values (skimage's default) would face
+    # in, so ask for the other winding; normals then point out, as the fused meshes' do.
+    verts, faces, _, _ = marching_cubes(vol, level=level, gradient_direction="ascent")
+    verts = (verts - 1 + 0.5) * voxel + origin
+    mesh = trimesh.Trimesh(verts, faces, process=True)
+    parts = mesh.split(only_watertight=False)
+    return max(parts, key=lambda m: m.area) if len(parts) else mesh
 
 
 def floor_resolution(dataset: Any) -> int:
@@ -74,8 +143,6 @@ def floor_meshes(dataset: Any, *, resolution: int | None = None) -> dict[str, An
     Raises:
         ValueError: the dataset has no masks, or they carve everything away.
     """
-    from ..train.init import hull_mesh   # the one visual hull (the surfels' start)
-
     if all(v.mask().min() >= 1.0 for v in dataset.train[:4]):
         raise ValueError("visual hull floor: the dataset's images have no masks (alpha); "
                          "nothing to carve (turn the floor off with --no-hull-floor)")
