@@ -109,17 +109,17 @@ def _run(args: argparse.Namespace, name: str) -> int:
     scene_path = Path(args.scene)
     if not scene_path.exists():
         fail(name, f"SCENE {args.scene!r} does not exist")
-    try:
-        blender = runner.find_blender(args.blender)
-    except runner.BlenderError as err:
-        fail(name, str(err))
     from . import set_variant
 
     set_variant(args.variant)
     with tempfile.TemporaryDirectory(prefix="mi_claygs_validate_") as work:
-        try:
+        try:   # the scene first: a bad SCENE is named whether or not Blender is installed
             scene = sources.load(scene_path, work)
         except (sources.SceneError, ValueError) as err:
+            fail(name, str(err))
+        try:
+            blender = runner.find_blender(args.blender)
+        except runner.BlenderError as err:
             fail(name, str(err))
         n = len(scene.cameras) if args.views is None else min(args.views, len(scene.cameras))
         scene = scene.subset(_spread(len(scene.cameras), n))
