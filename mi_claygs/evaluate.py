@@ -162,16 +162,22 @@ def geometry_metrics(mesh, dataset, *, gt_points: np.ndarray | None = None) -> d
     return res
 
 
-def mesh_normal_mae(mesh, dataset) -> float | None:
+def _normal_views(dataset) -> list[tuple[Any, np.ndarray]]:
+    """The test views with true normals, each with its normal map (read once)."""
+    return [(v, n) for v in dataset.test if (n := v.normals()) is not None]
+
+
+def mesh_normal_mae(mesh, dataset, *, views: list[tuple[Any, np.ndarray]] | None = None) -> float | None:
     """The normal MAE of a mesh itself: its interpolated normals rendered from the test views
     with true normals (:func:`mi_claygs.geometry.hull.mesh_normal_maps`), each view's mean angle
     inside its true mask, averaged; ``None`` without such views. The floor's meshes are scored
     so, and the reconstruction's ``mesh.ply`` too (``mesh_normal_mae_deg``), beside the
-    surfels' rendered normals (``normal_mae_deg``)."""
+    surfels' rendered normals (``normal_mae_deg``). ``views``: those views with their normal
+    maps, where the caller scores several meshes (default: read from ``dataset``)."""
     from .geometry.hull import mesh_normal_maps
     from .metrics import normal_mae_deg
 
-    views = [(v, n) for v in dataset.test if (n := v.normals()) is not None]
+    views = _normal_views(dataset) if views is None else views
     if not views:
         return None
     maps = mesh_normal_maps(mesh, [v.camera for v, _ in views])
@@ -192,7 +198,7 @@ def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, A
 
     t0 = time.perf_counter()
     res: dict[str, Any] = dict.fromkeys(HULL_KEYS)
-    views = [(v, n) for v in dataset.test if (n := v.normals()) is not None]   # with true normals
+    views = _normal_views(dataset)
     truth = gt_points is not None or bool(dataset.metadata.get("eval_pts")) or (
         dataset.format != "dtu" and dataset.mesh_path is not None and Path(dataset.mesh_path).is_file())
     if not views and not truth:   # carving would cost seconds for nothing
@@ -205,7 +211,7 @@ def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, A
         return {**res, "hull_note": str(e)}
     for name, mesh in meshes.items():
         res[f"{name}_chamfer"] = geometry_metrics(mesh, dataset, gt_points=gt_points)["chamfer"]
-        res[f"{name}_normal_mae_deg"] = mesh_normal_mae(mesh, dataset)
+        res[f"{name}_normal_mae_deg"] = mesh_normal_mae(mesh, dataset, views=views)
     res.update(hull_resolution=resolution, hull_seconds=round(time.perf_counter() - t0, 1))
     return res
 

@@ -122,3 +122,26 @@ def test_hull_start_is_carved_on_the_floors_grid_and_finer_is_closer():
     print(f"\ngrid {res}: |r - 1| {d_auto:.4f}, angle {a_auto:.2f} deg; grid {res // 4}: "
           f"{d_coarse:.4f}, {a_coarse:.2f} deg")
     assert d_auto < 0.8 * d_coarse and a_auto < 0.8 * a_coarse
+
+
+def test_the_same_hull_is_carved_once_and_handed_out_as_copies(monkeypatch):
+    """The start and the floor ask for the same hull of the same dataset: the second call
+    carves nothing and returns an equal mesh of its own (changing it changes no other); another
+    grid or another dataset carves anew."""
+    import mi_claygs.geometry.hull as H
+
+    ds = sphere_dataset(12, 32)
+    first = H.hull_mesh(ds, resolution=40)
+    carved = []
+    monkeypatch.setattr(H, "hull_field", lambda *a, **k: carved.append(1) or (_ for _ in ()).throw(
+        AssertionError("carved again")))
+    again = H.hull_mesh(ds, resolution=40)
+    assert not carved and again is not first
+    np.testing.assert_array_equal(again.vertices, first.vertices)
+    np.testing.assert_array_equal(again.faces, first.faces)
+    again.vertices[:] += 1.0
+    np.testing.assert_array_equal(H.hull_mesh(ds, resolution=40).vertices, first.vertices)
+    with pytest.raises(AssertionError, match="carved again"):
+        H.hull_mesh(ds, resolution=48)
+    with pytest.raises(AssertionError, match="carved again"):
+        H.hull_mesh(sphere_dataset(12, 32), resolution=40)

@@ -883,6 +883,8 @@ def test_mesh_refined_onto_the_surfels_is_closer_to_the_truth(tiny_dataset, tmp_
     assert got["surfels"][1] < got["none"][1]
     with pytest.raises(ValueError, match="mesh_refine='imls' is not one of surfels, none"):
         tiny_config(tmp_path, mesh_refine="imls").validate()
+    with pytest.raises(ValueError, match="refine='imls' is not one of surfels, none"):
+        fuse_mesh(tr, resolution=96, refine="imls")
 
 
 def test_transparent_surfels_fail_the_mesh_with_the_cause(tiny_dataset, tmp_path):

@@ -86,9 +86,30 @@ def hull_field(dataset: Any, *, resolution: int = 96,
     return field.reshape(resolution, resolution, resolution), origin, voxel
 
 
+#: The last hull :func:`hull_mesh` carved: ``(weak reference to the dataset, resolution, level,
+#: mesh)``. A run carves the same hull twice, for the surfels' start and for the floor it is
+#: scored against (tens of seconds on 192³); the second time it is copied from here.
+_last_hull: tuple[Any, int, float, Any] | None = None
+
+
 def hull_mesh(dataset: Any, *, resolution: int = 96, level: float = 0.5):
     """The visual hull as a triangle mesh: the ``level`` set of :func:`hull_field` (marching
-    cubes, so the surface lies between voxel centres), largest component."""
+    cubes, so the surface lies between voxel centres), largest component. A new mesh each
+    call; asked again for the same dataset object and grid, it is a copy of the last one."""
+    global _last_hull
+    import weakref
+
+    if _last_hull is not None:
+        ref, res, lev, mesh = _last_hull
+        if ref() is dataset and res == resolution and lev == level:
+            return mesh.copy()
+    mesh = _carve_hull_mesh(dataset, resolution, level)
+    _last_hull = (weakref.ref(dataset), resolution, level, mesh.copy())
+    return mesh
+
+
+def _carve_hull_mesh(dataset: Any, resolution: int, level: float):
+    """:func:`hull_mesh` itself, uncached."""
     import trimesh
     from skimage.measure import marching_cubes
 

@@ -89,8 +89,11 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
     """
     import mitsuba as mi
 
+    refine = refine or trainer.config.run.mesh_refine
+    if refine not in ("surfels", "none"):
+        raise ValueError(f"fuse_mesh(): refine={refine!r} is not one of surfels, none")
     refine_with = None
-    if render is None and (refine or trainer.config.run.mesh_refine) == "surfels":
+    if render is None and refine == "surfels":
         from ..geometry.surfel_sdf import refine_volume
 
         s = trainer.surfels()
