@@ -140,3 +140,51 @@ def test_an_unknown_proxy_is_named(variant):
     shape = mi.load_dict({"type": "surfels", "count": 4})
     with pytest.raises(ValueError, match=r"proxy='disk' is not one of triangle, quad"):
         shape.set_proxy("disk")
+
+
+def test_block_order_is_a_permutation_that_keeps_a_pixels_samples_together(variant):
+    from mi_claygs.render.base import block_order
+
+    for w, h, spp in ((8, 8, 1), (13, 7, 1), (10, 6, 4)):
+        perm = np.array(block_order(w, h, spp, 4))
+        assert sorted(perm.tolist()) == list(range(w * h * spp))
+        pixel = perm // spp
+        assert (pixel.reshape(-1, spp) == pixel.reshape(-1, spp)[:, :1]).all()   # samples together
+        x, y = pixel % w, pixel // w
+        first = slice(0, 16 * spp)   # the first block: the image's top-left 4 x 4 pixels
+        assert x[first].max() < 4 and y[first].max() < 4
+
+
+@pytest.mark.parametrize("plugin", ["claygs_clay", "claygs"])
+def test_camera_rays_in_pixel_blocks_change_no_image_and_no_gradient(variant, plugin):
+    """The integrators lay out their camera rays in 4 x 4 pixel blocks (Embree's packets then
+    trace neighbouring rays): the same samples in other lanes, so the image and every gradient
+    equal those of Mitsuba's row-major lanes to float rounding (the film's accumulation order)."""
+    from mi_claygs.render.differentiable import render
+
+    s = random_surfels(60, seed=4, spread=0.35)
+    scene = mi.load_dict({"type": "scene", "surfels": surfels_shape_of(s),
+                          "env": {"type": "constant", "radiance": {"type": "rgb", "value": [0.6, 0.5, 0.4]}}})
+    sensor = mi.load_dict({"type": "perspective", "fov": 40, "to_world": mi.ScalarTransform4f().look_at(
+        origin=[0.2, 0.1, 3], target=[0, 0, 0], up=[0, 1, 0]),
+        "film": {"type": "hdrfilm", "width": 23, "height": 17, "rfilter": {"type": "gaussian"}}})
+    params = mi.traverse(scene)
+    out = {}
+    for block in (1, 4):
+        integ = mi.load_dict({"type": plugin, "aovs": "alpha,normal"})
+        integ.ray_block = block
+        dr.enable_grad(params["surfels.centers"], params["surfels.opacity_logits"])
+        img = render(scene, params, sensor, integ, seed=3, spp=2)
+        dr.backward(dr.mean(img * img, axis=None))
+        out[block] = (np.array(img), np.array(dr.grad(params["surfels.centers"])),
+                      np.array(dr.grad(params["surfels.opacity_logits"])))
+        dr.disable_grad(params["surfels.centers"], params["surfels.opacity_logits"])
+    assert np.abs(out[4][0]).max() > 0.05
+    for a, b in zip(out[1], out[4]):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * max(float(np.abs(a).max()), 1e-12))
+
+
+def surfels_shape_of(s):
+    from mi_claygs.scene import surfels_shape
+
+    return surfels_shape(s)

@@ -65,9 +65,43 @@ def read_march_options(props: mi.Properties, plugin: str, *, median: bool = Fals
             min_transmittance=prop(props, plugin, "min_transmittance", float, MIN_TRANSMITTANCE),
             alpha_max=prop(props, plugin, "alpha_max", float, 0.99),
             median=median,
+            coherent=True,   # the camera rays come in pixel blocks (block_order)
         )
     except ValueError as e:
         raise ValueError(f"{plugin}: {e}") from None
+
+
+#: Side of the pixel blocks in which the integrators lay out their camera rays (block_order).
+BLOCK = 4
+
+_BLOCK_ORDERS: dict = {}
+
+
+def block_order(width: int, height: int, spp: int, block: int = BLOCK) -> Any:
+    """The lanes of a ``width`` x ``height`` image at ``spp`` samples per pixel (lane ``i`` is
+    pixel ``i // spp`` in row-major order, as Mitsuba samples them) reordered block by block:
+    ``block`` x ``block`` pixels after each other, row-major inside a block, a pixel's samples
+    together. A UInt32 permutation (new lane -> old lane), kept per size.
+
+    Neighbouring lanes then trace neighbouring rays: Embree's packet traversal (one packet is
+    a SIMD vector of lanes) visits far fewer BVH nodes per ray than over a strip of one row
+    (bench/README.md). The samples themselves (position and jitter) do not change, only their
+    lanes."""
+    key = (int(width), int(height), int(spp), int(block), mi.variant())
+    perm = _BLOCK_ORDERS.get(key)
+    if perm is None:
+        import numpy as np
+
+        x, y = np.meshgrid(np.arange(width), np.arange(height))
+        blocks_x = -(-int(width) // block)
+        pixel_key = ((y // block) * blocks_x + x // block) * (block * block) + (y % block) * block + x % block
+        pixels = np.argsort(pixel_key.ravel(), kind="stable")
+        lanes = (pixels[:, None] * spp + np.arange(spp)[None, :]).ravel()
+        perm = mi.UInt32(lanes.astype(np.uint32))
+        if len(_BLOCK_ORDERS) > 32:
+            _BLOCK_ORDERS.clear()
+        _BLOCK_ORDERS[key] = perm
+    return perm
 
 
 @per_variant
@@ -81,6 +115,10 @@ def integrator_base() -> type:
     class SurfelIntegratorBase(RBIntegrator):
         """RBIntegrator with AOV-correct forward and backward passes."""
 
+        #: Side of the pixel blocks of the camera rays' lanes (:func:`block_order`; 1: Mitsuba's
+        #: row-major lanes).
+        ray_block: int = BLOCK
+
         def _setup(self, scene: mi.Scene, sensor: Any, seed: Any, spp: int):
             if isinstance(sensor, int):
                 sensor = scene.sensors()[sensor]
@@ -88,6 +126,23 @@ def integrator_base() -> type:
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
             ray, weight, pos = self.sample_rays(scene, sensor, sampler)
             return film, sampler, spp, ray, weight, pos
+
+        def sample_rays(self, scene: mi.Scene, sensor: Any, sampler: Any):
+            """Mitsuba's camera rays, laid out in pixel blocks (:func:`block_order`): the same
+            samples (ray, weight, splatting position), in other lanes."""
+            ray, weight, pos = super().sample_rays(scene, sensor, sampler)
+            film = sensor.film()
+            size = film.crop_size()
+            if film.sample_border():
+                size += 2 * film.rfilter().border_size()
+            spp = sampler.sample_count()
+            if int(size[0]) * int(size[1]) * spp != dr.width(ray):
+                return ray, weight, pos   # not Mitsuba's row-major grid: leave it as it is
+            if self.ray_block <= 1:
+                return ray, weight, pos
+            perm = block_order(int(size[0]), int(size[1]), spp, self.ray_block)
+            return (dr.gather(type(ray), ray, perm), dr.gather(type(weight), weight, perm),
+                    dr.gather(type(pos), pos, perm))
 
         def _primal(self, scene: mi.Scene, sampler: Any, ray: mi.Ray3f):
             """``sample``'s primal pass, its camera rays' march recording the hits that the

@@ -92,6 +92,10 @@ class MarchOptions:
             ``"s"`` (scales), ``"o"`` (opacities); with ``"n"`` the shading normal is
             detached too.
             The optimiser uses it to keep one loss from moving the geometry.
+        coherent: tell Embree that neighbouring lanes trace neighbouring rays on every query
+            (camera rays generated in pixel blocks, :func:`~mi_claygs.render.base.block_order`:
+            its packet traversal then shares the BVH nodes); otherwise only the first query of
+            each ray is marked coherent.
         record: a primal march records the hits that its backward pass will replay
             instead of tracing the rays again (same gradients; ``max_hits`` UInt32 per
             ray while the primal result is kept; not beyond :data:`RECORD_LIMIT`).
@@ -105,6 +109,7 @@ class MarchOptions:
     median: bool = False
     detach: frozenset = frozenset()
     record: bool = False
+    coherent: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "detach", frozenset(self.detach))
@@ -223,6 +228,7 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
     shift = getattr(shape, "proxy_shift", 1)   # proxy primitives per surfel: 1 << shift
     scale = dr.max(dr.abs(o)) + 1.0
     median = options.median
+    coherent = mi.Bool(options.coherent)
     zeros = lambda: [mi.Float(0.0) for _ in range(n_features)]  # noqa: E731
     # Each group's channels in the concatenated blend.
     spans, start = [], 0
@@ -270,7 +276,7 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
     def body(active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k,
              kept, med_slot):
         seg = mi.Ray3f(dr.fma(d, t_launch, o), d)
-        pi = scene.ray_intersect_preliminary(seg, coherent=(t_launch == 0.0), active=active)
+        pi = scene.ray_intersect_preliminary(seg, coherent=coherent | (t_launch == 0.0), active=active)
         active = active & pi.is_valid() & (pi.shape == shape_ptr)
         sid = pi.prim_index >> shift
 
