@@ -176,6 +176,9 @@ def surfels_class() -> type:
             self.proxy = proxy
             self._faces_for = -1
             self._in_rebuild = False
+            self._own_bvh = False     # see set_own_bvh
+            self._trace: Any = None   # (the private scene, its instance's ShapePtr, its surfel count)
+            self._surfel_bbox: Any = None
             self.set_surfels(surfel_set)
 
         # ------------------------------------------------------------ data
@@ -206,6 +209,45 @@ def surfels_class() -> type:
             self._faces_for = -1   # the faces change with the corners
             self._rebuild_proxy()
 
+        def set_own_bvh(self, on: bool = True) -> None:
+            """Traces the surfels through a BVH of their own instead of the scene's.
+
+            Mitsuba builds a scene's Embree BVH at its highest quality, from scratch, whenever a
+            shape changes: with one surfel per primitive pair, after every optimiser step (tens
+            of milliseconds at 20k surfels, a third of a 128² step). With ``on``, the proxy
+            lives in a private scene of its own, one instanced shape group, whose BVH Embree
+            builds at its medium quality, about five times faster and as fast to trace
+            (bench/README.md); the shape's own triangles, in the scene, change only with the
+            surfel count, so the scene's BVH rebuilds only then. The march
+            (:func:`~mi_claygs.render.traversal.march`) then traces the private scene, which
+            holds nothing else: the scene must hold no other shape (:meth:`tracing` checks).
+            The hits, hence every render and gradient, are the same. Used by the optimiser on
+            CPU variants (OptiX rebuilds fast on its own)."""
+            on = bool(on)
+            if on == self._own_bvh:
+                return
+            self._own_bvh = on
+            self._trace = None
+            self._faces_for = -1   # the scene's copy is brought up to date on the next rebuild
+            self._rebuild_proxy()
+
+        @property
+        def own_bvh(self) -> bool:
+            """Whether the surfels trace through a BVH of their own (:meth:`set_own_bvh`)."""
+            return self._own_bvh
+
+        def tracing(self, scene: Any) -> tuple[Any, Any, bool]:
+            """What the march traces for ``scene``: (the scene to intersect, the pointer its
+            surfel hits carry, whether that is the hit's instance rather than its shape)."""
+            if not self._own_bvh:
+                return scene, mi.ShapePtr(self), False
+            shapes = scene.shapes()
+            if len(shapes) != 1:
+                raise ValueError(f"surfels: traced through a BVH of their own (set_own_bvh), the "
+                                 f"scene must hold no other shape, but it holds {len(shapes)}; "
+                                 f"call set_own_bvh(False) for a scene with other shapes")
+            return self._trace[0], self._trace[1], True
+
         @property
         def proxy_shift(self) -> int:
             """``prim_index >> proxy_shift`` is the surfel of a proxy hit."""
@@ -214,8 +256,11 @@ def surfels_class() -> type:
         def surfel_bbox(self) -> Any:
             """The bounding box of the surfels' +-kappa sigma squares (``mi.ScalarBoundingBox3f``):
             the same under either proxy. The quad proxy's mesh is those squares, so its
-            ``bbox()``; a triangle proxy's box, larger, is computed with each rebuild."""
-            return self.bbox() if self.proxy == "quad" else self._surfel_bbox
+            ``bbox()``; a triangle proxy's box, larger, and the box of surfels traced through
+            their own BVH (whose mesh in the scene may lag) are computed with each rebuild."""
+            if self.proxy == "quad" and not self._own_bvh:
+                return self.bbox()
+            return self._surfel_bbox
 
         def surfels(self) -> SurfelSet:
             """The current surfels as a NumPy :class:`SurfelSet` (a copy)."""
@@ -283,36 +328,68 @@ def surfels_class() -> type:
                 verts = dr.zeros(mi.Float, 3 * nv * n)
                 for k, (a, b) in enumerate(corners):
                     dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), nv * idx + k)
-                params = None
-                self._in_rebuild = True
-                try:
-                    params = mi.traverse(self)
-                    params["vertex_positions"] = verts
-                    if self._faces_for != n:
-                        faces = dr.zeros(mi.UInt32, 3 * nf * n)
-                        for k, tri in enumerate(tris):
-                            dr.scatter(faces, mi.Vector3u(nv * idx + tri[0], nv * idx + tri[1],
-                                                          nv * idx + tri[2]), nf * idx + k)
-                        params["faces"] = faces
-                    # Evaluated and waited for here, where Dr.Jit lets go of the GIL while it waits:
-                    # Mesh's parameters_changed waits for them holding the GIL, and a scene loading
-                    # in parallel (mi.load_file) may need that GIL for another Python plugin on the
-                    # thread pool the kernels wait for (seen: a claygs integrator built meanwhile
-                    # deadlocked about one load in six).
-                    dr.eval(verts, *([faces] if self._faces_for != n else []))
-                    dr.sync_thread()
-                    if self.proxy != "quad":   # see surfel_bbox
-                        reach = dr.abs(tu) * s.x + dr.abs(tv) * s.y   # the square's half-extent
-                        lo, hi = p - reach, p + reach
-                        dr.eval(lo, hi)
-                        box = [dr.min(lo[i]) for i in range(3)] + [dr.max(hi[i]) for i in range(3)]
-                        dr.eval(box)
-                        self._surfel_bbox = mi.ScalarBoundingBox3f(
-                            mi.ScalarPoint3f([c[0] for c in box[:3]]), mi.ScalarPoint3f([c[0] for c in box[3:]]))
-                    params.update()
-                finally:
-                    self._in_rebuild = False
+                topology = self._faces_for != n
+                faces = self._faces_array(n) if topology else None
+                # Evaluated and waited for here, where Dr.Jit lets go of the GIL while it waits:
+                # Mesh's parameters_changed waits for them holding the GIL, and a scene loading
+                # in parallel (mi.load_file) may need that GIL for another Python plugin on the
+                # thread pool the kernels wait for (seen: a claygs integrator built meanwhile
+                # deadlocked about one load in six).
+                dr.eval(verts, *([faces] if topology else []))
+                dr.sync_thread()
+                if self.proxy != "quad" or self._own_bvh:   # see surfel_bbox
+                    reach = dr.abs(tu) * s.x + dr.abs(tv) * s.y   # the square's half-extent
+                    lo, hi = p - reach, p + reach
+                    dr.eval(lo, hi)
+                    box = [dr.min(lo[i]) for i in range(3)] + [dr.max(hi[i]) for i in range(3)]
+                    dr.eval(box)
+                    self._surfel_bbox = mi.ScalarBoundingBox3f(
+                        mi.ScalarPoint3f([c[0] for c in box[:3]]), mi.ScalarPoint3f([c[0] for c in box[3:]]))
+                if self._own_bvh:
+                    self._update_trace(verts, faces, n, nv, nf)
+                if topology or not self._own_bvh:
+                    params = None
+                    self._in_rebuild = True
+                    try:
+                        params = mi.traverse(self)
+                        params["vertex_positions"] = verts
+                        if topology:
+                            params["faces"] = faces
+                        params.update()
+                    finally:
+                        self._in_rebuild = False
                 self._faces_for = n
+
+        def _update_trace(self, verts: Any, faces: Any, n: int, nv: int, nf: int) -> None:
+            """Writes the proxy into the private scene of :meth:`set_own_bvh` (built anew when the
+            surfel count changed, else its vertices replaced: Embree rebuilds its BVH)."""
+            if self._trace is None or self._trace[2] != n or faces is not None:
+                if faces is None:   # a new private scene for an unchanged surfel count
+                    faces = self._faces_array(n)
+                mesh = mi.Mesh("surfel_proxy", nv * n, nf * n)
+                mp = mi.traverse(mesh)
+                mp["vertex_positions"] = verts
+                mp["faces"] = faces
+                mp.update()
+                scene = mi.load_dict({"type": "scene",
+                                      "group": {"type": "shapegroup", "proxy": mesh},
+                                      "instance": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}})
+                self._trace = (scene, mi.ShapePtr(scene.shapes()[0]), n)
+                return
+            sp = mi.traverse(self._trace[0])
+            sp["group.proxy.vertex_positions"] = verts
+            sp.update()
+
+        def _faces_array(self, n: int) -> Any:
+            """The proxy's faces for ``n`` surfels."""
+            corners, tris = PROXIES[self.proxy]
+            nv, nf = len(corners), len(tris)
+            idx = dr.arange(mi.UInt32, n)
+            faces = dr.zeros(mi.UInt32, 3 * nf * n)
+            for k, tri in enumerate(tris):
+                dr.scatter(faces, mi.Vector3u(nv * idx + tri[0], nv * idx + tri[1], nv * idx + tri[2]),
+                           nf * idx + k)
+            return faces
 
         def to_string(self) -> str:
             return f"Surfels[count={self.surfel_count()}, kappa={self.kappa}, proxy={self.proxy}, " \

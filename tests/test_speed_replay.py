@@ -188,3 +188,69 @@ def surfels_shape_of(s):
     from mi_claygs.scene import surfels_shape
 
     return surfels_shape(s)
+
+
+@pytest.mark.parametrize("proxy", ["quad", "triangle"])
+def test_an_own_bvh_traces_the_same_hits(variant, proxy):
+    """Surfels traced through a BVH of their own (``set_own_bvh``: an instanced shape group that
+    Embree rebuilds faster) march exactly as through the scene's: the same blends, hits, median
+    depth and gradients, also after their geometry moved and after their count changed; the
+    scene's copy of the proxy then changes only with the count (so its BVH is not rebuilt)."""
+    from mi_claygs.scene import surfels_shape
+
+    o, d = ray_grid((0.1, -0.25, 3.0), 16, half=0.8)
+    ray = to_ray(o, d)
+    groups = [FeatureGroup(clay_features, 8)]
+    rng = np.random.default_rng(2)
+    seeds = [[mi.Float(rng.normal(size=len(o)).astype(np.float32)) for _ in range(8)]]
+    options = MarchOptions(median=True, record=True)
+    scenes = {}
+    for own in (False, True):
+        scenes[own] = mi.load_dict({"type": "scene", "surfels": surfels_shape(
+            random_surfels(30, seed=8, spread=0.35), proxy=proxy)})
+        find_surfels(scenes[own]).set_own_bvh(own)
+
+    def compare():
+        out = {own: _gradients(sc, find_surfels(sc), ray, groups, options, seeds, [None])
+               for own, sc in scenes.items()}
+        (a, ga), (b, gb) = out[False], out[True]
+        assert np.array(a[0].hits).max() > 3
+        for x, y in zip(a[0].blend + [a[0].transmittance, a[0].median_t, a[0].hits],
+                        b[0].blend + [b[0].transmittance, b[0].median_t, b[0].hits]):
+            np.testing.assert_array_equal(np.array(x), np.array(y))
+        for k in KEYS:
+            np.testing.assert_allclose(ga[k], gb[k], rtol=1e-5, atol=1e-7 * float(np.abs(ga[k]).max()))
+
+    compare()
+    own_shape = find_surfels(scenes[True])
+    before = np.array(own_shape.vertex_positions_buffer())
+    for own, sc in scenes.items():   # move the surfels: both BVHs follow
+        params = mi.traverse(sc)
+        params["surfels.centers"] = params["surfels.centers"] + mi.TensorXf(np.float32([[0.05, -0.03, 0.02]]))
+        params.update()
+    np.testing.assert_array_equal(np.array(own_shape.vertex_positions_buffer()), before)
+    assert np.abs(np.array(find_surfels(scenes[False]).vertex_positions_buffer()) - before).max() > 0.01
+    compare()
+    bigger = random_surfels(45, seed=9, spread=0.35)
+    for sc in scenes.values():   # a new count: the private scene is rebuilt, the scene's copy too
+        find_surfels(sc).set_surfels(bigger)
+        params = mi.traverse(sc)
+        params.set_dirty("surfels.centers")   # the scene rebuilds its BVH
+        params.update()
+    assert own_shape.face_count() == {"quad": 90, "triangle": 45}[proxy]
+    compare()
+
+
+def test_an_own_bvh_needs_a_scene_of_surfels_alone(variant):
+    from mi_claygs.scene import surfels_shape
+
+    scene = mi.load_dict({"type": "scene", "surfels": surfels_shape(random_surfels(5, seed=1)),
+                          "floor": {"type": "rectangle"}})
+    shape = find_surfels(scene)
+    shape.set_own_bvh(True)
+    assert shape.own_bvh
+    with pytest.raises(ValueError, match="set_own_bvh\\(False\\)"):
+        march(dr.ADMode.Primal, scene, shape, to_ray(*ray_grid((0, 0, 3), 4)), mi.Bool(True), clay_features, 8)
+    shape.set_own_bvh(False)
+    res = march(dr.ADMode.Primal, scene, shape, to_ray(*ray_grid((0, 0, 3), 4)), mi.Bool(True), clay_features, 8)
+    assert np.array(res.hits).max() >= 0

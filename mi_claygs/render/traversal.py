@@ -224,7 +224,9 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
         raise ValueError("march(): Forward mode with the median depth needs the primal result")
     o = mi.Point3f(dr.detach(ray.o))
     d = mi.Vector3f(dr.detach(ray.d))
-    shape_ptr = mi.ShapePtr(shape)
+    # The scene to intersect: the surfels' own BVH where they have one (Surfels.set_own_bvh).
+    trace_scene, target, by_instance = (shape.tracing(scene) if hasattr(shape, "tracing")
+                                        else (scene, mi.ShapePtr(shape), False))
     shift = getattr(shape, "proxy_shift", 1)   # proxy primitives per surfel: 1 << shift
     scale = dr.max(dr.abs(o)) + 1.0
     median = options.median
@@ -276,8 +278,8 @@ def _march(mode: dr.ADMode, scene: mi.Scene, shape: Any, ray: mi.Ray3f, active: 
     def body(active, t_launch, t_last, last_id, eps, retries, T, hits, B, dBf, S, med_t, med_k,
              kept, med_slot):
         seg = mi.Ray3f(dr.fma(d, t_launch, o), d)
-        pi = scene.ray_intersect_preliminary(seg, coherent=coherent | (t_launch == 0.0), active=active)
-        active = active & pi.is_valid() & (pi.shape == shape_ptr)
+        pi = trace_scene.ray_intersect_preliminary(seg, coherent=coherent | (t_launch == 0.0), active=active)
+        active = active & pi.is_valid() & ((pi.instance if by_instance else pi.shape) == target)
         sid = pi.prim_index >> shift
 
         # Met the surfel composited last again: step further past it.
