@@ -1,12 +1,12 @@
 """The ``surfels`` Mitsuba shape: 2D Gaussian surfels with principled attributes.
 
 The shape is a Python subclass of ``mi.Mesh``: its triangles are a ray-tracing
-*proxy* (one quad per surfel spanning +-kappa sigma along both tangents, or one triangle around
-that ellipse, ``proxy="triangle"``), and the
+*proxy* (:mod:`mi_claygs.proxy`: one quad per surfel spanning +-kappa sigma along both
+tangents, or one triangle around that ellipse, ``proxy="triangle"``), and the
 exact 2DGS ray-plane intersection is recomputed in Dr.Jit by
 :mod:`mi_claygs.render.traversal`. The proxy is derived data, rebuilt in
 ``parameters_changed`` whenever the geometry changes; Mitsuba then rebuilds
-the BVH.
+the BVH (or, with ``set_own_bvh``, Embree rebuilds the surfels' own, faster).
 
 Because Python plugin classes derive from variant-specific bases, the class is
 created per variant by :func:`surfels_class`.
@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .parameters import GEOMETRY, NAMES, PARAMS, SH, sh_coeff_count
+from .proxy import PROXIES, OwnScene, check_proxy, cheaper_proxy, proxy_faces  # noqa: F401 (re-exported)
 from .surfels import SurfelSet
 from .variants import per_variant
 from .properties import prop
@@ -128,32 +129,6 @@ def _resolve(path: str) -> Path:
     return resolved
 
 
-_R3 = math.sqrt(3.0)
-
-#: Each proxy's corners (in units of kappa sigma along the two tangents) and triangles. Both
-#: cover the unit disk: the quad's square, the equilateral triangle whose incircle it is.
-PROXIES: dict[str, tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int, int], ...]]] = {
-    "triangle": (((0.0, 2.0), (-_R3, -1.0), (_R3, -1.0)), ((0, 1, 2),)),
-    "quad": (((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)), ((0, 1, 2), (0, 2, 3))),
-}
-
-
-def check_proxy(proxy: str) -> tuple:
-    """``PROXIES[proxy]`` (its corners and triangles), or a one-line error naming the choices."""
-    if proxy not in PROXIES:
-        raise ValueError(f"surfels: proxy={proxy!r} is not one of {', '.join(PROXIES)} (default quad)")
-    return PROXIES[proxy]
-
-
-def cheaper_proxy(rays: int, surfels: int) -> str:
-    """The proxy under which a render of ``rays`` rays over ``surfels`` surfels that rebuilds the
-    proxy first (as every training step does) costs less: ``"triangle"`` (half the primitives
-    for Embree to build) while the surfels number at least twice the rays, else ``"quad"`` (its
-    corners reach less far out, so each ray query meets fewer of them). The factor two and the
-    measurements behind it: docs/results.md, "Iteration speed"."""
-    return "triangle" if surfels >= 2 * rays else "quad"
-
-
 @per_variant
 def surfels_class() -> type:
     """The ``Surfels`` shape class for the active Mitsuba variant."""
@@ -177,7 +152,7 @@ def surfels_class() -> type:
             self._faces_for = -1
             self._in_rebuild = False
             self._own_bvh = False     # see set_own_bvh
-            self._trace: Any = None   # (the private scene, its instance's ShapePtr, its surfel count)
+            self._trace: Any = None   # the OwnScene of set_own_bvh
             self._surfel_bbox: Any = None
             self.set_surfels(surfel_set)
 
@@ -213,8 +188,8 @@ def surfels_class() -> type:
             """Traces the surfels through a BVH of their own instead of the scene's.
 
             Mitsuba builds a scene's Embree BVH at its highest quality, from scratch, whenever a
-            shape changes: with one surfel per primitive pair, after every optimiser step (tens
-            of milliseconds at 20k surfels, a third of a 128² step). With ``on``, the proxy
+            shape changes: for the surfels' proxy, after every optimiser step (about 80 ms at
+            20k surfels on two cores, a third of a 128² step). With ``on``, the proxy
             lives in a private scene of its own, one instanced shape group, whose BVH Embree
             builds at its medium quality, about five times faster and as fast to trace
             (bench/README.md); the shape's own triangles, in the scene, change only with the
@@ -222,7 +197,9 @@ def surfels_class() -> type:
             (:func:`~mi_claygs.render.traversal.march`) then traces the private scene, which
             holds nothing else: the scene must hold no other shape (:meth:`tracing` checks).
             The hits, hence every render and gradient, are the same. Used by the optimiser on
-            CPU variants (OptiX rebuilds fast on its own)."""
+            CPU variants (OptiX rebuilds fast on its own). Turned off, the scene's copy is
+            rewritten; in a scene, mark a geometry parameter dirty and ``params.update()`` after
+            it so that the scene rebuilds its BVH."""
             on = bool(on)
             if on == self._own_bvh:
                 return
@@ -246,7 +223,7 @@ def surfels_class() -> type:
                 raise ValueError(f"surfels: traced through a BVH of their own (set_own_bvh), the "
                                  f"scene must hold no other shape, but it holds {len(shapes)}; "
                                  f"call set_own_bvh(False) for a scene with other shapes")
-            return self._trace[0], self._trace[1], True
+            return self._trace.scene, self._trace.target, True
 
         @property
         def proxy_shift(self) -> int:
@@ -329,7 +306,7 @@ def surfels_class() -> type:
                 for k, (a, b) in enumerate(corners):
                     dr.scatter(verts, p + tu * (a * s.x) + tv * (b * s.y), nv * idx + k)
                 topology = self._faces_for != n
-                faces = self._faces_array(n) if topology else None
+                faces = proxy_faces(self.proxy, n) if topology else None
                 # Evaluated and waited for here, where Dr.Jit lets go of the GIL while it waits:
                 # Mesh's parameters_changed waits for them holding the GIL, and a scene loading
                 # in parallel (mi.load_file) may need that GIL for another Python plugin on the
@@ -346,7 +323,9 @@ def surfels_class() -> type:
                     self._surfel_bbox = mi.ScalarBoundingBox3f(
                         mi.ScalarPoint3f([c[0] for c in box[:3]]), mi.ScalarPoint3f([c[0] for c in box[3:]]))
                 if self._own_bvh:
-                    self._update_trace(verts, faces, n, nv, nf)
+                    if self._trace is None:
+                        self._trace = OwnScene()
+                    self._trace.update(self.proxy, verts, faces, n)
                 if topology or not self._own_bvh:
                     params = None
                     self._in_rebuild = True
@@ -359,37 +338,6 @@ def surfels_class() -> type:
                     finally:
                         self._in_rebuild = False
                 self._faces_for = n
-
-        def _update_trace(self, verts: Any, faces: Any, n: int, nv: int, nf: int) -> None:
-            """Writes the proxy into the private scene of :meth:`set_own_bvh` (built anew when the
-            surfel count changed, else its vertices replaced: Embree rebuilds its BVH)."""
-            if self._trace is None or self._trace[2] != n or faces is not None:
-                if faces is None:   # a new private scene for an unchanged surfel count
-                    faces = self._faces_array(n)
-                mesh = mi.Mesh("surfel_proxy", nv * n, nf * n)
-                mp = mi.traverse(mesh)
-                mp["vertex_positions"] = verts
-                mp["faces"] = faces
-                mp.update()
-                scene = mi.load_dict({"type": "scene",
-                                      "group": {"type": "shapegroup", "proxy": mesh},
-                                      "instance": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}})
-                self._trace = (scene, mi.ShapePtr(scene.shapes()[0]), n)
-                return
-            sp = mi.traverse(self._trace[0])
-            sp["group.proxy.vertex_positions"] = verts
-            sp.update()
-
-        def _faces_array(self, n: int) -> Any:
-            """The proxy's faces for ``n`` surfels."""
-            corners, tris = PROXIES[self.proxy]
-            nv, nf = len(corners), len(tris)
-            idx = dr.arange(mi.UInt32, n)
-            faces = dr.zeros(mi.UInt32, 3 * nf * n)
-            for k, tri in enumerate(tris):
-                dr.scatter(faces, mi.Vector3u(nv * idx + tri[0], nv * idx + tri[1], nv * idx + tri[2]),
-                           nf * idx + k)
-            return faces
 
         def to_string(self) -> str:
             return f"Surfels[count={self.surfel_count()}, kappa={self.kappa}, proxy={self.proxy}, " \
