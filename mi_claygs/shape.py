@@ -67,6 +67,12 @@ A set of 2D Gaussian surfels (2DGS) with principled-BSDF attributes.
      choice where it is rebuilt for every render, as in training). Renders equal
      to float rounding: hits outside the cut-off add nothing and do not count.
      (Default: quad)
+ * - own_bvh
+   - |bool|
+   - Trace the surfels through a BVH of their own (``set_own_bvh``): Embree
+     rebuilds it about five times faster than the scene's after a geometry
+     change, as in an optimisation loop; the scene must then hold no other shape.
+     (Default: false; the optimiser turns it on for CPU variants)
  * - centers
    - |tensor| [N, 3]
    - Surfel centres. *(differentiable, discontinuous)*
@@ -155,6 +161,8 @@ def surfels_class() -> type:
             self._trace: Any = None   # the OwnScene of set_own_bvh
             self._surfel_bbox: Any = None
             self.set_surfels(surfel_set)
+            if prop(props, "surfels", "own_bvh", bool, False):
+                self.set_own_bvh(True)
 
         # ------------------------------------------------------------ data
 

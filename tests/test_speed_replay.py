@@ -254,3 +254,22 @@ def test_an_own_bvh_needs_a_scene_of_surfels_alone(variant):
     shape.set_own_bvh(False)
     res = march(dr.ADMode.Primal, scene, shape, to_ray(*ray_grid((0, 0, 3), 4)), mi.Bool(True), clay_features, 8)
     assert np.array(res.hits).max() >= 0
+
+
+def test_own_bvh_is_a_plugin_property(variant, tmp_path):
+    """``<boolean name="own_bvh" value="true"/>``: the shape traces through its own BVH from the
+    start, and renders what the scene's BVH renders."""
+    from mi_claygs.ply import write_surfel_ply
+
+    path = write_surfel_ply(random_surfels(20, seed=5), tmp_path / "s.ply")
+    out = {}
+    for own in (False, True):
+        scene = mi.load_dict({"type": "scene", "surfels": {"type": "surfels", "filename": str(path),
+                                                           "own_bvh": own}})
+        shape = find_surfels(scene)
+        assert shape.own_bvh == own
+        res = march(dr.ADMode.Primal, scene, shape, to_ray(*ray_grid((0, 0, 3), 12)), mi.Bool(True),
+                    clay_features, 8)
+        out[own] = np.array(res.blend[0])
+    assert out[False].max() > 0.1
+    np.testing.assert_array_equal(out[False], out[True])
