@@ -78,13 +78,11 @@ def ours_scene(cfg: BenchConfig, surfels: Any, res: int) -> Any:
     integrator = {"type": "claygs_clay", "aovs": cfg.aovs}
     if cfg.min_transmittance is not None:
         integrator["min_transmittance"] = cfg.min_transmittance
-    scene = surfel_scene(surfels, integrator=integrator, sensors=[sensor_dict(res)])
-    import mitsuba as mi
-
+    from mi_claygs.proxy import own_bvh_pays
     from mi_claygs.shape import find_surfels
 
-    if mi.variant().startswith("llvm"):   # as the optimiser traces them (Surfels.set_own_bvh)
-        find_surfels(scene).set_own_bvh(True)
+    scene = surfel_scene(surfels, integrator=integrator, sensors=[sensor_dict(res)])
+    find_surfels(scene).set_own_bvh(own_bvh_pays())   # as the optimiser traces them
     return scene
 
 

@@ -56,42 +56,49 @@ def proxy_faces(proxy: str, n: int) -> Any:
     return faces
 
 
+def own_bvh_pays() -> bool:
+    """Whether the surfels' own BVH (``Surfels.set_own_bvh``) makes the active variant's
+    rebuilds cheaper: on CPU variants (Embree) it does; OptiX rebuilds fast on its own."""
+    import mitsuba as mi
+
+    return mi.variant().startswith("llvm")
+
+
 class OwnScene:
     """A private scene holding one proxy mesh in an instanced shape group: Embree builds a shape
     group's BVH at its medium quality, about five times faster than a scene's own (which Mitsuba
     builds at its highest), and it traces as fast (docs/results.md, "Iteration speed").
 
     Attributes:
-        scene: the private ``mi.Scene`` (its one shape is the instance).
+        scene: the private ``mi.Scene`` (its one shape is the instance), None before the first
+            :meth:`update`.
         target: the instance's ``mi.ShapePtr``, which its hits carry as ``instance``.
-        count: the surfels the proxy was built for.
     """
 
     def __init__(self) -> None:
         self.scene: Any = None
         self.target: Any = None
-        self.count = -1
-        self.proxy = ""
 
-    def update(self, proxy: str, verts: Any, faces: Any, n: int) -> None:
-        """Writes the proxy of ``n`` surfels (``verts`` evaluated; ``faces`` when they changed,
-        else None): the scene is built anew when the count or the proxy changed, else its vertices
-        are replaced and Embree rebuilds its BVH."""
+    def update(self, verts: Any, faces: Any) -> None:
+        """Writes the proxy: with ``faces`` (the topology changed: another count or proxy) the
+        scene is built anew, else its vertices are replaced and Embree rebuilds its BVH.
+        ``verts`` and ``faces`` are evaluated."""
+        import drjit as dr
         import mitsuba as mi
 
-        if self.scene is None or self.count != n or self.proxy != proxy or faces is not None:
-            corners, tris = PROXIES[proxy]
-            mesh = mi.Mesh("surfel_proxy", len(corners) * n, len(tris) * n)
+        if faces is not None:
+            mesh = mi.Mesh("surfel_proxy", dr.width(verts) // 3, dr.width(faces) // 3)
             mp = mi.traverse(mesh)
             mp["vertex_positions"] = verts
-            mp["faces"] = faces if faces is not None else proxy_faces(proxy, n)
+            mp["faces"] = faces
             mp.update()
             self.scene = mi.load_dict({
                 "type": "scene", "group": {"type": "shapegroup", "proxy": mesh},
                 "instance": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}})
             self.target = mi.ShapePtr(self.scene.shapes()[0])
-            self.count, self.proxy = n, proxy
             return
+        if self.scene is None:
+            raise RuntimeError("OwnScene.update(): the first update needs the faces")
         params = mi.traverse(self.scene)
         params["group.proxy.vertex_positions"] = verts
         params.update()

@@ -333,7 +333,7 @@ def surfels_class() -> type:
                 if self._own_bvh:
                     if self._trace is None:
                         self._trace = OwnScene()
-                    self._trace.update(self.proxy, verts, faces, n)
+                    self._trace.update(verts, faces)
                 if topology or not self._own_bvh:
                     params = None
                     self._in_rebuild = True

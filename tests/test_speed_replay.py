@@ -169,10 +169,13 @@ def test_camera_rays_in_pixel_blocks_change_no_image_and_no_gradient(variant, pl
         origin=[0.2, 0.1, 3], target=[0, 0, 0], up=[0, 1, 0]),
         "film": {"type": "hdrfilm", "width": 23, "height": 17, "rfilter": {"type": "gaussian"}}})
     params = mi.traverse(scene)
-    out = {}
+    out, lanes = {}, {}
     for block in (1, 4):
         integ = mi.load_dict({"type": plugin, "aovs": "alpha,normal"})
         integ.ray_block = block
+        sampler, _ = integ.prepare(sensor, 3, 2, integ.aov_names())
+        _, _, pos = integ.sample_rays(scene, sensor, sampler)
+        lanes[block] = np.stack([np.floor(np.array(pos.x)), np.floor(np.array(pos.y))], 1)
         dr.enable_grad(params["surfels.centers"], params["surfels.opacity_logits"])
         img = render(scene, params, sensor, integ, seed=3, spp=2)
         dr.backward(dr.mean(img * img, axis=None))
@@ -180,6 +183,10 @@ def test_camera_rays_in_pixel_blocks_change_no_image_and_no_gradient(variant, pl
                       np.array(dr.grad(params["surfels.opacity_logits"])))
         dr.disable_grad(params["surfels.centers"], params["surfels.opacity_logits"])
     assert np.abs(out[4][0]).max() > 0.05
+    # The lanes really are reordered (pixel (4, 0) is lane 16's in blocks, lane 4's in rows), and
+    # hold the same pixels.
+    assert not np.array_equal(lanes[1], lanes[4])
+    np.testing.assert_array_equal(np.unique(lanes[1], axis=0), np.unique(lanes[4], axis=0))
     for a, b in zip(out[1], out[4]):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * max(float(np.abs(a).max()), 1e-12))
 
@@ -253,7 +260,14 @@ def test_an_own_bvh_needs_a_scene_of_surfels_alone(variant):
         march(dr.ADMode.Primal, scene, shape, to_ray(*ray_grid((0, 0, 3), 4)), mi.Bool(True), clay_features, 8)
     shape.set_own_bvh(False)
     res = march(dr.ADMode.Primal, scene, shape, to_ray(*ray_grid((0, 0, 3), 4)), mi.Bool(True), clay_features, 8)
-    assert np.array(res.hits).max() >= 0
+    assert np.array(res.hits).max() > 0
+
+
+def test_a_new_own_scene_needs_the_faces(variant):
+    from mi_claygs.proxy import OwnScene
+
+    with pytest.raises(RuntimeError, match="first update needs the faces"):
+        OwnScene().update(mi.Float(np.zeros(12, np.float32)), None)
 
 
 def test_own_bvh_is_a_plugin_property(variant, tmp_path):

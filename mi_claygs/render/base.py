@@ -131,6 +131,8 @@ def integrator_base() -> type:
             """Mitsuba's camera rays, laid out in pixel blocks (:func:`block_order`): the same
             samples (ray, weight, splatting position), in other lanes."""
             ray, weight, pos = super().sample_rays(scene, sensor, sampler)
+            if self.ray_block <= 1:
+                return ray, weight, pos
             film = sensor.film()
             size = film.crop_size()
             if film.sample_border():
@@ -138,8 +140,6 @@ def integrator_base() -> type:
             spp = sampler.sample_count()
             if int(size[0]) * int(size[1]) * spp != dr.width(ray):
                 return ray, weight, pos   # not Mitsuba's row-major grid: leave it as it is
-            if self.ray_block <= 1:
-                return ray, weight, pos
             perm = block_order(int(size[0]), int(size[1]), spp, self.ray_block)
             return (dr.gather(type(ray), ray, perm), dr.gather(type(weight), weight, perm),
                     dr.gather(type(pos), pos, perm))

@@ -89,9 +89,12 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
     """
     import mitsuba as mi
 
+    from .config import RunConfig, choices_of
+
     refine = refine or trainer.config.run.mesh_refine
-    if refine not in ("surfels", "none"):
-        raise ValueError(f"fuse_mesh(): refine={refine!r} is not one of surfels, none")
+    known = choices_of(RunConfig, "mesh_refine")   # the configuration's own choices
+    if refine not in known:
+        raise ValueError(f"fuse_mesh(): refine={refine!r} is not one of {', '.join(known)}")
     refine_with = None
     if render is None and refine == "surfels":
         from ..geometry.surfel_sdf import refine_volume

@@ -92,6 +92,7 @@ class Trainer:
     def _build_scene(self) -> None:
         import mitsuba as mi
 
+        from ..proxy import own_bvh_pays
         from ..render.base import aov_channel
         from .init import initial_surfels
 
@@ -111,7 +112,7 @@ class Trainer:
             raise RuntimeError(f"the clay and reflective renders lay out their AOVs differently: "
                                f"{self.clay.aov_names()} against {self.refl.aov_names()}")
         self.scene = build.training_scene(c, surfels, self.refl)
-        if mi.variant().startswith("llvm"):   # Embree's scene BVH rebuilds slowly (Surfels.set_own_bvh)
+        if own_bvh_pays():   # Embree's scene BVH rebuilds slowly (Surfels.set_own_bvh)
             self.shape.set_own_bvh(True)
         self.params = mi.traverse(self.scene)
         # The clay integrator's own parameters (the shaded clay's SH light), if any.
