@@ -112,8 +112,7 @@ class Trainer:
             raise RuntimeError(f"the clay and reflective renders lay out their AOVs differently: "
                                f"{self.clay.aov_names()} against {self.refl.aov_names()}")
         self.scene = build.training_scene(c, surfels, self.refl)
-        if own_bvh_pays():   # Embree's scene BVH rebuilds slowly (Surfels.set_own_bvh)
-            self.shape.set_own_bvh(True)
+        self.shape.set_own_bvh(own_bvh_pays())   # Embree's scene BVH rebuilds slowly on CPUs
         self.params = mi.traverse(self.scene)
         # The clay integrator's own parameters (the shaded clay's SH light), if any.
         self.clay_params = mi.traverse(self.clay)
