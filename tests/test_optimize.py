@@ -439,7 +439,7 @@ def test_checkpoint_of_another_format_is_refused(tiny_dataset, tmp_path):
 
 
 def test_center_reach_sums_the_decaying_position_steps():
-    o = preset("default").optim
+    o = preset("paper").optim   # the schema's rates, 2DGS's
     assert o.center_lr(0, 2400) == o.lr_centers
     assert o.center_lr(2400, 2400) == pytest.approx(o.lr_centers * o.lr_centers_final)
     # The geometric series in closed form: lr (1 - f) / (1 - f^(1/T)).
@@ -448,8 +448,12 @@ def test_center_reach_sums_the_decaying_position_steps():
         assert o.center_reach(iters) == pytest.approx(
             o.lr_centers * (1 - f) / (1 - f ** (1 / iters)), rel=1e-9)
     assert o.center_reach(0) == 0.0
-    # The default schedule cannot reach 0.1 radii below the visual hull in 2400 iterations.
+    # 2DGS's rates cannot reach 0.1 radii below the visual hull in 2400 iterations; the default
+    # preset's, a third as large, reach about 0.011 radii in its 1000.
     assert o.center_reach(2400) == pytest.approx(0.0826, abs=1e-4)
+    d = preset("default")
+    assert (d.optim.lr_centers, d.optim.lr_quaternions) == (5e-5, 3e-4)
+    assert d.optim.center_reach(d.schedule.iters) == pytest.approx(0.0108, abs=1e-4)
 
 
 def test_config_round_trip_and_errors(tmp_path):

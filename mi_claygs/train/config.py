@@ -197,8 +197,9 @@ class _PositionSchedule:
         this from its start (a concavity below the visual hull, an init far from the object)
         cannot be reached, however good the gradient; give more iterations, a larger
         ``lr_centers`` or a slower decay (``lr_centers_final`` nearer 1); ``python -m
-        mi_claygs.optimize`` prints it before the first iteration. The defaults reach
-        0.034 radii in the default preset's 1000 iterations, 0.083 in 2400, 1.72 in the paper's 50k.
+        mi_claygs.optimize`` prints it before the first iteration. The schema's rates (2DGS's)
+        reach 0.034 radii in 1000 iterations, 0.083 in 2400, 1.72 in the paper's 50k; the default
+        preset's, a third as large, 0.011 in its 1000.
         """
         return sum(self.center_lr(it, iters) for it in range(max(iters, 0)))
 

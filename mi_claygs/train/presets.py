@@ -29,6 +29,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "schedule": {"iters": 1000, "clay_iters": 350},
         "densify": {"densify_from": 100, "densify_until": 800, "densify_every": 100,
                     "opacity_reset_every": 0, "max_surfels": 40000},
+        # The geometry at a third of 2DGS's rates: the carved start is already near the surface
+        # and the short schedule's steps went into inward drift (chosen on the development set,
+        # two seeds: docs/protocol.md, "Slower geometry as the default").
+        "optim": {"lr_centers": 5e-5, "lr_quaternions": 3e-4},
         "run": {"mesh_resolution": 160},
     },
     # The paper's 50k iterations, clay for the first 10k.
