@@ -183,8 +183,8 @@ def test_camera_rays_in_pixel_blocks_change_no_image_and_no_gradient(variant, pl
                       np.array(dr.grad(params["surfels.opacity_logits"])))
         dr.disable_grad(params["surfels.centers"], params["surfels.opacity_logits"])
     assert np.abs(out[4][0]).max() > 0.05
-    # The lanes really are reordered (pixel (4, 0) is lane 16's in blocks, lane 4's in rows), and
-    # hold the same pixels.
+    # The lanes really are reordered (rows run along the image's top row first, blocks through its
+    # top-left 4 x 4 pixels), and hold the same pixels.
     assert not np.array_equal(lanes[1], lanes[4])
     np.testing.assert_array_equal(np.unique(lanes[1], axis=0), np.unique(lanes[4], axis=0))
     for a, b in zip(out[1], out[4]):
