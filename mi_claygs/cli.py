@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "pairs": "mi_claygs.pairs",
     "translate": "mi_claygs.translate",
     "finetune": "mi_claygs.clay.finetune",
+    "compare": "mi_claygs.compare",
 }
 
 

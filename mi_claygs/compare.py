@@ -1,0 +1,281 @@
+"""Comparing methods over scenes and seeds: ``mi-claygs-compare NAME=ROOT[,ROOT...] ...``.
+
+Each ``NAME=ROOT,...`` is one method (a configuration) and its runs: every ``ROOT`` is a run
+folder (with ``metrics.json``) or a batch folder of them (``mi-claygs-optimize D1 D2 ... --out
+ROOT``), typically one per seed. The runs are matched by scene (the run folder's name, as a
+batch names it after its dataset) and by seed (``[run] seed`` of each run's ``config.toml``).
+The Markdown report holds, per scene:
+
+* each method's metrics as the mean over its seeds +- half their range, and its wall time;
+* the floor every method must beat (``hull_*`` of ``metrics.json``: the visual hull of the
+  full-resolution masks, raw and smoothed; docs/protocol.md);
+* with ``--baseline NAME``, each other method's change against the baseline, seed by seed
+  (the same seed of both) and their mean;
+* how many seeds beat the floor: the Chamfer against the raw hull, the mesh's normals against
+  the smoothed hull (the floor of each).
+
+It reads only what the runs wrote, so it compares runs made by any version of the package.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+#: Metrics of ``metrics.json`` the report shows by default, and how each prints.
+DEFAULT_METRICS = ("chamfer", "mesh_normal_mae_deg", "normal_mae_deg", "psnr")
+#: Metrics where a larger value is better (every other one: smaller is better).
+HIGHER_BETTER = frozenset({"psnr", "ssim"})
+#: Short column titles.
+TITLES = {"chamfer": "Chamfer", "mesh_normal_mae_deg": "mesh normal", "normal_mae_deg": "rendered normal",
+          "psnr": "PSNR", "ssim": "SSIM", "wall_seconds": "wall"}
+#: The floor a metric must beat: (the raw hull's key, the smoothed hull's key, which one is its floor).
+FLOORS = {"chamfer": ("hull_chamfer", "hull_smooth_chamfer", 0),
+          "mesh_normal_mae_deg": ("hull_normal_mae_deg", "hull_smooth_normal_mae_deg", 1)}
+
+
+class CompareError(ValueError):
+    """A bad argument or run folder; the message names it and the fix."""
+
+
+@dataclass
+class Run:
+    """One run's metrics: its scene, seed and ``metrics.json``."""
+
+    scene: str
+    seed: int
+    path: Path
+    metrics: dict[str, Any]
+
+
+@dataclass
+class Method:
+    """A method's runs, by (scene, seed)."""
+
+    name: str
+    runs: dict[tuple[str, int], Run] = field(default_factory=dict)
+
+    def seeds(self, scene: str) -> list[int]:
+        return sorted(s for sc, s in self.runs if sc == scene)
+
+    def values(self, scene: str, metric: str) -> list[float]:
+        return [v for s in self.seeds(scene) if (v := _number(self.runs[scene, s].metrics.get(metric))) is not None]
+
+
+def _number(v: Any) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+def read_run(folder: Path) -> Run:
+    """The run in ``folder`` (``metrics.json`` and ``config.toml``)."""
+    try:
+        metrics = json.loads((folder / "metrics.json").read_text())
+    except (OSError, ValueError) as e:
+        raise CompareError(f"{folder}/metrics.json cannot be read ({e}); evaluate the run first "
+                           f"(mi-claygs-evaluate {folder} DATASET)") from None
+    seed = 0
+    config = folder / "config.toml"
+    if config.is_file():
+        try:
+            seed = int(tomllib.loads(config.read_text()).get("run", {}).get("seed", 0))
+        except (tomllib.TOMLDecodeError, TypeError, ValueError) as e:
+            raise CompareError(f"{config} is not a run's configuration ({e})") from None
+    return Run(folder.name, seed, folder, metrics)
+
+
+def read_root(root: str | os.PathLike) -> list[Run]:
+    """The runs of ``root``: a run folder, or a batch folder of run folders."""
+    root = Path(root)
+    if not root.is_dir():
+        raise CompareError(f"{str(root)!r} is not a folder; give a run folder or a batch folder "
+                           f"(mi-claygs-optimize ... --out FOLDER)")
+    if (root / "metrics.json").is_file():
+        return [read_run(root)]
+    runs = [read_run(p) for p in sorted(root.iterdir()) if (p / "metrics.json").is_file()]
+    if not runs:
+        raise CompareError(f"{str(root)!r} holds no run (no metrics.json in it or in its sub-folders)")
+    return runs
+
+
+def parse_method(spec: str) -> Method:
+    """A method from ``NAME=ROOT[,ROOT...]``."""
+    name, sep, roots = spec.partition("=")
+    if not sep or not name.strip() or not roots.strip():
+        raise CompareError(f"{spec!r}: expected NAME=ROOT[,ROOT...] (e.g. default=out/s0,out/s1)")
+    method = Method(name.strip())
+    for root in (r for r in roots.split(",") if r.strip()):
+        for run in read_root(root.strip()):
+            key = (run.scene, run.seed)
+            if key in method.runs:
+                raise CompareError(f"method {method.name!r}: scene {run.scene!r} with seed {run.seed} is "
+                                   f"given twice ({method.runs[key].path} and {run.path}); give each "
+                                   f"seed's runs once")
+            method.runs[key] = run
+    return method
+
+
+# ------------------------------------------------------------------ formatting
+
+def _fmt(metric: str, v: float) -> str:
+    if metric == "chamfer" or "chamfer" in metric:
+        return f"{v:.5f}"
+    if metric.endswith("_deg"):
+        return f"{v:.2f}°"
+    if metric == "psnr":
+        return f"{v:.2f} dB"
+    if metric == "wall_seconds":
+        return f"{v:.0f} s"
+    return f"{v:.4g}"
+
+
+def mean_spread(metric: str, values: Sequence[float]) -> str:
+    """``mean ± half the range`` (the mean alone for one value, a dash for none)."""
+    if not values:
+        return "—"
+    m = sum(values) / len(values)
+    if len(values) == 1:
+        return _fmt(metric, m)
+    return f"{_fmt(metric, m)} ± {_fmt(metric, (max(values) - min(values)) / 2).rstrip(' dBs°')}"
+
+
+def change(metric: str, value: float, base: float) -> float:
+    """The relative change of ``value`` against ``base``, negative where it is better."""
+    rel = value / base - 1.0 if base else math.inf
+    return -rel if metric in HIGHER_BETTER else rel
+
+
+def _scenes(methods: Sequence[Method]) -> list[str]:
+    return sorted({sc for m in methods for sc, _ in m.runs})
+
+
+def _floor(methods: Sequence[Method], scene: str, key: str) -> float | None:
+    for m in methods:
+        for s in m.seeds(scene):
+            if (v := _number(m.runs[scene, s].metrics.get(key))) is not None:
+                return v
+    return None
+
+
+def report(methods: Sequence[Method], *, baseline: str | None = None,
+           metrics: Sequence[str] = DEFAULT_METRICS) -> str:
+    """The Markdown report (see the module docstring)."""
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise CompareError(f"method names repeat ({', '.join(names)}); give each a name of its own")
+    if baseline is not None and baseline not in names:
+        raise CompareError(f"--baseline {baseline!r} is not one of the methods ({', '.join(names)})")
+    scenes = _scenes(methods)
+    lines = ["Mean ± half the range over the seeds; the floor is the visual hull of the "
+             "full-resolution masks (raw; smoothed).", ""]
+    head = ["scene", "method", "seeds", *(TITLES.get(k, k) for k in metrics), "wall"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for sc in scenes:
+        for m in methods:
+            seeds = m.seeds(sc)
+            if not seeds:
+                continue
+            cells = [sc, m.name, ", ".join(map(str, seeds))]
+            cells += [mean_spread(k, m.values(sc, k)) for k in metrics]
+            cells.append(mean_spread("wall_seconds", m.values(sc, "wall_seconds")))
+            lines.append("| " + " | ".join(cells) + " |")
+        floor = []
+        for k in metrics:
+            if k in FLOORS:
+                raw, smooth = (_floor(methods, sc, key) for key in FLOORS[k][:2])
+                floor.append("; ".join(_fmt(k, v) if v is not None else "—" for v in (raw, smooth)))
+            else:
+                floor.append("")
+        if any(floor):
+            lines.append("| " + " | ".join([sc, "floor: hull; smoothed", "", *floor, ""]) + " |")
+    if baseline is not None:
+        base = next(m for m in methods if m.name == baseline)
+        lines += ["", f"Change against {baseline} (same seed; negative is better), per seed and mean:", ""]
+        head = ["scene", "method", *(TITLES.get(k, k) for k in metrics)]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for sc in scenes:
+            for m in methods:
+                if m is base:
+                    continue
+                common = [s for s in m.seeds(sc) if (sc, s) in base.runs]
+                if not common:
+                    continue
+                cells = [sc, f"{m.name} (seeds {', '.join(map(str, common))})"]
+                for k in metrics:
+                    ch = [change(k, a, b) for s in common
+                          if (a := _number(m.runs[sc, s].metrics.get(k))) is not None
+                          and (b := _number(base.runs[sc, s].metrics.get(k))) is not None]
+                    cells.append("—" if not ch else
+                                 ", ".join(f"{100 * c:+.1f}%" for c in ch)
+                                 + (f" (mean {100 * sum(ch) / len(ch):+.1f}%)" if len(ch) > 1 else ""))
+                lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Seeds that beat the floor (Chamfer: the raw hull; mesh normals: the smoothed hull):", ""]
+    lines += ["| scene | method | Chamfer | mesh normal |", "|---|---|---|---|"]
+    for sc in scenes:
+        for m in methods:
+            seeds = m.seeds(sc)
+            if not seeds:
+                continue
+            cells = [sc, m.name]
+            for k, (raw, smooth, which) in FLOORS.items():
+                floor = _floor(methods, sc, (raw, smooth)[which])
+                vals = m.values(sc, k)
+                cells.append("—" if floor is None or not vals else
+                             f"{sum(v < floor for v in vals)} of {len(vals)}")
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point."""
+    from .cli import Parser, add_quiet, fail, prog
+
+    parser = Parser(
+        prog=prog("compare"),
+        description="Compare methods over scenes and seeds from their runs' metrics.json: a Markdown "
+                    "table of means and spreads, each method's change against a baseline, and how "
+                    "many seeds beat the visual-hull floor.")
+    parser.add_argument("methods", nargs="+", metavar="NAME=ROOT[,ROOT...]",
+                        help="a method and its run or batch folders (typically one per seed)")
+    parser.add_argument("--baseline", metavar="NAME", help="the method the others are compared with")
+    parser.add_argument("--metrics", metavar="KEYS",
+                        help=f"metrics.json keys to show, comma-separated (default: those of "
+                             f"{','.join(DEFAULT_METRICS)} that the runs hold)")
+    parser.add_argument("--out", metavar="FILE", help="also write the report to this Markdown file")
+    add_quiet(parser, "print nothing but errors (--out is still written)")
+    args = parser.parse_args(argv)
+    try:
+        methods = [parse_method(s) for s in args.methods]
+        known = sorted({k for m in methods for r in m.runs.values() for k, v in r.metrics.items()
+                        if _number(v) is not None})
+        if args.metrics is None:
+            metrics = [k for k in DEFAULT_METRICS if k in known]
+        else:
+            metrics = [k.strip() for k in args.metrics.split(",") if k.strip()]
+            if not metrics:
+                raise CompareError("--metrics is empty; give metrics.json keys such as chamfer,psnr")
+        unknown = [k for k in metrics if k not in known]
+        if unknown:
+            raise CompareError(f"--metrics: {', '.join(unknown)} is a number in no run's metrics.json "
+                               f"(they hold: {', '.join(known)})")
+        text = report(methods, baseline=args.baseline, metrics=metrics)
+    except CompareError as e:
+        fail(parser.prog, str(e))
+    if not args.quiet:
+        print(text, end="")
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
