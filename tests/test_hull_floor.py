@@ -137,3 +137,83 @@ def test_the_command_line_switch(sphere, tmp_path, capsys):
     assert main([str(out), str(sphere.root)]) == 0
     printed = capsys.readouterr().out
     assert "hull_chamfer" in printed and "hull_smooth_normal_mae_deg" in printed
+
+
+@pytest.fixture(scope="module")
+def clean_sphere(tmp_path_factory, variant):
+    """The sphere of :func:`sphere` with anti-aliased masks (16 spp, as a renderer's alpha is;
+    at 2 spp a silhouette pixel's coverage is 0, 0.5 or 1, and the hull of such masks cuts
+    into the object by up to a pixel, as it would with binary masks)."""
+    from mi_claygs.data import load_dataset
+    from mi_claygs.synth.materials import resolve_material
+    from mi_claygs.synth.scene import default_scene_config, render_dataset
+
+    cfg = replace(default_scene_config(), mesh="sphere", material=resolve_material("chrome"),
+                  material_name="chrome", views=24, test_views=3, width=48, height=48, spp=16,
+                  clay_spp=2, max_depth=2)
+    folder = tmp_path_factory.mktemp("floor") / "clean_sphere"
+    render_dataset(cfg, folder, progress=False)
+    return load_dataset(folder)
+
+
+def test_carving_removes_only_what_stands_outside_the_silhouettes(clean_sphere):
+    """A fused volume of the true sphere plus a blob beside it that no mask shows: carving by the
+    masks removes the blob, leaves every voxel inside the hull as it was, and the mesh then
+    scores as the sphere alone does; a voxel outside takes the hull's distance, (0.5 - coverage)
+    footprints, and the footprint is a mask pixel's width at the object."""
+    import trimesh
+
+    sphere = clean_sphere
+
+    from mi_claygs.geometry.hull import carve_volume, mask_footprint, mask_hull_values
+    from mi_claygs.geometry.tsdf import TSDFVolume, marching_cubes
+    from mi_claygs.metrics import chamfer_nero
+
+    center, radius = sphere.bounding_sphere()
+    gt = trimesh.load(sphere.mesh_path, force="mesh")
+    n, trunc = 64, 3 * 2.2 * radius / 64
+    voxel = 2.2 * radius / n
+    origin = center - 1.1 * radius
+    g = np.arange(n) * voxel
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + origin
+    true_r = float(np.linalg.norm(gt.vertices - gt.centroid, axis=1).mean())
+    d_sphere = np.linalg.norm(pts - gt.centroid, axis=1) - true_r
+    # A blob between the sphere and the grid's edge, along the diagonal (outside every silhouette
+    # of a view that sees it from the side).
+    room = 1.1 * radius * np.sqrt(3) - true_r
+    blob = gt.centroid + np.ones(3) / np.sqrt(3) * (true_r + 0.5 * room)
+    d_blob = np.linalg.norm(pts - blob, axis=1) - 0.15 * room
+    tsdf = np.clip(np.minimum(d_sphere, d_blob) / trunc, -1, 1).astype(np.float32).reshape(n, n, n)
+    volume = TSDFVolume(tsdf, np.ones_like(tsdf), origin, voxel, trunc)
+
+    footprint = mask_footprint(sphere)
+    cam = sphere.train[0].camera
+    assert footprint == pytest.approx(min(np.linalg.norm(center - v.camera.center) / v.camera.K[0, 0]
+                                          for v in sphere.train))
+    assert 0.5 * voxel < footprint < 4 * voxel and cam.width == 48
+    carved, share = carve_volume(volume, sphere.train, footprint=footprint)
+    assert volume.tsdf is tsdf and carved.tsdf is not tsdf   # the input is left as it was
+    values = mask_hull_values(pts, sphere.train).reshape(n, n, n)
+    inside = values >= 0.5
+    np.testing.assert_array_equal(carved.tsdf[inside], tsdf[inside])
+    out = ~inside & (tsdf < 1)
+    assert 0 < share < 1 and np.all(carved.tsdf[out] >= tsdf[out]) and np.all(carved.tsdf[out] > 0)
+    expect = np.clip((0.5 - values[out]) * footprint / trunc, -1, 1)
+    np.testing.assert_allclose(carved.tsdf[out], np.maximum(tsdf[out], expect), rtol=1e-6)
+    # The blob's centre is empty now; the sphere's surface is still there.
+    ib = np.round((blob - origin) / voxel).astype(int)
+    assert tsdf[tuple(ib)] < 0 < carved.tsdf[tuple(ib)]
+    cams = [v.camera for v in sphere.test]
+    cd = {name: chamfer_nero(marching_cubes(v), gt, cams).chamfer
+          for name, v in (("fused", volume), ("carved", carved))}
+    alone = TSDFVolume(np.clip(d_sphere / trunc, -1, 1).astype(np.float32).reshape(n, n, n),
+                       np.ones_like(tsdf), origin, voxel, trunc)
+    cd["sphere alone"] = chamfer_nero(marching_cubes(alone), gt, cams).chamfer
+    cd["hull"] = chamfer_nero(floor_meshes(sphere)["hull"], gt, cams).chamfer
+    print(f"\nChamfer: {cd}")
+    # The blob is gone; what is left of the error is the masks' own (the carving follows the
+    # silhouettes to a fraction of a 48² pixel), less than the hull of those masks has.
+    assert cd["carved"] < 0.6 * cd["fused"]
+    assert cd["sphere alone"] < cd["carved"] < 0.5 * cd["hull"]
+    with pytest.raises(ValueError, match="footprint=0"):
+        carve_volume(volume, sphere.train, footprint=0)

@@ -891,6 +891,42 @@ def test_mesh_refined_onto_the_surfels_is_closer_to_the_truth(tiny_dataset, tmp_
         fuse_mesh(tr, resolution=96, refine="imls")
 
 
+def test_the_output_mesh_is_cut_back_to_the_full_resolution_masks(tiny_dataset, tmp_path, monkeypatch):
+    """run.mesh_carve (the default) cuts the fused surfels' volume back to the visual hull of the
+    dataset's own masks, at their full resolution where the training is downscaled: what stood
+    outside the silhouettes goes, and the mesh is no further from the truth."""
+    import trimesh
+
+    import mi_claygs.geometry.hull as hull
+    from mi_claygs.metrics import chamfer_nero
+    from mi_claygs.train.outputs import fuse_mesh
+    from mi_claygs.train.trainer import Trainer
+
+    tr = Trainer(tiny_config(tmp_path, init="mesh", surfels=3000, max_hits=64, res=2), tiny_dataset,
+                 progress=False)
+    assert tr.config.run.mesh_carve and tr.views[0].camera.width == 16
+    seen = {}
+    real = hull.carve_volume
+
+    def spy(volume, views, *, footprint, level=0.5):
+        seen.update(widths={v.camera.width for v in views}, n=len(views), footprint=footprint)
+        return real(volume, views, footprint=footprint, level=level)
+
+    monkeypatch.setattr(hull, "carve_volume", spy)
+    gt = trimesh.load(tiny_dataset.mesh_path, force="mesh")
+    cams = [v.camera for v in tiny_dataset.test]
+    plain = fuse_mesh(tr, resolution=96, supersample=2, carve=False)
+    assert not seen
+    carved = fuse_mesh(tr, resolution=96, supersample=2)
+    assert seen == {"widths": {32}, "n": len(tiny_dataset.train), "footprint": hull.mask_footprint(tiny_dataset)}
+    outside = {name: float(np.mean(hull.mask_hull_values(m.vertices, tiny_dataset.train) < 0.25))
+               for name, m in (("plain", plain), ("carved", carved))}
+    cd = {name: chamfer_nero(m, gt, cams).chamfer for name, m in (("plain", plain), ("carved", carved))}
+    print(f"\nvertices outside the hull: {outside}; Chamfer: {cd}")
+    assert outside["carved"] < 0.5 * outside["plain"] and outside["carved"] < 0.01
+    assert cd["carved"] <= 1.02 * cd["plain"]
+
+
 def test_transparent_surfels_fail_the_mesh_with_the_cause(tiny_dataset, tmp_path):
     """Surfels too transparent to show a surface (an opacity reset not recovered, rays out of
     hits) make the mesh's fusion fail with what it saw and what to change, not with a hint at

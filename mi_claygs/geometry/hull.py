@@ -38,6 +38,32 @@ SMOOTH_MU = -0.53
 NORMAL_SPP = 4
 
 
+def mask_hull_values(points: np.ndarray, views: Sequence[Any], *, max_views: int | None = None) -> np.ndarray:
+    """The soft visual hull at ``points`` [N, 3]: the smallest mask value over the views (each
+    view's mask bilinearly interpolated at the point's projection), 1 where no view with a mask
+    sees the point; float32 [N] in [0, 1]. ``max_views``: use at most this many views (evenly
+    spaced). Views without a mask (coverage 1 everywhere) carve nothing."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    field = np.ones(len(pts), np.float32)
+    alive = np.arange(len(pts))   # points not yet carved to 0 (the only ones a view can change)
+    views = list(views)
+    if max_views is not None:
+        views = views[:: max(1, len(views) // max_views)]
+    for view in views:
+        if not len(alive):
+            break
+        mask = np.asarray(view.mask(), np.float32)
+        if mask.min() >= 1.0:
+            continue
+        uv, z = view.camera.project(pts[alive])
+        inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < mask.shape[1]) \
+            & (uv[:, 1] < mask.shape[0])
+        idx = alive[inside]
+        field[idx] = np.minimum(field[idx], sample_bilinear(mask, uv[inside]))
+        alive = alive[field[alive] > 0]
+    return field
+
+
 def hull_field(dataset: Any, *, resolution: int = 96,
                max_views: int = 64) -> tuple[np.ndarray, np.ndarray, float]:
     """The soft visual hull: at each voxel centre, the smallest mask value over the views,
@@ -70,19 +96,7 @@ def hull_field(dataset: Any, *, resolution: int = 96,
     g = (np.arange(resolution) + 0.5) * voxel
     X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
     pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1) + origin
-    field = np.ones(len(pts), np.float32)
-    alive = np.arange(len(pts))   # voxels not yet carved to 0 (the only ones a view can change)
-    views = dataset.train[:: max(1, len(dataset.train) // max_views)]
-    for view in views:
-        mask = np.asarray(view.mask(), np.float32)
-        if mask.min() >= 1.0:
-            continue
-        uv, z = view.camera.project(pts[alive])
-        inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < mask.shape[1]) \
-            & (uv[:, 1] < mask.shape[0])
-        idx = alive[inside]
-        field[idx] = np.minimum(field[idx], sample_bilinear(mask, uv[inside]))
-        alive = alive[field[alive] > 0]
+    field = mask_hull_values(pts, dataset.train, max_views=max_views)
     return field.reshape(resolution, resolution, resolution), origin, voxel
 
 
@@ -127,19 +141,65 @@ def _carve_hull_mesh(dataset: Any, resolution: int, level: float):
     return max(parts, key=lambda m: m.area) if len(parts) else mesh
 
 
-def floor_resolution(dataset: Any) -> int:
-    """Voxels along the bounding cube's side (2.2 bounding radii) such that a voxel is about
-    one mask pixel wide at the object's centre, seen by the finest training camera; clipped to
-    [:data:`MIN_RESOLUTION`, :data:`MAX_RESOLUTION`]."""
-    center, radius = dataset.bounding_sphere()
+def mask_footprint(dataset: Any) -> float:
+    """The world width of one mask pixel at the object's centre, seen by the finest training
+    camera (``inf`` without training views)."""
+    center, _ = dataset.bounding_sphere()
     footprint = math.inf
     for view in dataset.train:
         cam = view.camera
         dist = float(np.linalg.norm(np.asarray(center) - cam.center))
         footprint = min(footprint, dist / float(cam.K[0, 0]))
+    return footprint
+
+
+def floor_resolution(dataset: Any) -> int:
+    """Voxels along the bounding cube's side (2.2 bounding radii) such that a voxel is about
+    one mask pixel wide at the object's centre (:func:`mask_footprint`); clipped to
+    [:data:`MIN_RESOLUTION`, :data:`MAX_RESOLUTION`]."""
+    _, radius = dataset.bounding_sphere()
+    footprint = mask_footprint(dataset)
     if not math.isfinite(footprint) or footprint <= 0:
         return MIN_RESOLUTION
     return int(np.clip(math.ceil(2.2 * radius / footprint), MIN_RESOLUTION, MAX_RESOLUTION))
+
+
+def carve_volume(volume: Any, views: Sequence[Any], *, footprint: float, level: float = 0.5) -> tuple[Any, float]:
+    """A fused TSDF ``volume`` cut back to the visual hull of the views' masks.
+
+    A voxel whose centre the masks put outside the hull (:func:`mask_hull_values` below
+    ``level``) takes at least the hull's signed distance there, ``(level - value) * footprint``
+    (a silhouette's coverage falls from 1 to 0 across about one pixel, ``footprint`` wide at
+    the object): the fused surface cannot stand outside any view's silhouette, where the
+    surfels' depth, trained at a lower resolution or behind the object, may put it. Voxels
+    inside the hull keep their values, so the hull only ever removes.
+
+    Args:
+        volume: a :class:`~mi_claygs.geometry.tsdf.TSDFVolume`.
+        views: views with masks (at the resolution the masks have; views without one carve
+            nothing).
+        footprint: world width of a mask pixel at the object (:func:`mask_footprint`).
+        level: the mask coverage at the silhouette.
+
+    Returns:
+        ``(carved volume, fraction of the non-empty voxels outside the hull)``; the volume passed
+        in is left as it was.
+    """
+    from dataclasses import replace
+
+    if not (math.isfinite(footprint) and footprint > 0):
+        raise ValueError(f"carve_volume(): footprint={footprint} must be a positive width (mask_footprint())")
+    t = volume.tsdf
+    ijk = np.argwhere(t < 1.0)   # voxels already empty cannot change
+    if not len(ijk):
+        return volume, 0.0
+    values = mask_hull_values(volume.origin + ijk * volume.voxel_size, views)
+    outside = values < level
+    i, j, k = ijk[outside].T
+    hull = np.clip((level - values[outside]) * footprint / volume.trunc, -1.0, 1.0).astype(t.dtype)
+    carved = t.copy()
+    carved[i, j, k] = np.maximum(t[i, j, k], hull)
+    return replace(volume, tsdf=carved), float(outside.mean())
 
 
 def smooth_hull(mesh, *, iterations: int = SMOOTH_ITERATIONS):

@@ -260,6 +260,8 @@ class RunConfig:
     mesh_depth: Literal["median", "mean"] = opt("median", "depth fused into the output mesh")
     mesh_refine: Literal["surfels", "none"] = opt("surfels", "move the fused mesh onto the surfels' own planes "
                                                             "(surfels) or keep the fused depth's surface (none)")
+    mesh_carve: bool = opt(True, "cut the output mesh back to the visual hull of the dataset's masks at "
+                                 "their full resolution (nothing outside any silhouette)")
     mesh_supersample: int = opt(0, "render the mesh's depth at this multiple of the training resolution "
                                    "(0: automatic)", lo=0, hi=8)
     hull_floor: bool = opt(True, "score the visual hull of the dataset's full-resolution masks, and a "

@@ -70,7 +70,7 @@ def mesh_supersample(trainer: Any, resolution: int) -> int:
 
 def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
               depth: str | None = None, render: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = None,
-              refine: str | None = None):
+              refine: str | None = None, carve: bool | None = None):
     """TSDF fusion of the surfels' depth seen from the trainer's training views
     (:func:`mi_claygs.geometry.fusion.fuse_rendered`).
 
@@ -86,6 +86,9 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
         refine: ``"surfels"`` moves the fused surface onto the surfels' own planes
             (:func:`mi_claygs.geometry.surfel_sdf.refine_volume`), ``"none"`` keeps it (default
             ``run.mesh_refine``).
+        carve: cut the fused volume back to the visual hull of the dataset's masks at their
+            full resolution (:func:`mi_claygs.geometry.hull.carve_volume`; default
+            ``run.mesh_carve``); like ``refine``, only for the surfels' own depth.
     """
     import mitsuba as mi
 
@@ -103,6 +106,17 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
 
         def refine_with(volume):
             return refine_volume(volume, s.centers, s.normals, s.scales, s.opacities)[0]
+
+    carve = trainer.config.run.mesh_carve if carve is None else carve
+    if render is None and carve:
+        from ..geometry.hull import carve_volume, mask_footprint
+
+        dataset, refined = trainer.dataset, refine_with
+        footprint = mask_footprint(dataset)
+
+        def refine_with(volume):
+            volume = refined(volume) if refined is not None else volume
+            return carve_volume(volume, dataset.train, footprint=footprint)[0]
 
     if render is None:
         aov = {"median": "median_depth", "mean": "depth"}[depth or trainer.config.run.mesh_depth]
