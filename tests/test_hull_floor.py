@@ -16,20 +16,25 @@ from mi_claygs.geometry.hull import MAX_RESOLUTION, floor_meshes, floor_resoluti
 from mi_claygs.metrics import normal_mae_deg
 
 
-@pytest.fixture(scope="module")
-def sphere(tmp_path_factory, variant):
-    """A chrome sphere, 24 + 3 views at 48² (the hull of a convex object is the object, up to
-    the carving's facets and the voxels)."""
+def _chrome_sphere(tmp_path_factory, name: str, spp: int):
+    """A chrome sphere, 24 + 3 views at 48², rendered (and its masks) at ``spp``."""
     from mi_claygs.data import load_dataset
     from mi_claygs.synth.materials import resolve_material
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
     cfg = replace(default_scene_config(), mesh="sphere", material=resolve_material("chrome"),
-                  material_name="chrome", views=24, test_views=3, width=48, height=48, spp=2,
+                  material_name="chrome", views=24, test_views=3, width=48, height=48, spp=spp,
                   clay_spp=2, max_depth=2)
-    folder = tmp_path_factory.mktemp("floor") / "sphere"
+    folder = tmp_path_factory.mktemp("floor") / name
     render_dataset(cfg, folder, progress=False)
     return load_dataset(folder)
+
+
+@pytest.fixture(scope="module")
+def sphere(tmp_path_factory, variant):
+    """A chrome sphere, 24 + 3 views at 48² (the hull of a convex object is the object, up to
+    the carving's facets and the voxels)."""
+    return _chrome_sphere(tmp_path_factory, "sphere", 2)
 
 
 def _out_with(mesh_path, folder):
@@ -144,16 +149,7 @@ def clean_sphere(tmp_path_factory, variant):
     """The sphere of :func:`sphere` with anti-aliased masks (16 spp, as a renderer's alpha is;
     at 2 spp a silhouette pixel's coverage is 0, 0.5 or 1, and the hull of such masks cuts
     into the object by up to a pixel, as it would with binary masks)."""
-    from mi_claygs.data import load_dataset
-    from mi_claygs.synth.materials import resolve_material
-    from mi_claygs.synth.scene import default_scene_config, render_dataset
-
-    cfg = replace(default_scene_config(), mesh="sphere", material=resolve_material("chrome"),
-                  material_name="chrome", views=24, test_views=3, width=48, height=48, spp=16,
-                  clay_spp=2, max_depth=2)
-    folder = tmp_path_factory.mktemp("floor") / "clean_sphere"
-    render_dataset(cfg, folder, progress=False)
-    return load_dataset(folder)
+    return _chrome_sphere(tmp_path_factory, "clean_sphere", 16)
 
 
 def test_carving_removes_only_what_stands_outside_the_silhouettes(clean_sphere):
