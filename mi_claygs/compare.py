@@ -122,15 +122,15 @@ def parse_method(spec: str) -> Method:
 
 # ------------------------------------------------------------------ formatting
 
-def _fmt(metric: str, v: float) -> str:
-    if metric == "chamfer" or "chamfer" in metric:
+def _fmt(metric: str, v: float, *, unit: bool = True) -> str:
+    if "chamfer" in metric:
         return f"{v:.5f}"
     if metric.endswith("_deg"):
-        return f"{v:.2f}°"
+        return f"{v:.2f}" + ("°" if unit else "")
     if metric == "psnr":
-        return f"{v:.2f} dB"
-    if metric == "wall_seconds":
-        return f"{v:.0f} s"
+        return f"{v:.2f}" + (" dB" if unit else "")
+    if metric.endswith("seconds"):
+        return f"{v:.0f}" + (" s" if unit else "")
     return f"{v:.4g}"
 
 
@@ -141,7 +141,7 @@ def mean_spread(metric: str, values: Sequence[float]) -> str:
     m = sum(values) / len(values)
     if len(values) == 1:
         return _fmt(metric, m)
-    return f"{_fmt(metric, m)} ± {_fmt(metric, (max(values) - min(values)) / 2).rstrip(' dBs°')}"
+    return f"{_fmt(metric, m)} ± {_fmt(metric, (max(values) - min(values)) / 2, unit=False)}"
 
 
 def change(metric: str, value: float, base: float) -> float:
