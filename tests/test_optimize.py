@@ -846,7 +846,8 @@ def test_fused_mesh_renders_finer_median_depth(tiny_dataset, tmp_path, monkeypat
     cams = [v.camera for v in tiny_dataset.test]
     cd = {}
     for k, depth in ((1, "mean"), (1, "median"), (3, "median")):
-        mesh = fuse_mesh(tr, resolution=96, supersample=k, depth=depth)
+        # Uncut (carve=False): the masks' hull would take off the coarse depth's bloat too.
+        mesh = fuse_mesh(tr, resolution=96, supersample=k, depth=depth, carve=False)
         assert seen["depths"][0].shape == (32 * k, 32 * k)
         assert seen["cams"][0].width == 32 * k
         cd[k, depth] = chamfer_nero(mesh, gt, cams).chamfer
