@@ -162,6 +162,73 @@ def _floor(methods: Sequence[Method], scene: str, key: str) -> float | None:
     return None
 
 
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _table(head: Sequence[str], rows: list[str]) -> list[str]:
+    return [_row(head), "|" + "---|" * len(head), *rows]
+
+
+def _means(methods: Sequence[Method], scenes: Sequence[str], metrics: Sequence[str]) -> list[str]:
+    """Each method's mean ± half the range per scene, and the scene's floor."""
+    rows = []
+    for sc in scenes:
+        for m in methods:
+            if seeds := m.seeds(sc):
+                rows.append(_row([sc, m.name, ", ".join(map(str, seeds)),
+                                  *(mean_spread(k, m.values(sc, k)) for k in metrics),
+                                  mean_spread("wall_seconds", m.values(sc, "wall_seconds"))]))
+        floor = []
+        for k in metrics:
+            if k in FLOORS:
+                raw, smooth = (_floor(methods, sc, key) for key in FLOORS[k][:2])
+                floor.append("; ".join(_fmt(k, v) if v is not None else "—" for v in (raw, smooth)))
+            else:
+                floor.append("")
+        if any(floor):
+            rows.append(_row([sc, "floor: hull; smoothed", "", *floor, ""]))
+    return _table(["scene", "method", "seeds", *(TITLES.get(k, k) for k in metrics), "wall"], rows)
+
+
+def _changes(methods: Sequence[Method], base: Method, scenes: Sequence[str],
+             metrics: Sequence[str]) -> list[str]:
+    """Each other method's change against ``base``, seed by seed (the seeds both have) and mean."""
+    rows = []
+    for sc in scenes:
+        for m in methods:
+            common = [s for s in m.seeds(sc) if (sc, s) in base.runs]
+            if m is base or not common:
+                continue
+            cells = [sc, f"{m.name} (seeds {', '.join(map(str, common))})"]
+            for k in metrics:
+                ch = [change(k, a, b) for s in common
+                      if (a := _number(m.runs[sc, s].metrics.get(k))) is not None
+                      and (b := _number(base.runs[sc, s].metrics.get(k))) is not None]
+                cells.append("—" if not ch else
+                             ", ".join(f"{100 * c:+.1f}%" for c in ch)
+                             + (f" (mean {100 * sum(ch) / len(ch):+.1f}%)" if len(ch) > 1 else ""))
+            rows.append(_row(cells))
+    return _table(["scene", "method", *(TITLES.get(k, k) for k in metrics)], rows)
+
+
+def _beats_floor(methods: Sequence[Method], scenes: Sequence[str]) -> list[str]:
+    """How many seeds of each method beat each metric's floor."""
+    rows = []
+    for sc in scenes:
+        for m in methods:
+            if not m.seeds(sc):
+                continue
+            cells = [sc, m.name]
+            for k, (raw, smooth, which) in FLOORS.items():
+                floor = _floor(methods, sc, (raw, smooth)[which])
+                vals = m.values(sc, k)
+                cells.append("—" if floor is None or not vals else
+                             f"{sum(v < floor for v in vals)} of {len(vals)}")
+            rows.append(_row(cells))
+    return _table(["scene", "method", "Chamfer", "mesh normal"], rows)
+
+
 def report(methods: Sequence[Method], *, baseline: str | None = None,
            metrics: Sequence[str] = DEFAULT_METRICS) -> str:
     """The Markdown report (see the module docstring)."""
@@ -172,62 +239,13 @@ def report(methods: Sequence[Method], *, baseline: str | None = None,
         raise CompareError(f"--baseline {baseline!r} is not one of the methods ({', '.join(names)})")
     scenes = _scenes(methods)
     lines = ["Mean ± half the range over the seeds; the floor is the visual hull of the "
-             "full-resolution masks (raw; smoothed).", ""]
-    head = ["scene", "method", "seeds", *(TITLES.get(k, k) for k in metrics), "wall"]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for sc in scenes:
-        for m in methods:
-            seeds = m.seeds(sc)
-            if not seeds:
-                continue
-            cells = [sc, m.name, ", ".join(map(str, seeds))]
-            cells += [mean_spread(k, m.values(sc, k)) for k in metrics]
-            cells.append(mean_spread("wall_seconds", m.values(sc, "wall_seconds")))
-            lines.append("| " + " | ".join(cells) + " |")
-        floor = []
-        for k in metrics:
-            if k in FLOORS:
-                raw, smooth = (_floor(methods, sc, key) for key in FLOORS[k][:2])
-                floor.append("; ".join(_fmt(k, v) if v is not None else "—" for v in (raw, smooth)))
-            else:
-                floor.append("")
-        if any(floor):
-            lines.append("| " + " | ".join([sc, "floor: hull; smoothed", "", *floor, ""]) + " |")
+             "full-resolution masks (raw; smoothed).", "", *_means(methods, scenes, metrics)]
     if baseline is not None:
         base = next(m for m in methods if m.name == baseline)
-        lines += ["", f"Change against {baseline} (same seed; negative is better), per seed and mean:", ""]
-        head = ["scene", "method", *(TITLES.get(k, k) for k in metrics)]
-        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for sc in scenes:
-            for m in methods:
-                if m is base:
-                    continue
-                common = [s for s in m.seeds(sc) if (sc, s) in base.runs]
-                if not common:
-                    continue
-                cells = [sc, f"{m.name} (seeds {', '.join(map(str, common))})"]
-                for k in metrics:
-                    ch = [change(k, a, b) for s in common
-                          if (a := _number(m.runs[sc, s].metrics.get(k))) is not None
-                          and (b := _number(base.runs[sc, s].metrics.get(k))) is not None]
-                    cells.append("—" if not ch else
-                                 ", ".join(f"{100 * c:+.1f}%" for c in ch)
-                                 + (f" (mean {100 * sum(ch) / len(ch):+.1f}%)" if len(ch) > 1 else ""))
-                lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Seeds that beat the floor (Chamfer: the raw hull; mesh normals: the smoothed hull):", ""]
-    lines += ["| scene | method | Chamfer | mesh normal |", "|---|---|---|---|"]
-    for sc in scenes:
-        for m in methods:
-            seeds = m.seeds(sc)
-            if not seeds:
-                continue
-            cells = [sc, m.name]
-            for k, (raw, smooth, which) in FLOORS.items():
-                floor = _floor(methods, sc, (raw, smooth)[which])
-                vals = m.values(sc, k)
-                cells.append("—" if floor is None or not vals else
-                             f"{sum(v < floor for v in vals)} of {len(vals)}")
-            lines.append("| " + " | ".join(cells) + " |")
+        lines += ["", f"Change against {baseline} (same seed; negative is better), per seed and mean:", "",
+                  *_changes(methods, base, scenes, metrics)]
+    lines += ["", "Seeds that beat the floor (Chamfer: the raw hull; mesh normals: the smoothed hull):", "",
+              *_beats_floor(methods, scenes)]
     return "\n".join(lines) + "\n"
 
 

@@ -12,6 +12,7 @@ scores both into ``metrics.json`` (``hull_*``, ``hull_smooth_*``).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -185,8 +186,6 @@ def carve_volume(volume: Any, views: Sequence[Any], *, footprint: float, level: 
         ``(carved volume, fraction of the non-empty voxels outside the hull)``; the volume passed
         in is left as it was.
     """
-    from dataclasses import replace
-
     if not (math.isfinite(footprint) and footprint > 0):
         raise ValueError(f"carve_volume(): footprint={footprint} must be a positive width (mask_footprint())")
     t = volume.tsdf
