@@ -376,13 +376,17 @@ def test_a_batch_larger_than_the_training_views_is_refused(tiny_dataset, tmp_pat
         Trainer(tiny_config(tmp_path, batch_views=17), tiny_dataset, progress=False)
 
 
-@pytest.mark.parametrize("branch,batch", [("colour", 1), ("shaded", 1), ("colour", 2), ("transfer", 1)])
+@pytest.mark.parametrize("branch,batch", [("colour", 1), ("shaded", 1), ("colour", 2), ("transfer", 1),
+                                          ("coarse-to-fine", 1)])
 def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch, batch):
     """... also with the clay transfer refreshed every 4 iterations: stopped at 6, the checkpoint
-    carries the transfer of iteration 4 (recomputed on resume, it would differ)."""
+    carries the transfer of iteration 4 (recomputed on resume, it would differ); and coarse to
+    fine, stopped after the switch to full resolution (the resumed run must not go back)."""
     from mi_claygs.train.trainer import Trainer
 
     extra = {"clay_branch": branch}
+    if branch == "coarse-to-fine":
+        extra = {"res": 2, "fine_res": 1, "fine_from": 10}
     if branch == "transfer":
         extra = {"clay_branch": "shaded", "clay_shading": "forward", "clay_transfer": True,
                  "clay_transfer_every": 4, "clay_transfer_rays": 8, "clay_transfer_offset": 0.05}
@@ -399,11 +403,13 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch, bat
                                densify_until=20, batch_views=batch, **extra)
         a = Trainer(half_cfg, tiny_dataset, progress=False)
         # Shaded clay: stop inside the clay phase, whose SH light the checkpoint must carry.
-        while a.iteration < (13 if branch == "colour" else 6):
+        while a.iteration < (6 if branch in ("shaded", "transfer") else 13):
             a.step()
         a.save_checkpoint(tmp_path / "b" / "checkpoint.npz")
         b = Trainer(half_cfg, tiny_dataset, progress=False)
         b.load_checkpoint(tmp_path / "b" / "checkpoint.npz")
+        if branch == "coarse-to-fine":
+            assert b.views_res == 1 and b.views[0].camera.width == 32
         b.train()
     finally:
         dr.set_thread_count(threads)
@@ -415,6 +421,37 @@ def test_resume_matches_an_uninterrupted_run(tiny_dataset, tmp_path, branch, bat
     if branch in ("shaded", "transfer"):
         np.testing.assert_allclose(np.array(full.clay_params["clay_light_sh"]),
                                    np.array(b.clay_params["clay_light_sh"]), atol=1e-6)
+
+
+def test_coarse_to_fine_trains_on_the_finer_views_from_fine_from(tiny_dataset, tmp_path):
+    """``--res 2 --fine-res 1 --fine-from 6``: iterations 0-5 render 16² views, from 6 on the
+    32² ones, whose targets are those a ``--res 1`` run trains on; the views drawn are the same
+    as without the switch (one random stream), and the outputs are made at the finer size."""
+    from mi_claygs.train.trainer import Trainer
+    from mi_claygs.train.views import prepare_views
+
+    cfg = tiny_config(tmp_path, res=2, fine_res=1, fine_from=6, iters=10, clay_iters=4)
+    tr = Trainer(cfg, tiny_dataset, progress=False)
+    plain = Trainer(tiny_config(tmp_path / "plain", res=2, iters=10, clay_iters=4), tiny_dataset,
+                    progress=False)
+    sizes, drawn, plain_drawn = [], [], []
+    for _ in range(10):
+        state = tr.rng.bit_generator.state
+        drawn.append(tr.views.index(tr.draw_views()[0][0]))
+        tr.rng.bit_generator.state = state   # the step draws the same again
+        plain_drawn.append(plain.views.index(plain.draw_views()[0][0]))
+        tr.step()
+        sizes.append(tuple(int(x) for x in tr.views[0].sensor.film().crop_size()))
+    assert sizes == [(16, 16)] * 6 + [(32, 32)] * 4   # the views after iteration k
+    assert drawn == plain_drawn
+    full = prepare_views(tiny_dataset, "train", 1, with_clay=True)
+    for v, w in zip(tr.views, full):
+        assert v.name == w.name
+        np.testing.assert_array_equal(np.array(v.rgb_linear), np.array(w.rgb_linear))
+        np.testing.assert_array_equal(np.array(v.clay_linear), np.array(w.clay_linear))
+    from mi_claygs.train.outputs import mesh_supersample
+
+    assert mesh_supersample(tr, 48) == 2   # from the 32² views: round(1.5 * 48 / 32)
 
 
 def test_checkpoint_of_another_format_is_refused(tiny_dataset, tmp_path):
@@ -524,6 +561,11 @@ def test_config_round_trip_and_errors(tmp_path):
             apply_overrides(Config(), {name: value, "lambda_normal": 0.0}, source="t").validate()
     with pytest.raises(ValueError, match="unknown preset"):
         preset("quick")
+    for bad in ({"res": 1, "fine_res": 2, "fine_from": 10}, {"res": 2, "fine_res": 1, "fine_from": 1000}):
+        with pytest.raises(ValueError, match=r"fine_res=\d from fine_from=\d+ never refines the training "
+                                             r"views .*: give --fine-res at most --res and --fine-from "
+                                             r"below --iters, or --fine-res 0"):
+            apply_overrides(preset("default"), bad, source="t").validate()
 
 
 def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path):

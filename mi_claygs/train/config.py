@@ -78,6 +78,13 @@ class DataConfig:
     res: int = opt(1, "integer downscale factor of the images (2 halves the resolution)", lo=1)
     clay: str = opt("rendered", "clay images: rendered, folder:PATH, folder+paste:PATH, none, or an adapter name")
     max_views: int = opt(0, "views used for training (0: all)", lo=0)
+    fine_res: int = opt(0, "coarse to fine: the downscale factor from --fine-from on, finer than --res "
+                           "(e.g. --res 2 --fine-res 1; 0: --res throughout)", lo=0)
+    fine_from: int = opt(0, "iteration from which the training views are at --fine-res", lo=0)
+
+    def res_at(self, it: int) -> int:
+        """The downscale factor of the training views at iteration ``it``."""
+        return self.fine_res if self.fine_res and it >= self.fine_from else self.res
 
 
 @dataclass
@@ -295,6 +302,11 @@ class Config:
                 if allowed is not None and value not in allowed:
                     raise ValueError(f"config: {f.name}={value!r} is not one of {', '.join(allowed)} ({flag})")
                 check_range(f, value, flag)
+        d = self.data
+        if d.fine_res and not (d.fine_res <= d.res and d.fine_from < self.schedule.iters):
+            raise ValueError(f"config: fine_res={d.fine_res} from fine_from={d.fine_from} never refines the "
+                             f"training views (--res {d.res}, {self.schedule.iters} iterations): give "
+                             f"--fine-res at most --res and --fine-from below --iters, or --fine-res 0")
         if not self.schedule.clay_iters <= self.schedule.iters:
             raise ValueError(f"config: clay_iters={self.schedule.clay_iters} must lie in [0, iters="
                              f"{self.schedule.iters}] (--clay-iters)")

@@ -14,12 +14,9 @@ N_smooth = (1 - t/T) sg(N) + (t/T) N.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import signal
 import sys
-import threading
 import time
 import warnings
 from dataclasses import replace
@@ -34,6 +31,7 @@ from . import build, checkpoint
 from .checkpoint import CHECKPOINT
 from .config import Config
 from .errors import TrainingError
+from .interrupts import interrupts_between_steps
 from .losses import Renders, training_loss
 from .schedule import Phase, phase_at, position_lr
 from .strategy import DensifyStrategy, ndc_gradient
@@ -64,7 +62,8 @@ class Trainer:
         mi_claygs.set_variant(config.run.variant)
         c = config
         self.center, self.radius = dataset.bounding_sphere()
-        self.views = prepare_views(dataset, "train", c.data.res, with_clay=c.clay_enabled,
+        self.views_res = c.data.res_at(0)   # the downscale factor of self.views
+        self.views = prepare_views(dataset, "train", self.views_res, with_clay=c.clay_enabled,
                                    max_views=c.data.max_views)
         if len(self.views) < FEW_VIEWS:
             warnings.warn(f"{len(self.views)} training view{'s' if len(self.views) > 1 else ''}: "
@@ -144,6 +143,17 @@ class Trainer:
             self.params.set_dirty("surfels.centers")   # the scene rebuilds its BVH
             self.params.update()
         return want
+
+    def sync_views(self) -> None:
+        """Loads the training views again if the current iteration trains at another resolution
+        (``--fine-res`` from ``--fine-from``); the draws of views do not change."""
+        c = self.config
+        res = c.data.res_at(self.iteration)
+        if res != self.views_res:
+            self.views = prepare_views(self.dataset, "train", res, with_clay=c.clay_enabled,
+                                       max_views=c.data.max_views)
+            self.views_res = res
+            self.pick_proxy()   # for the new ray count
 
     @property
     def shape(self) -> Any:
@@ -238,6 +248,7 @@ class Trainer:
         """Runs one iteration; returns its loss terms (averaged over the iteration's views)."""
         import drjit as dr
 
+        self.sync_views()
         c, it = self.config, self.iteration
         if self._transfer_due(it):
             self.clay.update_clay_transfer(self.scene, seed=it)
@@ -328,7 +339,7 @@ class Trainer:
                    desc="mi_claygs", unit="it", dynamic_ncols=True)
         t0 = time.perf_counter()
         try:
-            with _interrupts_between_steps() as interrupted:
+            with interrupts_between_steps() as interrupted:
                 while self.iteration < c.schedule.iters:
                     self._train_step(t0, callback, bar, ckpt)
                     if interrupted():
@@ -384,6 +395,7 @@ class Trainer:
     def load_checkpoint(self, path: str | os.PathLike) -> None:
         """Restores a checkpoint written by :meth:`save_checkpoint`."""
         checkpoint.load_checkpoint(self, path)
+        self.sync_views()   # the restored iteration's resolution
         self.pick_proxy()   # for the restored surfel count
 
     # ----------------------------------------------------------- results
@@ -425,26 +437,3 @@ class Trainer:
         return {"rgb": img[..., :3], "alpha": img[..., 3], "depth": img[..., 4],
                 "normal": img[..., 5:8], "clay": cimg[..., :3], "clay_alpha": cimg[..., 3],
                 "clay_depth": cimg[..., 4], "clay_normal": cimg[..., 5:8]}
-
-
-@contextlib.contextmanager
-def _interrupts_between_steps():
-    """Holds a Ctrl-C (SIGINT) until the running iteration is done: yields a function that says
-    whether one came. Raised inside a step, KeyboardInterrupt could leave the surfels half
-    updated, or reach Dr.Jit inside a custom operation, which reports it as another error. A
-    second Ctrl-C interrupts at once. Outside the main thread nothing changes."""
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
-        return
-    got: list = []
-
-    def handler(signum, frame):
-        if got:
-            raise KeyboardInterrupt
-        got.append(signum)
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield lambda: bool(got)
-    finally:
-        signal.signal(signal.SIGINT, previous)
