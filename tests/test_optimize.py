@@ -566,6 +566,8 @@ def test_config_round_trip_and_errors(tmp_path):
                                              r"views .*: give --fine-res at most --res and --fine-from "
                                              r"below --iters, or --fine-res 0"):
             apply_overrides(preset("default"), bad, source="t").validate()
+    with pytest.raises(ValueError, match=r"fine_from=500 does nothing without fine_res; give --fine-res"):
+        apply_overrides(preset("default"), {"fine_from": 500}, source="t").validate()
 
 
 def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path):

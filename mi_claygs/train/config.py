@@ -307,6 +307,9 @@ class Config:
             raise ValueError(f"config: fine_res={d.fine_res} from fine_from={d.fine_from} never refines the "
                              f"training views (--res {d.res}, {self.schedule.iters} iterations): give "
                              f"--fine-res at most --res and --fine-from below --iters, or --fine-res 0")
+        if d.fine_from and not d.fine_res:
+            raise ValueError(f"config: fine_from={d.fine_from} does nothing without fine_res; give --fine-res "
+                             f"(e.g. 1: full resolution from that iteration) or drop --fine-from")
         if not self.schedule.clay_iters <= self.schedule.iters:
             raise ValueError(f"config: clay_iters={self.schedule.clay_iters} must lie in [0, iters="
                              f"{self.schedule.iters}] (--clay-iters)")
