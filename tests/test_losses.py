@@ -111,6 +111,28 @@ def test_blur_fast_path_matches_plain_ad(variant):
     np.testing.assert_allclose(results[0][0], ref, atol=1e-6)
 
 
+def test_ssim_fast_path_matches_plain_ad_with_a_fixed_or_a_moving_reference(variant):
+    """The fast SSIM blurs the statistics that carry gradients through the custom op and a
+    fixed reference's plainly: its gradients (of the image, and of a reference that moves too)
+    equal AD through the gathers."""
+    a, b = _images(19, 14, seed=5)
+    grads = {}
+    for fast in (True, False):
+        for ref_moves in (False, True):
+            x, y = mi.TensorXf(a), mi.TensorXf(b)
+            dr.enable_grad(x)
+            if ref_moves:
+                dr.enable_grad(y)
+            dr.backward(losses.ssim(x, y, fast=fast))
+            grads[fast, ref_moves] = (np.array(dr.grad(x)), np.array(dr.grad(y)) if ref_moves else None)
+    for ref_moves in (False, True):
+        fast, plain = grads[True, ref_moves], grads[False, ref_moves]
+        assert np.abs(plain[0]).max() > 1e-4
+        np.testing.assert_allclose(fast[0], plain[0], atol=1e-6)
+        if ref_moves:
+            np.testing.assert_allclose(fast[1], plain[1], atol=1e-6)
+
+
 # --------------------------------------------------------------------------
 #  L1, D-SSIM + L1 and their gradients
 # --------------------------------------------------------------------------

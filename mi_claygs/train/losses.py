@@ -167,9 +167,16 @@ class _BlurOp(dr.CustomOp):
 
 def _blur_arrays(arrays: list[mi.Float], taps: np.ndarray, h: int, w: int, c: int, *,
                  fast: bool) -> list[mi.Float]:
-    if fast and any(dr.grad_enabled(a) for a in arrays):
-        return list(dr.custom(_BlurOp, list(arrays), taps, h, w, c))
-    return _separable(arrays, taps, h, w, c)
+    """:func:`_separable` of ``arrays``; with ``fast``, those that carry gradients go through
+    :class:`_BlurOp` together and the others (a target's statistics) plain, so the adjoint
+    blurs only what a gradient can reach."""
+    grad = [dr.grad_enabled(a) for a in arrays]
+    if not (fast and any(grad)):
+        return _separable(arrays, taps, h, w, c)
+    moving = iter(dr.custom(_BlurOp, [a for a, g in zip(arrays, grad) if g], taps, h, w, c))
+    still = [a for a, g in zip(arrays, grad) if not g]
+    fixed = iter(_separable(still, taps, h, w, c) if still else [])
+    return [next(moving) if g else next(fixed) for g in grad]
 
 
 def blur(img: mi.TensorXf, *, window: int = SSIM_WINDOW, sigma: float = SSIM_SIGMA,
