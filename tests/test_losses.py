@@ -208,6 +208,27 @@ def _plane_depth(cam: Camera, normal: np.ndarray, offset: float) -> np.ndarray:
     return t.reshape(cam.height, cam.width)
 
 
+def test_pixel_rays_on_the_device_equal_the_cameras_numpy_rays(variant):
+    """The depth normals' rays, computed inside the loss's kernels, are the float32 roundings of
+    the camera's own double-precision ``ray_directions`` and ``pixel_ray_norms`` (the
+    obviously-correct twin), pixel for pixel, on a non-square view with an off-centre
+    principal point; and ``depth_to_points`` puts a ray distance where the NumPy rays do."""
+    cam = Camera.look_at([0.7, -2.5, 1.1], [0.1, 0.2, 0], [0, 0, 1], fov_deg=40, width=23, height=17)
+    cam.K[0, 2] += 1.7
+    cam.K[1, 2] -= 0.6
+    u, v = np.meshgrid(np.arange(23) + 0.5, np.arange(17) + 0.5)
+    ref = cam.ray_directions(np.stack([u.ravel(), v.ravel()], 1))
+    dirs, norms = regularizers._pixel_rays(cam)
+    got = np.stack([np.array(dirs.x), np.array(dirs.y), np.array(dirs.z)], 1)
+    np.testing.assert_array_equal(got, ref.astype(np.float32))
+    np.testing.assert_allclose(np.array(norms), cam.pixel_ray_norms().ravel(), rtol=1e-15)
+    depth = np.random.default_rng(1).uniform(1.0, 3.0, (17, 23)).astype(np.float32)
+    p = regularizers.depth_to_points(mi.TensorXf(depth), cam, near_clip=0.01)
+    want = cam.center + ref * (depth.ravel() + 0.01 * cam.pixel_ray_norms().ravel())[:, None]
+    np.testing.assert_allclose(np.stack([np.array(p.x), np.array(p.y), np.array(p.z)], 1), want,
+                               atol=1e-5)
+
+
 @pytest.mark.parametrize("step", [1, 2, 3])
 def test_depth_to_normal_of_a_plane_faces_the_camera(variant, step):
     """At every stencil reach k the plane's own normal, facing the camera, inside a border of k

@@ -23,13 +23,21 @@ if TYPE_CHECKING:
 #  Normals from depth, normal consistency (2DGS)
 # --------------------------------------------------------------------------
 
-def _pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """Unit world directions ``[H*W, 3]`` through pixel centres and their ray norms ``[H*W]``."""
-    u = np.arange(camera.width) + 0.5
-    v = np.arange(camera.height) + 0.5
-    uu, vv = np.meshgrid(u, v)
-    uv = np.stack([uu.ravel(), vv.ravel()], 1)
-    return camera.ray_directions(uv), camera.pixel_ray_norms().ravel()
+def _pixel_rays(camera: Camera) -> tuple[mi.Vector3f, mi.Float64]:
+    """Unit world directions through the pixel centres (row-major, ``H*W`` wide) and the norms
+    (double) of their camera-space rays ``((u-cx)/fx, (v-cy)/fy, 1)``: what
+    :meth:`~mi_claygs.data.cameras.Camera.ray_directions` and ``pixel_ray_norms`` give, computed
+    in double precision on the device, inside the loss's kernels (in NumPy, every call of every
+    iteration cost about 15 ms at 256², as much as the rest of the depth normals)."""
+    w, h = camera.width, camera.height
+    K, R = camera.K, camera.c2w[:3, :3]
+    pix = dr.arange(mi.UInt32, w * h)
+    x = (mi.Float64(pix % w) + 0.5 - float(K[0, 2])) / float(K[0, 0])
+    y = (mi.Float64(pix // w) + 0.5 - float(K[1, 2])) / float(K[1, 1])
+    d = [float(R[r, 0]) * x + float(R[r, 1]) * y + float(R[r, 2]) for r in range(3)]
+    length = dr.sqrt(dr.square(d[0]) + dr.square(d[1]) + dr.square(d[2]))
+    dirs = mi.Vector3f(*(mi.Float(c / length) for c in d))
+    return dirs, dr.sqrt(1.0 + dr.square(x) + dr.square(y))
 
 
 def depth_to_points(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_distance",
@@ -56,14 +64,13 @@ def depth_to_points(depth: mi.TensorXf, camera: Camera, *, kind: str = "ray_dist
                          f"camera is {w}x{h}; pass the depth map of this view")
     if kind not in ("ray_distance", "planar"):
         raise ValueError(f"depth_to_points(): kind={kind!r}; use 'ray_distance' or 'planar'")
-    dirs, norms = _pixel_rays(camera)
+    d, norms = _pixel_rays(camera)
     t = depth.array
     if kind == "planar":
-        t = t * mi.Float(norms.astype(np.float32))
+        t = t * mi.Float(norms)
     elif near_clip:
-        t = t + mi.Float((near_clip * norms).astype(np.float32))
+        t = t + mi.Float(float(near_clip) * norms)
     o = camera.center
-    d = mi.Vector3f(*[mi.Float(dirs[:, i].astype(np.float32)) for i in range(3)])
     return mi.Vector3f(float(o[0]), float(o[1]), float(o[2])) + d * t
 
 
