@@ -136,7 +136,7 @@ def start_line(config: Config, trainer: Trainer) -> str:
     scale = {1: "full resolution"}
     views = f"{len(trainer.views)} views at {scale.get(d.res, f'1/{d.res} resolution')}"
     if d.fine_res and d.fine_res != d.res:
-        views += f", at {scale.get(d.fine_res, f'1/{d.fine_res}')} from iteration {d.fine_from} (--fine-res)"
+        views += f", at {scale.get(d.fine_res, f'1/{d.fine_res} resolution')} from iteration {d.fine_from} (--fine-res)"
     return (f"training: {s.iters} iterations{clay}, {views}, "
             f"{trainer.surfel_count} surfels {start}; a centre can travel at most about {reach:.3g} "
             f"scene radii (--lr-centers, --lr-centers-final){method}")

@@ -580,8 +580,9 @@ def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path)
     line = start_line(c, Trainer(c, tiny_dataset, progress=False))
     reach = c.optim.center_reach(60)
     assert 0.001 < reach < 0.01
-    assert line.startswith("training: 60 iterations, clay for the first 30, 16 views, 1500 surfels on "
-                           "the visual hull carved by the clay (up to 0.12 radii, --init-carve);")
+    assert line.startswith("training: 60 iterations, clay for the first 30, 16 views at full resolution, "
+                           "1500 surfels on the visual hull carved by the clay (up to 0.12 radii, "
+                           "--init-carve);")
     assert f"at most about {reach:.3g} scene radii" in line
     c = tiny_config(tmp_path, lambda_clay=0.0, lr_centers_final=1.0, init_carve=0.0)
     line = start_line(c, Trainer(c, tiny_dataset, progress=False))
@@ -590,6 +591,11 @@ def test_start_line_states_the_run_and_the_centres_reach(tiny_dataset, tmp_path)
     c = tiny_config(tmp_path, clay="none")
     line = start_line(c, Trainer(c, tiny_dataset, progress=False))
     assert ", no clay, " in line and "surfels on the visual hull, not carved (no clay images);" in line
+    for res, fine, views in ((2, 0, "16 views at 1/2 resolution, "),
+                             (4, 2, "16 views at 1/4 resolution, at 1/2 resolution from iteration 30 (--fine-res), "),
+                             (2, 1, "16 views at 1/2 resolution, at full resolution from iteration 30 (--fine-res), ")):
+        c = tiny_config(tmp_path, res=res, fine_res=fine, fine_from=30 if fine else 0)
+        assert views in start_line(c, Trainer(c, tiny_dataset, progress=False))
 
 
 def test_cli_help_lists_every_option(capsys, monkeypatch):

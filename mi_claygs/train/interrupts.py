@@ -5,10 +5,11 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+from typing import Callable, Iterator
 
 
 @contextlib.contextmanager
-def interrupts_between_steps():
+def interrupts_between_steps() -> Iterator[Callable[[], bool]]:
     """Holds a Ctrl-C (SIGINT) until the running iteration is done: yields a function that says
     whether one came. Raised inside a step, KeyboardInterrupt could leave the surfels half
     updated, or reach Dr.Jit inside a custom operation, which reports it as another error. A
