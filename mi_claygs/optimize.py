@@ -133,10 +133,12 @@ def start_line(config: Config, trainer: Trainer) -> str:
         changed = deviations(config)
         method = f"; the {m.method} model (--method){' but ' + ', '.join(changed) if changed else ''}"
     d = config.data
-    scale = {1: "full resolution"}
-    views = f"{len(trainer.views)} views at {scale.get(d.res, f'1/{d.res} resolution')}"
+
+    def at(res: int) -> str:
+        return "full resolution" if res == 1 else f"1/{res} resolution"
+    views = f"{len(trainer.views)} views at {at(d.res)}"
     if d.fine_res and d.fine_res != d.res:
-        views += f", at {scale.get(d.fine_res, f'1/{d.fine_res} resolution')} from iteration {d.fine_from} (--fine-res)"
+        views += f", at {at(d.fine_res)} from iteration {d.fine_from} (--fine-res)"
     return (f"training: {s.iters} iterations{clay}, {views}, "
             f"{trainer.surfel_count} surfels {start}; a centre can travel at most about {reach:.3g} "
             f"scene radii (--lr-centers, --lr-centers-final){method}")

@@ -63,8 +63,7 @@ class Trainer:
         c = config
         self.center, self.radius = dataset.bounding_sphere()
         self.views_res = c.data.res_at(0)   # the downscale factor of self.views
-        self.views = prepare_views(dataset, "train", self.views_res, with_clay=c.clay_enabled,
-                                   max_views=c.data.max_views)
+        self.views = self._train_views(self.views_res)
         if len(self.views) < FEW_VIEWS:
             warnings.warn(f"{len(self.views)} training view{'s' if len(self.views) > 1 else ''}: "
                           f"multi-view reconstruction needs views from many sides (the field's "
@@ -144,15 +143,17 @@ class Trainer:
             self.params.update()
         return want
 
+    def _train_views(self, res: int) -> list[TrainView]:
+        """The training views at downscale ``res``."""
+        c = self.config
+        return prepare_views(self.dataset, "train", res, with_clay=c.clay_enabled, max_views=c.data.max_views)
+
     def sync_views(self) -> None:
         """Loads the training views again if the current iteration trains at another resolution
         (``--fine-res`` from ``--fine-from``); the draws of views do not change."""
-        c = self.config
-        res = c.data.res_at(self.iteration)
+        res = self.config.data.res_at(self.iteration)
         if res != self.views_res:
-            self.views = prepare_views(self.dataset, "train", res, with_clay=c.clay_enabled,
-                                       max_views=c.data.max_views)
-            self.views_res = res
+            self.views, self.views_res = self._train_views(res), res
             self.pick_proxy()   # for the new ray count
 
     @property
