@@ -28,6 +28,12 @@ def geometry_aovs(config: Config) -> str:
     return aovs
 
 
+def march_properties(config: Config) -> dict[str, Any]:
+    """The march's properties (hit budget, early termination) that every integrator of a run
+    shares: its training branches and the renders its outputs are made from."""
+    return {"max_hits": config.render.max_hits, "min_transmittance": config.render.min_transmittance}
+
+
 def reflective_integrator(config: Config) -> Any:
     """The reflective branch (``claygs``) of a run."""
     import mitsuba as mi
@@ -35,7 +41,7 @@ def reflective_integrator(config: Config) -> Any:
     c = config
     return mi.load_dict({"type": "claygs", "aovs": geometry_aovs(c), "indirect": c.render.indirect,
                          "visibility": "off" if c.render.visibility == "mesh" else c.render.visibility,
-                         "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
+                         **march_properties(c), "env_levels": c.model.env_levels})
 
 
 def clay_integrator(config: Config) -> Any:
@@ -46,12 +52,12 @@ def clay_integrator(config: Config) -> Any:
     c = config
     aovs = geometry_aovs(c)
     if c.loss.clay_branch != "shaded":
-        return mi.load_dict({"type": "claygs_clay", "aovs": aovs, "max_hits": c.render.max_hits})
+        return mi.load_dict({"type": "claygs_clay", "aovs": aovs, **march_properties(c)})
     options = c.clay_shading_options(surfel_albedo=c.surfel_clay_albedo and c.clay_enabled)
     clay = {property_name(f.name): getattr(options, f.name) for f in fields(options)
             if getattr(options, f.name) is not None}
     return mi.load_dict({"type": "claygs", "aovs": aovs, "indirect": "off", "visibility": "off", **clay,
-                         "max_hits": c.render.max_hits, "env_levels": c.model.env_levels})
+                         **march_properties(c), "env_levels": c.model.env_levels})
 
 
 def training_scene(config: Config, surfels: SurfelSet, integrator: Any) -> Any:

@@ -120,6 +120,8 @@ class RenderConfig:
     indirect: Literal["sh", "traced", "off"] = opt("sh", "indirect light of the reflective branch")
     visibility: Literal["surfels", "mesh", "off"] = opt("surfels", "visibility of the environment along reflected rays")
     max_hits: int = opt(128, "hit budget per ray (too few: surfels look transparent)", lo=1)
+    min_transmittance: float = opt(
+        1e-3, "a ray stops compositing once its transmittance is below this", lo=0, hi=0.5)
     proxy: Literal["auto", "triangle", "quad"] = opt(
         "auto", "the surfels' ray-tracing proxy (renders equal to rounding; auto: the cheaper one)")
     spp: int = opt(1, "samples per pixel per training render", lo=1)

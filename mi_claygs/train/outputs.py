@@ -21,6 +21,7 @@ from ..data.cameras import NEAR_CLIP
 from ..geometry.fusion import fuse_rendered
 from ..imageio import write_exr, write_png
 from . import run_folder
+from .build import march_properties
 from .plots import plot_curves, write_history_csv
 from .report import compare_picture, evaluation_views, normal_picture, render_result
 
@@ -121,7 +122,7 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
     if render is None:
         aov = {"median": "median_depth", "mean": "depth"}[depth or trainer.config.run.mesh_depth]
         integrator = mi.load_dict({"type": "claygs_clay", "aovs": f"alpha,{aov}",
-                                   "max_hits": trainer.config.render.max_hits})
+                                   **march_properties(trainer.config)})
 
         def render(sensor):
             img = np.array(mi.render(trainer.scene, sensor=sensor, integrator=integrator, spp=1))
