@@ -11,6 +11,8 @@ The Markdown report holds, per scene:
   full-resolution masks, raw and smoothed; docs/protocol.md);
 * with ``--baseline NAME``, each other method's change against the baseline, seed by seed
   (the same seed of both) and their mean;
+* the true mesh's own faces, flat-shaded, scored as a mesh (``truth_facets_normal_mae_deg``):
+  what an exact geometry scores against smooth-shaded true normals;
 * how many seeds beat the floor: the Chamfer against the raw hull, the mesh's normals against
   the smoothed hull (the floor of each).
 
@@ -27,6 +29,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
+
+from .evaluate import FACET_KEY
 
 #: Metrics of ``metrics.json`` the report shows by default, and how each prints.
 DEFAULT_METRICS = ("chamfer", "mesh_normal_mae_deg", "normal_mae_deg", "psnr")
@@ -188,6 +192,10 @@ def _means(methods: Sequence[Method], scenes: Sequence[str], metrics: Sequence[s
                 floor.append("")
         if any(floor):
             rows.append(_row([sc, "floor: hull; smoothed", "", *floor, ""]))
+        facets = _floor(methods, sc, FACET_KEY)
+        if facets is not None and "mesh_normal_mae_deg" in metrics:
+            rows.append(_row([sc, "true mesh, flat-shaded", "", *(
+                _fmt(k, facets) if k == "mesh_normal_mae_deg" else "" for k in metrics), ""]))
     return _table(["scene", "method", "seeds", *(TITLES.get(k, k) for k in metrics), "wall"], rows)
 
 

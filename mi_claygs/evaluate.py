@@ -59,6 +59,8 @@ METRICS_FILE = "metrics.json"
 METRIC_KEYS = ("psnr", "ssim", "normal_mae_deg", "chamfer")
 #: The visual-hull floor's keys (:func:`hull_metrics`), each mesh's Chamfer and normal MAE.
 HULL_KEYS = ("hull_chamfer", "hull_normal_mae_deg", "hull_smooth_chamfer", "hull_smooth_normal_mae_deg")
+#: The normal MAE of the true mesh's own faces (:func:`facet_floor`).
+FACET_KEY = "truth_facets_normal_mae_deg"
 
 
 class EvaluationError(ValueError):
@@ -184,6 +186,23 @@ def mesh_normal_mae(mesh, dataset, *, views: list[tuple[Any, np.ndarray]] | None
     return float(np.mean([normal_mae_deg(p, n, v.mask() > 0.5) for p, (v, n) in zip(maps, views)]))
 
 
+def facet_floor(dataset, *, views: list[tuple[Any, np.ndarray]] | None = None) -> float | None:
+    """The normal MAE of the true mesh's own geometry: its faces, flat-shaded, scored as a
+    reconstruction is (:func:`mesh_normal_mae`). The true normal maps are smooth-shaded (the
+    normals interpolated over each face, as the images were rendered), so a reconstruction of
+    the geometry itself, however exact, scores this much; on a coarse mesh it is degrees
+    (``mi-claygs-synth --subdivide`` renders a mesh whose faces and shading agree). ``None``
+    without a true mesh or views with true normals."""
+    if dataset.mesh_path is None or not Path(dataset.mesh_path).is_file():
+        return None
+    views = _normal_views(dataset) if views is None else views
+    if not views:
+        return None
+    flat = _load_mesh(Path(dataset.mesh_path), "ground-truth mesh")
+    flat.unmerge_vertices()   # every face its own vertices: the vertex normals are the face's
+    return mesh_normal_mae(flat, dataset, views=views)
+
+
 def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, Any]:
     """The visual-hull floor (:data:`HULL_KEYS`, ``None`` where not computable): the hull of the
     dataset's full-resolution masks and a smoothed copy
@@ -299,7 +318,9 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
                                   f"delete it")
     metrics.update(image_metrics(out, dataset))
     metrics.update(geometry_metrics(mesh, dataset, gt_points=pts))
-    metrics["mesh_normal_mae_deg"] = mesh_normal_mae(mesh, dataset)
+    views = _normal_views(dataset)
+    metrics["mesh_normal_mae_deg"] = mesh_normal_mae(mesh, dataset, views=views)
+    metrics[FACET_KEY] = facet_floor(dataset, views=views)
     if hull:
         metrics.update(hull_metrics(dataset, gt_points=pts))
     metrics["dataset"] = str(dataset.root)
@@ -316,7 +337,7 @@ def format_table(metrics: dict[str, Any]) -> str:
     scored)."""
     rows = [(k, metrics.get(k)) for k in METRIC_KEYS]
     for k in ("mesh_normal_mae_deg", "chamfer_accuracy", "chamfer_completeness", "chamfer_protocol",
-              *HULL_KEYS):
+              *HULL_KEYS, FACET_KEY):
         if metrics.get(k) is not None:
             rows.append((k, metrics[k]))
     width = max(len(k) for k, _ in rows)

@@ -12,7 +12,7 @@ from mi_claygs.train.config import Config
 from mi_claygs.train.config_io import to_toml
 
 FLOOR = {"hull_chamfer": 0.0050, "hull_smooth_chamfer": 0.0060,
-         "hull_normal_mae_deg": 8.0, "hull_smooth_normal_mae_deg": 7.0}
+         "hull_normal_mae_deg": 8.0, "hull_smooth_normal_mae_deg": 7.0, "truth_facets_normal_mae_deg": 5.5}
 
 
 def write_run(folder, seed: int, **metrics) -> None:
@@ -47,6 +47,8 @@ def test_the_report_holds_means_spreads_paired_changes_and_floor_counts(runs):
     # Mean +- half the range: A's Chamfer (0.0040, 0.0044) -> 0.00420 +- 0.00020.
     assert "| A | ours | 0, 1 | 0.00420 ± 0.00020 | 7.00° ± 0.50 | 30.50 dB ± 0.50 | 101 s ± 1 |" in lines
     assert "| A | floor: hull; smoothed |  | 0.00500; 0.00600 | 8.00°; 7.00° |  |  |" in lines
+    # What the true geometry itself scores, in the mesh-normal column only.
+    assert "| A | true mesh, flat-shaded |  |  | 5.50° |  |  |" in lines
     # Paired by seed: seed 0 0.0040 vs 0.0050 = -20%, seed 1 0.0044 vs 0.0040 = +10%; PSNR higher
     # is better, so a higher PSNR is a negative change.
     row = next(ln for ln in lines if ln.startswith("| A | ours (seeds 0, 1)"))

@@ -11,20 +11,20 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mi_claygs.evaluate import HULL_KEYS, evaluate, format_table, hull_metrics
+from mi_claygs.evaluate import FACET_KEY, HULL_KEYS, evaluate, facet_floor, format_table, hull_metrics
 from mi_claygs.geometry.hull import MAX_RESOLUTION, floor_meshes, floor_resolution, mesh_normal_maps
 from mi_claygs.metrics import normal_mae_deg
 
 
-def _chrome_sphere(tmp_path_factory, name: str, spp: int):
+def _chrome_sphere(tmp_path_factory, name: str, spp: int, *, mesh: str = "sphere", subdivide: int = 0):
     """A chrome sphere, 24 + 3 views at 48², rendered (and its masks) at ``spp``."""
     from mi_claygs.data import load_dataset
     from mi_claygs.synth.materials import resolve_material
     from mi_claygs.synth.scene import default_scene_config, render_dataset
 
-    cfg = replace(default_scene_config(), mesh="sphere", material=resolve_material("chrome"),
-                  material_name="chrome", views=24, test_views=3, width=48, height=48, spp=spp,
-                  clay_spp=2, max_depth=2)
+    cfg = replace(default_scene_config(), mesh=mesh, mesh_subdivide=subdivide,
+                  material=resolve_material("chrome"), material_name="chrome", views=24,
+                  test_views=3, width=48, height=48, spp=spp, clay_spp=2, max_depth=2)
     folder = tmp_path_factory.mktemp("floor") / name
     render_dataset(cfg, folder, progress=False)
     return load_dataset(folder)
@@ -35,6 +35,17 @@ def sphere(tmp_path_factory, variant):
     """A chrome sphere, 24 + 3 views at 48² (the hull of a convex object is the object, up to
     the carving's facets and the voxels)."""
     return _chrome_sphere(tmp_path_factory, "sphere", 2)
+
+
+@pytest.fixture(scope="module")
+def coarse(tmp_path_factory, variant):
+    """An 80-face icosphere, 24 + 3 views at 48², as it is and Loop-subdivided twice
+    (``--subdivide 2``)."""
+    import trimesh
+
+    path = tmp_path_factory.mktemp("coarse") / "ico80.ply"
+    trimesh.creation.icosphere(subdivisions=1).export(path)
+    return {n: _chrome_sphere(tmp_path_factory, f"ico-{n}", 2, mesh=str(path), subdivide=n) for n in (0, 2)}
 
 
 def _out_with(mesh_path, folder):
@@ -95,6 +106,57 @@ def test_the_floor_is_scored_beside_the_method(sphere, tmp_path):
     # Off: no floor computed, and no key written by this evaluation.
     off = evaluate(_out_with(sphere.mesh_path, tmp_path / "off"), sphere, check_run=False, hull=False)
     assert not set(HULL_KEYS) & set(off)
+
+
+def _first_faces(mesh, origin, dirs):
+    """The first face each ray from ``origin`` meets (-1: none), every ray against every face
+    (Moller-Trumbore)."""
+    tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    s = origin - tri[:, 0]
+    q = np.cross(s, e1)
+    out = np.full(len(dirs), -1)
+    for i, d in enumerate(dirs):
+        p = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.einsum("ij,ij->i", s, p) / det
+            v = (q @ d) / det
+            t = np.einsum("ij,ij->i", e2, q) / det
+        t = np.where((np.abs(det) > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0), t, np.inf)
+        if np.isfinite(t.min()):
+            out[i] = int(np.argmin(t))
+    return out
+
+
+def test_the_true_meshs_own_faces_are_scored_against_its_smooth_normals(coarse, tmp_path):
+    """The facet floor: the true mesh flat-shaded. Its slow twin casts rays through 16 points of
+    every pixel at the true mesh (no Mitsuba) and averages the normals of the faces they hit.
+    A Loop-subdivided mesh's faces lie nearer its shading."""
+    import trimesh
+
+    sphere = coarse[0]
+    gt = trimesh.load(sphere.mesh_path, force="mesh", process=False)
+    assert len(gt.faces) == 80 and len(trimesh.load(coarse[2].mesh_path, force="mesh").faces) == 80 * 16
+    twin = []
+    for v in sphere.test:
+        cam, mask = v.camera, v.mask() > 0.5
+        ys, xs = np.nonzero(mask)
+        flat = np.zeros((len(xs), 3))
+        for dx in (0.125, 0.375, 0.625, 0.875):   # a 4 x 4 grid in each pixel, box-filtered
+            for dy in (0.125, 0.375, 0.625, 0.875):
+                faces = _first_faces(gt, cam.c2w[:3, 3], cam.ray_directions(np.stack([xs + dx, ys + dy], 1)))
+                flat += np.where(faces[:, None] >= 0, gt.face_normals[np.maximum(faces, 0)], 0.0)
+        hit = np.linalg.norm(flat, axis=1) > 1e-6
+        twin.append(normal_mae_deg(flat[hit], v.normals()[ys, xs][hit], None))
+    floor = facet_floor(sphere)
+    # Pixel centres against the renderer's samples spread over each pixel.
+    assert floor == pytest.approx(float(np.mean(twin)), abs=0.3)
+    m = evaluate(_out_with(sphere.mesh_path, tmp_path / "truth"), sphere, check_run=False, hull=False)
+    # The same mesh smooth-shaded is the truth itself; its faces are degrees off the truth.
+    assert m[FACET_KEY] == floor and m["mesh_normal_mae_deg"] + 5.0 < floor < 30.0
+    assert FACET_KEY in format_table(m)
+    assert facet_floor(coarse[2]) < floor / 3
 
 
 def test_no_masks_leaves_the_floor_empty_with_a_note(sphere):

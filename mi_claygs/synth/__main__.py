@@ -26,7 +26,7 @@ from ..cli import Parser, add_quiet, prog
 from ..runtime import SUPPORTED_VARIANTS
 from .environments import BUILTIN
 from .materials import PRESETS, resolve_material
-from .meshes import PROCEDURAL, UP_ROTATIONS, MeshError
+from .meshes import MAX_SUBDIVIDE, PROCEDURAL, UP_ROTATIONS, MeshError
 from .scene import CameraRig, default_scene_config, render_dataset
 
 
@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"the mesh file's up axis, turned to +Z before anything else (+y for "
                         f"Y-up files such as CGAL's armadillo; both renderers get the turned "
                         f"mesh; a negative axis as --mesh-up=-y) [{d.mesh_up}]")
+    p.add_argument("--subdivide", type=int, default=d.mesh_subdivide, metavar="N",
+                   help=f"Loop-subdivide the mesh N times before rendering (0-{MAX_SUBDIVIDE}): a "
+                        f"coarse mesh's faces lie off the smooth normals it is shaded with, which "
+                        f"no reconstruction of its geometry can match [{d.mesh_subdivide}]")
     p.add_argument("--material", default=None,
                    help=f"preset {sorted(PRESETS)} [{d.material_name}]; combine with the "
                         f"explicit options below to override single values")
@@ -130,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         material = resolve_material(name, base_color=args.base_color, metallic=args.metallic,
                                     roughness=args.roughness)
         config = replace(default_scene_config(), mesh=args.mesh, mesh_up=args.mesh_up,
+                         mesh_subdivide=args.subdivide,
                          material=material,
                          material_name=name, env=args.env, env_strength=args.env_strength,
                          env_rotation_deg=args.env_rotation, views=args.views,

@@ -126,8 +126,20 @@ def normalize(mesh) -> tuple[object, np.ndarray]:
     return out, back
 
 
-def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: str = "+z"
-              ) -> tuple[object, dict]:
+#: The most Loop subdivisions ``load_mesh`` applies (each multiplies the faces by four).
+MAX_SUBDIVIDE = 3
+
+
+def check_subdivide(n: int) -> int:
+    """``n`` if it is a valid number of Loop subdivisions, else a :class:`MeshError` naming the range."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 0 <= n <= MAX_SUBDIVIDE:
+        raise MeshError(f"--subdivide {n}: give 0 to {MAX_SUBDIVIDE} Loop subdivisions "
+                        f"(each multiplies the faces by four)")
+    return int(n)
+
+
+def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: str = "+z",
+              subdivide: int = 0) -> tuple[object, dict]:
     """Resolves a ``--mesh`` value into a normalised, Z-up :class:`trimesh.Trimesh`.
 
     The one place a source mesh is turned and normalised: Mitsuba's dataset and Blender's
@@ -139,6 +151,10 @@ def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: st
             over the procedural shape of the same name).
         asset_dirs: extra folders to search for asset meshes.
         up: the source's up axis (:data:`UP_ROTATIONS`), turned to +Z before normalising.
+        subdivide: Loop subdivisions of the normalised mesh (0 to :data:`MAX_SUBDIVIDE`): a
+            coarse mesh's faces lie degrees off the smooth normals it is shaded (and its true
+            normal maps rendered) with, so a reconstruction of its geometry cannot score below
+            that; each subdivision smooths the surface towards its shading.
 
     Returns:
         ``(mesh, info)``; ``info`` records the source, ``up`` and ``world_from_source`` (the
@@ -146,11 +162,13 @@ def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: st
 
     Raises:
         MeshError: unknown name (lists the choices and how to get the assets),
-            unreadable file, a file without triangles, or an unknown ``up``.
+            unreadable file, a file without triangles, an unknown ``up``, or ``subdivide``
+            out of range.
     """
     import trimesh
 
     turn = up_rotation(up)
+    subdivide = check_subdivide(subdivide)
 
     name = spec[5:] if spec.startswith("cgal:") else spec
     if spec in PROCEDURAL:
@@ -183,10 +201,13 @@ def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: st
         mesh = mesh.copy()
         mesh.apply_transform(rot)   # a proper rotation: the winding and the normals stay outward
     mesh, back = normalize(mesh)
+    if subdivide:
+        mesh = mesh.subdivide_loop(iterations=int(subdivide))   # in the normalised frame: same map back
     back = turn.T @ back[:3] if up != "+z" else back[:3]
     back = np.vstack([back, [0.0, 0.0, 0.0, 1.0]])
-    return mesh, {"source": source, "up": up, "world_from_source": back.tolist(),
-                  "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+    info = {"source": source, "up": up, "world_from_source": back.tolist(),
+            "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+    return mesh, {**info, "subdivide": int(subdivide)} if subdivide else info
 
 
 def write_ply(path: str | os.PathLike, mesh) -> Path:

@@ -33,7 +33,7 @@ from ..data.nerf import write_transforms
 from ..imageio import linear_to_srgb, write_exr, write_png
 from .environments import Environment, resolve_environment
 from .materials import CLAY_REFLECTANCE, Material, clay_bsdf_dict, resolve_material
-from .meshes import load_mesh, up_rotation, write_ply
+from .meshes import check_subdivide, load_mesh, up_rotation, write_ply
 from ..folders import publish_folder
 
 SCENE_FILE = "scene.json"
@@ -93,6 +93,8 @@ class SceneConfig:
         mesh: procedural name, mesh file or asset name (see :func:`load_mesh`).
         mesh_up: the source mesh's up axis, turned to +Z (``+y`` for Y-up files; see
             :data:`~mi_claygs.synth.meshes.UP_ROTATIONS`).
+        mesh_subdivide: Loop subdivisions of the mesh before rendering (see
+            :func:`~mi_claygs.synth.meshes.load_mesh`; 0: the mesh as it is).
         material: the object's material.
         material_name: preset the material came from (``None``: explicit).
         env: ``'studio'``, ``'sunsky'``, an HDR file or an asset name.
@@ -113,6 +115,7 @@ class SceneConfig:
 
     mesh: str = "dimpled"
     mesh_up: str = "+z"
+    mesh_subdivide: int = 0
     material: Material = field(default_factory=lambda: resolve_material("gold"))
     material_name: str | None = "gold"
     env: str = "studio"
@@ -137,18 +140,22 @@ class SceneConfig:
         if self.test_views < 0:
             raise ValueError(f"SceneConfig: test_views={self.test_views} must be >= 0")
         up_rotation(self.mesh_up)   # a MeshError (a ValueError) naming the known axes
+        check_subdivide(self.mesh_subdivide)
 
     def load_mesh(self) -> tuple[object, dict]:
         """The scene's mesh, turned Z-up and normalised (:func:`~mi_claygs.synth.meshes.load_mesh`):
         the one call both renderers make."""
-        return load_mesh(self.mesh, asset_dirs=self.asset_dirs, up=self.mesh_up)
+        return load_mesh(self.mesh, asset_dirs=self.asset_dirs, up=self.mesh_up,
+                         subdivide=self.mesh_subdivide)
 
     def to_json(self) -> dict:
-        """The fields as JSON values (``mesh_up`` only where it turns the mesh, so a record
-        written before the field existed still describes the same scene)."""
+        """The fields as JSON values (``mesh_up`` and ``mesh_subdivide`` only where they change
+        the mesh, so a record written before the fields existed still describes the same scene)."""
         d = asdict(self)
         if d["mesh_up"] == "+z":
             del d["mesh_up"]
+        if d["mesh_subdivide"] == 0:
+            del d["mesh_subdivide"]
         return d
 
     @classmethod

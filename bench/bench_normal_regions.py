@@ -1,0 +1,186 @@
+"""Where a reconstruction's normals are lost: its normal error split by image region.
+
+For each run folder (``OUT/<scene>`` of ``mi-claygs-optimize``, with ``mesh.ply`` and the test
+views' normal renders) and its dataset (``metrics.json``'s ``dataset``), every test view with
+true normals and depth is split into four regions of its true mask:
+
+- ``band``: within ``--band`` pixels of the outer silhouette (the mask's edge);
+- ``edges``: within ``--band`` pixels of a depth discontinuity inside the mask (a limb in front
+  of the body: an inner silhouette);
+- ``detail``: the rest where the true normal turns by more than ``--detail`` degrees from its
+  Gaussian-blurred neighbourhood (sigma ``--sigma`` pixels): creases, small features;
+- ``smooth``: everything else.
+
+Per region: its share of the mask's pixels and the mean normal angle of the run's mesh
+(``mesh``), of its surfels' rendered normals (``rendered``), and of the visual-hull floor
+(``hull``, ``hull_smooth``; built once per dataset as the evaluator builds them), and each
+region's part of the whole mean (share x mean: the parts add up to the image's MAE).
+Also the true mesh seen through the same mesh renderer (``truth``: what the evaluator's
+rendering of a perfect mesh costs), and the true mesh's depth fused as the run's mesh was
+(``truth_fused``: what the mesh extraction alone costs). A Markdown table goes to stdout and ``--out``.
+
+    python bench/bench_normal_regions.py runs/dev/default-s0 [more run roots] --out F.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REGIONS = ("band", "edges", "detail", "smooth")
+
+
+def region_masks(mask: np.ndarray, normals: np.ndarray, depth: np.ndarray, *, band: float,
+                 detail_deg: float, sigma: float, depth_jump: float = 0.03) -> dict[str, np.ndarray]:
+    """The four disjoint regions of one view's true ``mask`` (``[H, W]`` bool), from its true
+    ``normals`` (``[H, W, 3]``) and ray ``depth`` (``[H, W]``)."""
+    import cv2
+
+    inside = mask.astype(np.uint8)
+    to_edge = cv2.distanceTransform(inside, cv2.DIST_L2, 3)
+    outer = mask & (to_edge <= band)
+    d = np.where(mask, depth, 0.0).astype(np.float32)
+    jump = np.zeros_like(mask)
+    for axis in (0, 1):
+        a, b = (d[1:], d[:-1]) if axis == 0 else (d[:, 1:], d[:, :-1])
+        both = ((a > 0) & (b > 0))
+        rel = np.abs(a - b) / np.maximum(np.minimum(a, b), 1e-6)
+        j = both & (rel > depth_jump)
+        if axis == 0:
+            jump[1:] |= j
+            jump[:-1] |= j
+        else:
+            jump[:, 1:] |= j
+            jump[:, :-1] |= j
+    to_jump = cv2.distanceTransform((~jump).astype(np.uint8), cv2.DIST_L2, 3)
+    edges = mask & ~outer & (to_jump <= band)
+    n = np.where(mask[..., None], normals, 0.0).astype(np.float32)
+    blur = cv2.GaussianBlur(n, (0, 0), sigma)
+    cos = np.sum(n * blur, -1) / np.maximum(np.linalg.norm(n, axis=-1) * np.linalg.norm(blur, axis=-1), 1e-9)
+    turn = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    detail = mask & ~outer & ~edges & (turn > detail_deg)
+    smooth = mask & ~outer & ~edges & ~detail
+    return {"band": outer, "edges": edges, "detail": detail, "smooth": smooth}
+
+
+def angles(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Per-pixel angle in degrees (NaN where either normal is missing)."""
+    p, g = pred.astype(np.float64), gt.astype(np.float64)
+    lp, lg = np.linalg.norm(p, axis=-1), np.linalg.norm(g, axis=-1)
+    cos = np.sum(p * g, -1) / np.maximum(lp * lg, 1e-12)
+    a = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return np.where((lp > 1e-6) & (lg > 1e-6), a, np.nan)
+
+
+def fused_truth(run: Path, dataset):
+    """The true mesh's own depth, rendered from the run's training views and fused as the
+    run's ``mesh.ply`` was (:func:`mi_claygs.train.outputs.fuse_mesh`, the run's
+    ``config.toml``): what the mesh extraction alone loses."""
+    import mitsuba as mi
+
+    from mi_claygs.train import Trainer, fuse_mesh
+    from mi_claygs.train.config_io import load_toml
+
+    config = load_toml(run / "config.toml")
+    config.data.clay, config.model.init_carve = "none", 0.0   # the views' cameras are all it needs
+    trainer = Trainer(config, dataset, progress=False)
+    scene = mi.load_dict({"type": "scene", "gt": {"type": "ply", "filename": str(dataset.mesh_path)}})
+    integrator = mi.load_dict({"type": "aov", "aovs": "t:depth"})
+
+    def render(sensor):
+        depth = np.array(mi.render(scene, sensor=sensor, integrator=integrator, spp=1))[..., -1]
+        return depth, (depth > 0).astype(np.float32)
+
+    return fuse_mesh(trainer, render=render)
+
+
+def scene_table(run: Path, args, cache: dict) -> list[dict]:
+    """Rows (one per source and region) for one run folder."""
+    import trimesh
+
+    from mi_claygs.data import load_dataset
+    from mi_claygs.evaluate import normal_render_path
+    from mi_claygs.geometry.hull import floor_meshes, mesh_normal_maps
+    from mi_claygs.imageio import read_image
+
+    metrics = json.loads((run / "metrics.json").read_text())
+    root = metrics["dataset"]
+    if root not in cache:
+        ds = load_dataset(root)
+        keep = [i for i, v in enumerate(ds.test) if v.normals() is not None and v.depth() is not None]
+        views = [ds.test[i] for i in keep]
+        cams = [v.camera for v in views]
+        gts = [v.normals() for v in views]
+        regions = [region_masks(v.mask() > 0.5, n, v.depth(), band=args.band, detail_deg=args.detail,
+                                sigma=args.sigma) for v, n in zip(views, gts)]
+        maps = {name: mesh_normal_maps(m, cams) for name, m in floor_meshes(ds).items()}
+        if ds.mesh_path is not None:
+            maps["truth"] = mesh_normal_maps(trimesh.load(ds.mesh_path, force="mesh"), cams)
+            maps["truth_fused"] = mesh_normal_maps(fused_truth(run, ds), cams)
+        cache[root] = (keep, views, gts, regions, maps)
+    keep, views, gts, regions, floor = cache[root]
+    maps = dict(floor)
+    maps["mesh"] = mesh_normal_maps(trimesh.load(run / "mesh.ply", force="mesh"), [v.camera for v in views])
+    paths = [normal_render_path(run, i) for i in keep]
+    if all(p.is_file() for p in paths):
+        maps["rendered"] = [read_image(p, channels=3) for p in paths]
+    rows = []
+    for source, imgs in maps.items():
+        per = {k: [] for k in REGIONS}
+        for img, gt, reg in zip(imgs, gts, regions):
+            a = angles(img, gt)
+            for k in REGIONS:
+                vals = a[reg[k]]
+                per[k].append(vals[~np.isnan(vals)])   # skipped where a normal is missing, as the evaluator does
+        whole = np.concatenate([np.concatenate(per[k]) for k in REGIONS])
+        total = len(whole)
+        row = {"scene": run.name, "source": source, "mae": float(whole.mean())}
+        for k in REGIONS:
+            vals = np.concatenate(per[k])
+            row[f"{k}_share"] = len(vals) / total
+            row[f"{k}_mean"] = float(vals.mean()) if len(vals) else float("nan")
+            row[f"{k}_part"] = float(vals.sum()) / total
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("roots", nargs="+", type=Path, help="run roots (OUT of mi-claygs-optimize) or run folders")
+    ap.add_argument("--band", type=float, default=2.0, help="silhouette and edge band in pixels")
+    ap.add_argument("--detail", type=float, default=8.0, help="normal turn (degrees) that marks detail")
+    ap.add_argument("--sigma", type=float, default=2.0, help="blur of the detail measure in pixels")
+    ap.add_argument("--out", type=Path, help="also write the table here")
+    args = ap.parse_args(argv)
+    import mitsuba as mi
+
+    mi.set_variant("llvm_ad_rgb")
+    runs = []
+    for r in args.roots:
+        runs += [r] if (r / "metrics.json").is_file() else sorted(p.parent for p in r.glob("*/metrics.json"))
+    if not runs:
+        sys.exit("bench_normal_regions: no run folder (with metrics.json) under " + ", ".join(map(str, args.roots)))
+    cache: dict = {}
+    lines = ["| run | scene | source | MAE | " + " | ".join(f"{k}: share / mean / part" for k in REGIONS) + " |",
+             "|---|---|---|---:|" + "---:|" * len(REGIONS)]
+    for run in runs:
+        for row in scene_table(run, args, cache):
+            if row["source"] != "mesh" and row["source"] != "rendered" and run != next(
+                    q for q in runs if json.loads((q / "metrics.json").read_text())["dataset"]
+                    == json.loads((run / "metrics.json").read_text())["dataset"]):
+                continue   # the floor and the truth once per dataset
+            cells = " | ".join(f"{row[k + '_share']:.2f} / {row[k + '_mean']:.1f} / {row[k + '_part']:.2f}"
+                               for k in REGIONS)
+            lines.append(f"| {run.parent.name} | {row['scene']} | {row['source']} | {row['mae']:.2f} | {cells} |")
+            print(lines[-1], flush=True)
+    if args.out:
+        args.out.write_text("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
