@@ -246,3 +246,31 @@ def test_the_drift_bench_splits_a_term_by_pixel_region(tmp_path, variant):
     whole, parts = out["clay"]["push"], [out[f"clay@{r}"]["push"] for r in REGIONS]
     assert abs(sum(parts) - whole) <= 1e-3 * max(abs(p) for p in parts), (whole, parts)
     assert abs(parts[0]) > 1e-3 * max(abs(p) for p in parts), parts
+
+
+def test_the_normal_regions_split_a_mask_into_silhouette_edges_detail_and_smooth():
+    """``bench_normal_regions``: on a disk (the outer silhouette) holding a nearer square (an
+    inner silhouette) and a tilted patch (detail), each region is where it should be, and the
+    four are disjoint and cover the mask."""
+    import numpy as np
+    from bench_normal_regions import REGIONS, angles, region_masks
+
+    yy, xx = np.mgrid[:64, :64]
+    mask = (xx - 32) ** 2 + (yy - 32) ** 2 < 28 ** 2
+    depth = np.where(mask, 4.0, 0.0)
+    square = (abs(xx - 24) < 6) & (abs(yy - 32) < 6)
+    depth[square] = 3.0
+    normals = np.zeros((64, 64, 3))
+    normals[..., 2] = 1.0
+    patch = (abs(xx - 42) < 4) & (abs(yy - 32) < 4)
+    normals[patch] = [np.sin(0.6), 0.0, np.cos(0.6)]
+    r = region_masks(mask, normals, depth, band=2.0, detail_deg=8.0, sigma=2.0)
+    total = sum(r[k].astype(int) for k in REGIONS)
+    assert (total == mask).all()   # disjoint, and they cover the mask exactly
+    assert r["band"][32, 4 + 1] and not r["band"][32, 32]   # next to the disk's edge, not inside
+    assert r["edges"][32, 18] and r["edges"][32, 17] and not r["edges"][32, 24]   # the square's border
+    assert r["detail"][32, 38] and r["detail"][32, 46] and not r["detail"][10, 32]
+    assert r["smooth"][45, 32] and r["smooth"][20, 32]
+    # The angle helper: 90 degrees for orthogonal normals, NaN where one is missing.
+    a = angles(np.array([[1.0, 0, 0], [0, 0, 0]]), np.array([[0, 1.0, 0], [0, 1.0, 0]]))
+    assert a[0] == 90.0 and np.isnan(a[1])
