@@ -13,8 +13,7 @@ The Markdown report holds, per scene:
   (the same seed of both) and their mean;
 * the true mesh's own faces, flat-shaded, scored as a mesh (``truth_facets_normal_mae_deg``):
   what an exact geometry scores against smooth-shaded true normals;
-* how many seeds beat the floor: the Chamfer against the raw hull, the mesh's normals against
-  the smoothed hull (the floor of each).
+* how many seeds beat the floor: each metric against the better of the two hulls.
 
 It reads only what the runs wrote, so it compares runs made by any version of the package.
 """
@@ -39,9 +38,10 @@ HIGHER_BETTER = frozenset({"psnr", "ssim"})
 #: Short column titles.
 TITLES = {"chamfer": "Chamfer", "mesh_normal_mae_deg": "mesh normal", "normal_mae_deg": "rendered normal",
           "psnr": "PSNR", "ssim": "SSIM", "wall_seconds": "wall"}
-#: The floor a metric must beat: (the raw hull's key, the smoothed hull's key, which one is its floor).
-FLOORS = {"chamfer": ("hull_chamfer", "hull_smooth_chamfer", 0),
-          "mesh_normal_mae_deg": ("hull_normal_mae_deg", "hull_smooth_normal_mae_deg", 1)}
+#: The floor a metric must beat: (the raw hull's key, the smoothed hull's key); the better of the
+#: two is the floor.
+FLOORS = {"chamfer": ("hull_chamfer", "hull_smooth_chamfer"),
+          "mesh_normal_mae_deg": ("hull_normal_mae_deg", "hull_smooth_normal_mae_deg")}
 
 
 class CompareError(ValueError):
@@ -186,7 +186,7 @@ def _means(methods: Sequence[Method], scenes: Sequence[str], metrics: Sequence[s
         floor = []
         for k in metrics:
             if k in FLOORS:
-                raw, smooth = (_floor(methods, sc, key) for key in FLOORS[k][:2])
+                raw, smooth = (_floor(methods, sc, key) for key in FLOORS[k])
                 floor.append("; ".join(_fmt(k, v) if v is not None else "—" for v in (raw, smooth)))
             else:
                 floor.append("")
@@ -228,11 +228,11 @@ def _beats_floor(methods: Sequence[Method], scenes: Sequence[str]) -> list[str]:
             if not m.seeds(sc):
                 continue
             cells = [sc, m.name]
-            for k, (raw, smooth, which) in FLOORS.items():
-                floor = _floor(methods, sc, (raw, smooth)[which])
+            for k, keys in FLOORS.items():
+                floors = [f for key in keys if (f := _floor(methods, sc, key)) is not None]
                 vals = m.values(sc, k)
-                cells.append("—" if floor is None or not vals else
-                             f"{sum(v < floor for v in vals)} of {len(vals)}")
+                cells.append("—" if not floors or not vals else
+                             f"{sum(v < min(floors) for v in vals)} of {len(vals)}")
             rows.append(_row(cells))
     return _table(["scene", "method", "Chamfer", "mesh normal"], rows)
 

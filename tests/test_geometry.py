@@ -174,3 +174,30 @@ def test_fusion_errors_name_the_problem(sphere_views):
                                 np.zeros(3), 0.1, 0.4)
     with pytest.raises(FusionError, match="no surface in the fused volume"):
         marching_cubes(empty)
+
+
+def test_taubin_smoothing_keeps_the_volume_and_rounds_off_noise():
+    """Taubin steps smooth a noisy sphere and keep its volume; trimesh's filter given Taubin's
+    own (negative) mu makes every step a shrinking one."""
+    import trimesh
+
+    from mi_claygs.geometry.clean import taubin_smooth
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    rng = np.random.default_rng(0)
+    noisy = sphere.copy()
+    noisy.vertices = noisy.vertices * (1 + 0.01 * rng.standard_normal((len(noisy.vertices), 1)))
+
+    def normal_error(m):
+        radial = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
+        return float(np.degrees(np.arccos(np.clip((m.vertex_normals * radial).sum(1), -1, 1))).mean())
+
+    smooth = taubin_smooth(noisy, 40)
+    assert abs(smooth.volume / sphere.volume - 1) < 0.01
+    assert normal_error(smooth) < 0.5 * normal_error(noisy)
+    shrunk = noisy.copy()
+    trimesh.smoothing.filter_taubin(shrunk, lamb=0.5, nu=-0.53, iterations=40)   # Taubin's sign
+    assert shrunk.volume / sphere.volume < 0.9
+    assert taubin_smooth(noisy, 0).vertices.tolist() == noisy.vertices.tolist()
+    with pytest.raises(ValueError, match="iterations"):
+        taubin_smooth(noisy, -1)

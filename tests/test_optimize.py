@@ -978,6 +978,23 @@ def test_the_output_mesh_is_cut_back_to_the_full_resolution_masks(tiny_dataset, 
     assert cd["carved"] <= 1.02 * cd["plain"]
 
 
+def test_the_output_mesh_takes_the_configured_taubin_steps(tiny_dataset, tmp_path):
+    """run.mesh_smooth: the fused mesh after that many Taubin steps (the same mesh as
+    smoothing the unsmoothed one), its volume about kept; 0 leaves it as fused."""
+    from mi_claygs.geometry.clean import taubin_smooth
+    from mi_claygs.train.outputs import fuse_mesh
+    from mi_claygs.train.trainer import Trainer
+
+    cfg = tiny_config(tmp_path, init="mesh", surfels=3000, max_hits=64)
+    cfg.run.mesh_smooth = 10
+    tr = Trainer(cfg, tiny_dataset, progress=False)
+    raw = fuse_mesh(tr, resolution=64, supersample=1, smooth=0)
+    smooth = fuse_mesh(tr, resolution=64, supersample=1)
+    assert np.allclose(smooth.vertices, taubin_smooth(raw, 10).vertices)
+    assert not np.allclose(smooth.vertices, raw.vertices)
+    assert abs(smooth.volume / raw.volume - 1) < 0.02
+
+
 def test_transparent_surfels_fail_the_mesh_with_the_cause(tiny_dataset, tmp_path):
     """Surfels too transparent to show a surface (an opacity reset not recovered, rays out of
     hits) make the mesh's fusion fail with what it saw and what to change, not with a hint at

@@ -60,4 +60,28 @@ def clean_mesh(mesh, *, keep_largest: bool = True):
     return largest_component(out) if keep_largest else out
 
 
-__all__ = ["clean_mesh", "remove_degenerate_faces", "largest_component"]
+#: Taubin's two factors (Taubin 1995): a smoothing step by ``TAUBIN_LAMBDA`` of the umbrella
+#: Laplacian, then an inflating one by ``TAUBIN_MU`` (> lambda, so 1/lambda - 1/mu = 0.11: the
+#: pass band's edge), so the mesh keeps its volume where plain Laplacian smoothing shrinks it.
+TAUBIN_LAMBDA = 0.5
+TAUBIN_MU = 0.53
+
+
+def taubin_smooth(mesh, iterations: int):
+    """A copy of ``mesh`` after ``iterations`` Taubin steps (alternately smoothing and
+    inflating; volume about kept). Written here rather than left to ``trimesh.smoothing.
+    filter_taubin`` alone because of its sign: it subtracts ``nu`` times the Laplacian on the
+    inflating steps, so its ``nu`` is Taubin's mu *negated* (positive); a negative one makes
+    every step shrink."""
+    import trimesh
+
+    if iterations < 0:
+        raise ValueError(f"taubin_smooth(): iterations={iterations} must be >= 0")
+    out = mesh.copy()
+    if iterations:
+        trimesh.smoothing.filter_taubin(out, lamb=TAUBIN_LAMBDA, nu=TAUBIN_MU, iterations=int(iterations))
+    return out
+
+
+__all__ = ["clean_mesh", "remove_degenerate_faces", "largest_component", "taubin_smooth",
+           "TAUBIN_LAMBDA", "TAUBIN_MU"]

@@ -25,16 +25,14 @@ from ..imageio import sample_bilinear
 MAX_RESOLUTION = 192
 #: ... and at least.
 MIN_RESOLUTION = 64
-#: Taubin smoothing of the smoothed hull: iterations and its two factors (lambda > 0 smooths,
-#: mu < -lambda inflates back, so the hull does not shrink as under plain Laplacian smoothing).
-#: Chosen on development scenes only (docs/protocol.md): normal MAE of the hull, 0 / 5 / 10 / 20
-#: iterations: default scene (128², 8 test views) 6.42 / 6.01 / 6.03 / 6.27 deg, gold camel
-#: (256², city, 80 views) 9.16 / 8.28 / 8.77 / 9.80 deg; the Chamfer grows with each (0.0127 /
-#: 0.0134 / 0.0141 / 0.0155 and 0.0053 / 0.0062 / 0.0069 / 0.0082): the smoothed hull is the
-#: floor for the normals, the raw one for the Chamfer.
-SMOOTH_ITERATIONS = 5
-SMOOTH_LAMBDA = 0.5
-SMOOTH_MU = -0.53
+#: Taubin steps of the smoothed hull (:func:`mi_claygs.geometry.clean.taubin_smooth`). Chosen
+#: on development scenes only (docs/protocol.md, "The smoothed hull, mended"): normal MAE /
+#: Chamfer of the hull at 0 / 20 / 40 / 80 / 160 steps, D3 bear 3.14 / 2.66 / 2.53 / 2.44 /
+#: 2.40 deg (Chamfer 0.00286 -> 0.00282 at 40), D4 bull 7.49 / 7.28 / 7.24 / 7.23 / 7.27, D2m
+#: homer 4.86 / 4.50 / 4.40 / 4.36 / 4.40, D5 man 6.24 / 6.07 / 6.10 / 6.17 / 6.29; at 40 the
+#: Chamfer is below the raw hull's on all four. (Until 25 December the steps all shrank:
+#: trimesh's factor was given Taubin's sign, so the floor was 5 Laplacian steps.)
+SMOOTH_ITERATIONS = 40
 #: Samples per pixel of the normal renders (the dataset's true normals are averaged alike).
 NORMAL_SPP = 4
 
@@ -204,11 +202,9 @@ def carve_volume(volume: Any, views: Sequence[Any], *, footprint: float, level: 
 def smooth_hull(mesh, *, iterations: int = SMOOTH_ITERATIONS):
     """A Taubin-smoothed copy of ``mesh`` (the voxel staircase and the carving's facets
     rounded off, its volume about kept)."""
-    import trimesh
+    from .clean import taubin_smooth
 
-    out = mesh.copy()
-    trimesh.smoothing.filter_taubin(out, lamb=SMOOTH_LAMBDA, nu=SMOOTH_MU, iterations=iterations)
-    return out
+    return taubin_smooth(mesh, iterations)
 
 
 def floor_meshes(dataset: Any, *, resolution: int | None = None) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..data.cameras import NEAR_CLIP
+from ..geometry.clean import taubin_smooth
 from ..geometry.fusion import fuse_rendered
 from ..imageio import write_exr, write_png
 from . import run_folder
@@ -71,7 +72,7 @@ def mesh_supersample(trainer: Any, resolution: int) -> int:
 
 def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
               depth: str | None = None, render: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = None,
-              refine: str | None = None, carve: bool | None = None):
+              refine: str | None = None, carve: bool | None = None, smooth: int | None = None):
     """TSDF fusion of the surfels' depth seen from the trainer's training views
     (:func:`mi_claygs.geometry.fusion.fuse_rendered`).
 
@@ -90,6 +91,8 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
         carve: cut the fused volume back to the visual hull of the dataset's masks at their
             full resolution (:func:`mi_claygs.geometry.hull.carve_volume`; default
             ``run.mesh_carve``); like ``refine``, only for the surfels' own depth.
+        smooth: Taubin steps of the fused mesh (:func:`mi_claygs.geometry.clean.taubin_smooth`;
+            default ``run.mesh_smooth``), whatever depth it was fused from.
     """
     import mitsuba as mi
 
@@ -132,13 +135,14 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
     advice = (f"Rays that run out of hits see the surfels beyond as empty: raise --max-hits (now "
               f"{trainer.config.render.max_hits}); after an opacity reset (--opacity-reset-every) "
               f"train long enough for the opacities to recover; or check --init-opacity.")
-    return fuse_rendered(
+    mesh = fuse_rendered(
         [v.camera for v in trainer.views],
         lambda cam: render(cam.sensor(pixel_format="rgb", near_clip=NEAR_CLIP)),
         center=trainer.center, radius=trainer.radius, resolution=res,
         supersample=supersample or mesh_supersample(trainer, res),
         masks=[v.mask for v in trainer.views], advice=advice, subject="the surfels render",
         refine=refine_with)
+    return taubin_smooth(mesh, trainer.config.run.mesh_smooth if smooth is None else smooth)
 
 
 def write_outputs(trainer: Any, out: str | os.PathLike, *, wall_seconds: float,
