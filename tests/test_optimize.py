@@ -978,6 +978,20 @@ def test_the_output_mesh_is_cut_back_to_the_full_resolution_masks(tiny_dataset, 
     assert cd["carved"] <= 1.02 * cd["plain"]
 
 
+@pytest.mark.parametrize("clay_branch", ["shaded", "colour"])
+def test_the_early_termination_reaches_every_integrator_of_a_run(tiny_dataset, tmp_path, clay_branch):
+    """--min-transmittance: both training branches (whichever plugin the clay branch is) and the
+    hit-budget check march with it."""
+    from mi_claygs.train.trainer import Trainer
+
+    cfg = tiny_config(tmp_path, init="mesh", surfels=1000)
+    cfg.render.min_transmittance, cfg.loss.clay_branch = 0.02, clay_branch
+    tr = Trainer(cfg, tiny_dataset, progress=False)
+    assert tr.refl.options.min_transmittance == tr.clay.options.min_transmittance == 0.02
+    tr.check_hit_budget()
+    assert {i.options.min_transmittance for i in tr._budget_integrators} == {0.02}
+
+
 def test_the_output_mesh_takes_the_configured_taubin_steps(tiny_dataset, tmp_path):
     """run.mesh_smooth: the fused mesh after that many Taubin steps (the same mesh as
     smoothing the unsmoothed one), its volume about kept; 0 leaves it as fused."""
