@@ -99,7 +99,10 @@ def fused_truth(run: Path, dataset):
 
 
 def scene_table(run: Path, args, cache: dict) -> list[dict]:
-    """Rows (one per source and region) for one run folder."""
+    """Rows (one per source, each with every region) for one run folder. ``cache`` keeps what a
+    dataset gives (its views, regions, hulls and truth) and, per dataset and run configuration,
+    the fused truth; each row's ``key`` names what it belongs to (a dataset, a dataset and
+    configuration, or the run), so a table prints the shared rows once."""
     import trimesh
 
     from mi_claygs.data import load_dataset
@@ -108,7 +111,10 @@ def scene_table(run: Path, args, cache: dict) -> list[dict]:
     from mi_claygs.imageio import read_image
 
     metrics = json.loads((run / "metrics.json").read_text())
-    root = metrics["dataset"]
+    root = metrics.get("dataset")
+    if not root or not Path(root).is_dir() or not (run / "mesh.ply").is_file():
+        sys.exit(f"bench_normal_regions: {run} needs its mesh.ply and its dataset folder "
+                 f"(metrics.json's 'dataset': {root!r}); pass a finished run of this machine")
     if root not in cache:
         ds = load_dataset(root)
         keep = [i for i, v in enumerate(ds.test) if v.normals() is not None and v.depth() is not None]
@@ -120,16 +126,21 @@ def scene_table(run: Path, args, cache: dict) -> list[dict]:
         maps = {name: mesh_normal_maps(m, cams) for name, m in floor_meshes(ds).items()}
         if ds.mesh_path is not None:
             maps["truth"] = mesh_normal_maps(trimesh.load(ds.mesh_path, force="mesh"), cams)
-            maps["truth_fused"] = mesh_normal_maps(fused_truth(run, ds), cams)
-        cache[root] = (keep, views, gts, regions, maps)
-    keep, views, gts, regions, floor = cache[root]
-    maps = dict(floor)
-    maps["mesh"] = mesh_normal_maps(trimesh.load(run / "mesh.ply", force="mesh"), [v.camera for v in views])
+        cache[root] = (ds, keep, views, gts, regions, maps)
+    ds, keep, views, gts, regions, floor = cache[root]
+    sources = {name: (root, imgs) for name, imgs in floor.items()}
+    setup = (root, (run / "config.toml").read_text())
+    if ds.mesh_path is not None:
+        if setup not in cache:
+            cache[setup] = mesh_normal_maps(fused_truth(run, ds), [v.camera for v in views])
+        sources["truth_fused"] = (setup, cache[setup])
+    sources["mesh"] = (run, mesh_normal_maps(trimesh.load(run / "mesh.ply", force="mesh"),
+                                             [v.camera for v in views]))
     paths = [normal_render_path(run, i) for i in keep]
     if all(p.is_file() for p in paths):
-        maps["rendered"] = [read_image(p, channels=3) for p in paths]
+        sources["rendered"] = (run, [read_image(p, channels=3) for p in paths])
     rows = []
-    for source, imgs in maps.items():
+    for source, (key, imgs) in sources.items():
         per = {k: [] for k in REGIONS}
         for img, gt, reg in zip(imgs, gts, regions):
             a = angles(img, gt)
@@ -138,7 +149,7 @@ def scene_table(run: Path, args, cache: dict) -> list[dict]:
                 per[k].append(vals[~np.isnan(vals)])   # skipped where a normal is missing, as the evaluator does
         whole = np.concatenate([np.concatenate(per[k]) for k in REGIONS])
         total = len(whole)
-        row = {"scene": run.name, "source": source, "mae": float(whole.mean())}
+        row = {"scene": run.name, "source": source, "key": key, "mae": float(whole.mean())}
         for k in REGIONS:
             vals = np.concatenate(per[k])
             row[f"{k}_share"] = len(vals) / total
@@ -165,14 +176,14 @@ def main(argv=None) -> int:
     if not runs:
         sys.exit("bench_normal_regions: no run folder (with metrics.json) under " + ", ".join(map(str, args.roots)))
     cache: dict = {}
+    printed: set = set()
     lines = ["| run | scene | source | MAE | " + " | ".join(f"{k}: share / mean / part" for k in REGIONS) + " |",
              "|---|---|---|---:|" + "---:|" * len(REGIONS)]
     for run in runs:
         for row in scene_table(run, args, cache):
-            if row["source"] != "mesh" and row["source"] != "rendered" and run != next(
-                    q for q in runs if json.loads((q / "metrics.json").read_text())["dataset"]
-                    == json.loads((run / "metrics.json").read_text())["dataset"]):
-                continue   # the floor and the truth once per dataset
+            if (row["source"], row["key"]) in printed:
+                continue   # the floor and the truth once per dataset, the fused truth once per setup
+            printed.add((row["source"], row["key"]))
             cells = " | ".join(f"{row[k + '_share']:.2f} / {row[k + '_mean']:.1f} / {row[k + '_part']:.2f}"
                                for k in REGIONS)
             lines.append(f"| {run.parent.name} | {row['scene']} | {row['source']} | {row['mae']:.2f} | {cells} |")
