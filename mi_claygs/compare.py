@@ -252,7 +252,7 @@ def report(methods: Sequence[Method], *, baseline: str | None = None,
         base = next(m for m in methods if m.name == baseline)
         lines += ["", f"Change against {baseline} (same seed; negative is better), per seed and mean:", "",
                   *_changes(methods, base, scenes, metrics)]
-    lines += ["", "Seeds that beat the floor (Chamfer: the raw hull; mesh normals: the smoothed hull):", "",
+    lines += ["", "Seeds that beat the floor (each metric: the better of the two hulls):", "",
               *_beats_floor(methods, scenes)]
     return "\n".join(lines) + "\n"
 

@@ -57,6 +57,7 @@ def test_the_report_holds_means_spreads_paired_changes_and_floor_counts(runs):
     assert "-3.4%, -3.3%" in row   # PSNR: -(30/29 - 1), -(31/30 - 1)
     # The floor: the better hull of each metric, here the smoothed one of both (0.0042, 7.0).
     assert "| A | ours | 1 of 2 | 1 of 2 |" in lines
+    assert "Seeds that beat the floor (each metric: the better of the two hulls):" in lines
     assert "| B | ours | 0 of 2 | 0 of 2 |" in lines
     assert "| B | base | 0 of 2 | 0 of 2 |" in lines
 
