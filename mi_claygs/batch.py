@@ -23,11 +23,12 @@ from pathlib import Path
 from typing import Any, Sequence
 
 #: The metrics of ``metrics.json`` the summary shows: the run's, then the floor every method must
-#: beat (docs/protocol.md): the visual hull's Chamfer and the smoothed hull's normal error.
+#: beat (docs/protocol.md): both hulls' Chamfer and normal error (each metric's floor is the
+#: better of the two; ``mi-claygs-compare`` takes it).
 SUMMARY_METRICS = ("psnr", "ssim", "normal_mae_deg", "mesh_normal_mae_deg", "chamfer", "hull_chamfer",
-                   "hull_smooth_normal_mae_deg")
-#: ``summary.csv`` and ``summary.json`` also keep the other two floor numbers.
-RECORD_METRICS = SUMMARY_METRICS + ("hull_normal_mae_deg", "hull_smooth_chamfer")
+                   "hull_smooth_chamfer", "hull_normal_mae_deg", "hull_smooth_normal_mae_deg")
+#: ``summary.csv`` and ``summary.json`` also keep what an exact geometry scores.
+RECORD_METRICS = SUMMARY_METRICS + ("truth_facets_normal_mae_deg",)
 
 
 def run_names(datasets: Sequence[str]) -> list[str]:

@@ -35,6 +35,8 @@ Metrics (``null`` when they cannot be computed):
   protocol and the same test views' normals (their interpolated normals rendered), with
   ``hull_resolution`` (voxels) and ``hull_seconds``; off with ``--no-hull-floor`` (``hull=False``;
   the optimiser's ``--no-hull-floor``).
+* ``truth_facets_normal_mae_deg`` -- the true mesh's own faces, flat-shaded, scored as a mesh
+  (:func:`facet_floor`): what an exact geometry scores against smooth-shaded true normals.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from mi_claygs.train.config import Config
 from mi_claygs.train.config_io import to_toml
 
 FLOOR = {"hull_chamfer": 0.0050, "hull_smooth_chamfer": 0.0042,
-         "hull_normal_mae_deg": 8.0, "hull_smooth_normal_mae_deg": 7.0, "truth_facets_normal_mae_deg": 5.5}
+         "hull_normal_mae_deg": 6.4, "hull_smooth_normal_mae_deg": 7.0, "truth_facets_normal_mae_deg": 5.5}
 
 
 def write_run(folder, seed: int, **metrics) -> None:
@@ -46,7 +46,7 @@ def test_the_report_holds_means_spreads_paired_changes_and_floor_counts(runs):
     lines = text.splitlines()
     # Mean +- half the range: A's Chamfer (0.0040, 0.0044) -> 0.00420 +- 0.00020.
     assert "| A | ours | 0, 1 | 0.00420 ± 0.00020 | 7.00° ± 0.50 | 30.50 dB ± 0.50 | 101 s ± 1 |" in lines
-    assert "| A | floor: hull; smoothed |  | 0.00500; 0.00420 | 8.00°; 7.00° |  |  |" in lines
+    assert "| A | floor: hull; smoothed |  | 0.00500; 0.00420 | 6.40°; 7.00° |  |  |" in lines
     # What the true geometry itself scores, in the mesh-normal column only.
     assert "| A | true mesh, flat-shaded |  |  | 5.50° |  |  |" in lines
     # Paired by seed: seed 0 0.0040 vs 0.0050 = -20%, seed 1 0.0044 vs 0.0040 = +10%; PSNR higher
@@ -55,8 +55,9 @@ def test_the_report_holds_means_spreads_paired_changes_and_floor_counts(runs):
     assert "-20.0%, +10.0% (mean -5.0%)" in row
     assert "-6.2%, -7.1% (mean -6.7%)" in row   # normals: 7.5/8 - 1, 6.5/7 - 1
     assert "-3.4%, -3.3%" in row   # PSNR: -(30/29 - 1), -(31/30 - 1)
-    # The floor: the better hull of each metric, here the smoothed one of both (0.0042, 7.0).
-    assert "| A | ours | 1 of 2 | 1 of 2 |" in lines
+    # The floor: the better hull of each metric: the smoothed one's Chamfer (0.0042), the raw one's
+    # normals (6.4).
+    assert "| A | ours | 1 of 2 | 0 of 2 |" in lines
     assert "Seeds that beat the floor (each metric: the better of the two hulls):" in lines
     assert "| B | ours | 0 of 2 | 0 of 2 |" in lines
     assert "| B | base | 0 of 2 | 0 of 2 |" in lines

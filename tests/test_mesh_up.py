@@ -111,3 +111,31 @@ def test_mitsuba_and_blender_datasets_get_the_same_turned_mesh(tall_y, tmp_path)
     for va, vb in zip(da.views(), db.views()):
         ma, mb = va.mask() > 0.5, vb.mask() > 0.5
         assert ma.sum() > 50 and (ma & mb).sum() / (ma | mb).sum() > 0.9, va.key
+
+
+def test_subdivision_is_recorded_checked_and_maps_back_to_the_subdivided_source(tmp_path, capsys):
+    """--subdivide: Loop steps after the turn and the normalisation; the scene record names them
+    only where they change the mesh; the map back to the source's frame holds for the
+    subdivided surface (Loop subdivision commutes with a similarity); bad counts are refused."""
+    import trimesh
+
+    from mi_claygs.synth.meshes import load_mesh
+
+    assert "mesh_subdivide" not in SceneConfig().to_json()
+    c = SceneConfig(mesh="knot", mesh_subdivide=2)
+    assert c.to_json()["mesh_subdivide"] == 2
+    assert SceneConfig.from_json(json.loads(json.dumps(c.to_json()))) == c
+    src = tmp_path / "ico.ply"
+    trimesh.creation.icosphere(subdivisions=1, radius=3.0).apply_translation([1, 2, 3]).export(src)
+    mesh, info = load_mesh(str(src), subdivide=2)
+    assert len(mesh.faces) == 80 * 16 and info["subdivide"] == 2
+    back = np.asarray(info["world_from_source"])
+    source_sub = trimesh.load(src, force="mesh").subdivide_loop(iterations=2)
+    mapped = mesh.vertices @ back[:3, :3].T + back[:3, 3]
+    assert np.allclose(mapped, source_sub.vertices, atol=1e-6)
+    assert "subdivide" not in load_mesh(str(src))[1]
+    for bad in (4, -1, True, 1.5):
+        with pytest.raises(ValueError, match="--subdivide"):
+            SceneConfig(mesh_subdivide=bad)
+    assert _synth(["--out", str(tmp_path / "x"), "--subdivide", "7"]) == 2
+    assert "--subdivide 7: give 0 to 3" in capsys.readouterr().err and not (tmp_path / "x").exists()

@@ -202,7 +202,9 @@ def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: st
         mesh.apply_transform(rot)   # a proper rotation: the winding and the normals stay outward
     mesh, back = normalize(mesh)
     if subdivide:
-        mesh = mesh.subdivide_loop(iterations=int(subdivide))   # in the normalised frame: same map back
+        # Loop subdivision commutes with the similarity ``back``: it still maps the subdivided
+        # surface onto the subdivided source (which lies a little inside the unit sphere).
+        mesh = mesh.subdivide_loop(iterations=int(subdivide))
     back = turn.T @ back[:3] if up != "+z" else back[:3]
     back = np.vstack([back, [0.0, 0.0, 0.0, 1.0]])
     info = {"source": source, "up": up, "world_from_source": back.tolist(),

@@ -271,7 +271,8 @@ class RunConfig:
                                                             "(surfels) or keep the fused depth's surface (none)")
     mesh_carve: bool = opt(True, "cut the output mesh back to the visual hull of the dataset's masks at "
                                  "their full resolution (nothing outside any silhouette)")
-    mesh_smooth: int = opt(0, "Taubin smoothing steps of the output mesh (0: none)", lo=0)
+    mesh_smooth: int = opt(0, "Taubin smoothing steps of the fused meshes: the output's, and --visibility "
+                              "mesh's (0: none)", lo=0)
     mesh_supersample: int = opt(0, "render the mesh's depth at this multiple of the training resolution "
                                    "(0: automatic)", lo=0, hi=8)
     hull_floor: bool = opt(True, "score the visual hull of the dataset's full-resolution masks, and a "

@@ -299,9 +299,9 @@ class Trainer:
         if not inside.any():
             return 1.0, 1.0
         if self._budget_integrators is None:   # built once, not at every check
-            hits, stop = self.config.render.max_hits, self.config.render.min_transmittance
-            self._budget_integrators = [mi.load_dict({"type": "claygs_clay", "aovs": "alpha", "max_hits": h,
-                                                      "min_transmittance": stop}) for h in (hits, 4 * hits)]
+            march = build.march_properties(self.config)
+            self._budget_integrators = [mi.load_dict({"type": "claygs_clay", "aovs": "alpha", **march, "max_hits": h})
+                                        for h in (march["max_hits"], 4 * march["max_hits"])]
         out = []
         for integ in self._budget_integrators:
             img = np.array(mi.render(self.scene, sensor=view.sensor, integrator=integ, spp=1, seed=1))
