@@ -67,35 +67,17 @@ def region_masks(mask: np.ndarray, normals: np.ndarray, depth: np.ndarray, *, ba
     return {"band": outer, "edges": edges, "detail": detail, "smooth": smooth}
 
 
-def angles(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """Per-pixel angle in degrees (NaN where either normal is missing)."""
-    p, g = pred.astype(np.float64), gt.astype(np.float64)
-    lp, lg = np.linalg.norm(p, axis=-1), np.linalg.norm(g, axis=-1)
-    cos = np.sum(p * g, -1) / np.maximum(lp * lg, 1e-12)
-    a = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    return np.where((lp > 1e-6) & (lg > 1e-6), a, np.nan)
-
-
 def fused_truth(run: Path, dataset):
     """The true mesh's own depth, rendered from the run's training views and fused as the
     run's ``mesh.ply`` was (:func:`mi_claygs.train.outputs.fuse_mesh`, the run's
     ``config.toml``): what the mesh extraction alone loses."""
-    import mitsuba as mi
-
-    from mi_claygs.train import Trainer, fuse_mesh
+    from common import fused_truth_mesh
+    from mi_claygs.train import Trainer
     from mi_claygs.train.config_io import load_toml
 
     config = load_toml(run / "config.toml")
     config.data.clay, config.model.init_carve = "none", 0.0   # the views' cameras are all it needs
-    trainer = Trainer(config, dataset, progress=False)
-    scene = mi.load_dict({"type": "scene", "gt": {"type": "ply", "filename": str(dataset.mesh_path)}})
-    integrator = mi.load_dict({"type": "aov", "aovs": "t:depth"})
-
-    def render(sensor):
-        depth = np.array(mi.render(scene, sensor=sensor, integrator=integrator, spp=1))[..., -1]
-        return depth, (depth > 0).astype(np.float32)
-
-    return fuse_mesh(trainer, render=render)
+    return fused_truth_mesh(Trainer(config, dataset, progress=False), dataset.mesh_path)
 
 
 def scene_table(run: Path, args, cache: dict) -> list[dict]:
@@ -109,6 +91,7 @@ def scene_table(run: Path, args, cache: dict) -> list[dict]:
     from mi_claygs.evaluate import normal_render_path
     from mi_claygs.geometry.hull import floor_meshes, mesh_normal_maps
     from mi_claygs.imageio import read_image
+    from mi_claygs.metrics import normal_angles_deg
 
     metrics = json.loads((run / "metrics.json").read_text())
     root = metrics.get("dataset")
@@ -143,7 +126,7 @@ def scene_table(run: Path, args, cache: dict) -> list[dict]:
     for source, (key, imgs) in sources.items():
         per = {k: [] for k in REGIONS}
         for img, gt, reg in zip(imgs, gts, regions):
-            a = angles(img, gt)
+            a = normal_angles_deg(img, gt)
             for k in REGIONS:
                 vals = a[reg[k]]
                 per[k].append(vals[~np.isnan(vals)])   # skipped where a normal is missing, as the evaluator does

@@ -215,23 +215,30 @@ class Reference:
         return self.signed_from_truth(self._tree("hull")[0])
 
 
-def floor_chamfer(trainer, ref: Reference) -> float:
-    """Chamfer (NeRO protocol) of the true surface's own depth, rendered from the training
-    views and fused as a run's ``mesh.ply`` is (:func:`mi_claygs.train.outputs.fuse_mesh`):
-    the floor that the mesh extraction leaves, below which no run can score."""
+def fused_truth_mesh(trainer, mesh_path):
+    """The true surface's own depth (``mesh_path``), rendered from the trainer's training views
+    and fused as a run's ``mesh.ply`` is (:func:`mi_claygs.train.outputs.fuse_mesh`): what the
+    mesh extraction alone leaves."""
     import mitsuba as mi
     import numpy as np
 
     from mi_claygs.train import fuse_mesh
 
-    scene = mi.load_dict({"type": "scene", "gt": {"type": "ply", "filename": str(ref.path / "mesh_gt.ply")}})
+    scene = mi.load_dict({"type": "scene", "gt": {"type": "ply", "filename": str(mesh_path)}})
     integrator = mi.load_dict({"type": "aov", "aovs": "t:depth"})
 
     def render(sensor):
         depth = np.array(mi.render(scene, sensor=sensor, integrator=integrator, spp=1))[..., -1]
         return depth, (depth > 0).astype(np.float32)
 
-    return ref.chamfer(fuse_mesh(trainer, render=render))
+    return fuse_mesh(trainer, render=render)
+
+
+def floor_chamfer(trainer, ref: Reference) -> float:
+    """Chamfer (NeRO protocol) of the true surface's own depth fused as a run's mesh is
+    (:func:`fused_truth_mesh`): the floor that the mesh extraction leaves, below which no run
+    can score."""
+    return ref.chamfer(fused_truth_mesh(trainer, ref.path / "mesh_gt.ply"))
 
 
 def depth_error_figure(dataset_path: Path, runs: dict[str, Path], out: Path, *,

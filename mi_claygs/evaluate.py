@@ -205,21 +205,23 @@ def facet_floor(dataset, *, views: list[tuple[Any, np.ndarray]] | None = None) -
     return mesh_normal_mae(flat, dataset, views=views)
 
 
-def hull_metrics(dataset, *, gt_points: np.ndarray | None = None) -> dict[str, Any]:
+def hull_metrics(dataset, *, gt_points: np.ndarray | None = None,
+                 views: list[tuple[Any, np.ndarray]] | None = None) -> dict[str, Any]:
     """The visual-hull floor (:data:`HULL_KEYS`, ``None`` where not computable): the hull of the
     dataset's full-resolution masks and a smoothed copy
     (:func:`mi_claygs.geometry.hull.floor_meshes`), each scored as a reconstruction is: the
     Chamfer of :func:`geometry_metrics`, the normal MAE over the test views with true normals
     (the mesh's normals rendered from their cameras). Also ``hull_resolution`` and
     ``hull_seconds`` (carving and scoring); where there is no hull (no masks, or masks that
-    carve everything away), ``None`` values and ``hull_note`` saying why."""
+    carve everything away), ``None`` values and ``hull_note`` saying why. ``views``: the test
+    views with their normal maps, where the caller has read them (default: read here)."""
     import time
 
     from .geometry.hull import floor_meshes, floor_resolution
 
     t0 = time.perf_counter()
     res: dict[str, Any] = dict.fromkeys(HULL_KEYS)
-    views = _normal_views(dataset)
+    views = _normal_views(dataset) if views is None else views
     truth = gt_points is not None or bool(dataset.metadata.get("eval_pts")) or (
         dataset.format != "dtu" and dataset.mesh_path is not None and Path(dataset.mesh_path).is_file())
     if not views and not truth:   # carving would cost seconds for nothing
@@ -324,7 +326,7 @@ def evaluate(out: str | os.PathLike, dataset, *, gt_points: str | os.PathLike | 
     metrics["mesh_normal_mae_deg"] = mesh_normal_mae(mesh, dataset, views=views)
     metrics[FACET_KEY] = facet_floor(dataset, views=views)
     if hull:
-        metrics.update(hull_metrics(dataset, gt_points=pts))
+        metrics.update(hull_metrics(dataset, gt_points=pts, views=views))
     metrics["dataset"] = str(dataset.root)
     metrics["n_test_views"] = len(dataset.test)
     if write:

@@ -117,35 +117,43 @@ def ssim(img: np.ndarray, ref: np.ndarray, *, data_range: float = 1.0) -> float:
                                        channel_axis=-1))
 
 
+def normal_angles_deg(n_pred: np.ndarray, n_gt: np.ndarray) -> np.ndarray:
+    """Per-pixel angle in degrees between two normal maps of the same shape (``[..., 3]``),
+    each normalised first; NaN where either has (near) zero length."""
+    p = np.asarray(n_pred, dtype=np.float64)
+    g = np.asarray(n_gt, dtype=np.float64)
+    if p.shape != g.shape or p.shape[-1] != 3:
+        raise ValueError(f"normal maps of {p.shape} and {g.shape}: both must be [..., 3] of the "
+                         f"same shape (the prediction's and the truth's of one view)")
+    lp, lg = np.linalg.norm(p, axis=-1), np.linalg.norm(g, axis=-1)
+    valid = (lp > 1e-6) & (lg > 1e-6)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.sum(p * g, axis=-1) / (lp * lg)
+    return np.where(valid, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))), np.nan)
+
+
 def normal_mae_deg(n_pred: np.ndarray, n_gt: np.ndarray, mask: np.ndarray | None) -> float:
     """Mean angular error in degrees between normal maps.
 
     Both maps are normalised per pixel first; pixels where either has (near) zero
-    length are skipped.
+    length are skipped (:func:`normal_angles_deg`).
 
     Args:
         n_pred: ``[H, W, 3]`` (or ``[N, 3]``) predicted normals.
         n_gt: same shape, ground-truth normals.
         mask: ``[H, W]`` (or ``[N]``) pixels to average over, or ``None`` for all.
     """
-    p = np.asarray(n_pred, dtype=np.float64)
-    g = np.asarray(n_gt, dtype=np.float64)
-    if p.shape != g.shape or p.shape[-1] != 3:
-        raise ValueError(f"normal_mae_deg(): n_pred {p.shape} and n_gt {g.shape} must both be "
-                         f"[..., 3] of the same shape")
-    p, g = p.reshape(-1, 3), g.reshape(-1, 3)
-    lp, lg = np.linalg.norm(p, axis=1), np.linalg.norm(g, axis=1)
-    valid = (lp > 1e-6) & (lg > 1e-6)
+    a = normal_angles_deg(n_pred, n_gt).reshape(-1)
+    valid = ~np.isnan(a)
     if mask is not None:
         m = np.asarray(mask).reshape(-1)
-        if m.shape[0] != p.shape[0]:
+        if m.shape[0] != a.shape[0]:
             raise ValueError(f"normal_mae_deg(): mask has {m.shape[0]} entries for "
-                             f"{p.shape[0]} normals; pass the [H, W] mask of the same view")
+                             f"{a.shape[0]} normals; pass the [H, W] mask of the same view")
         valid &= m.astype(bool) if m.dtype == bool else m > 0.5
     if not valid.any():
         raise ValueError("normal_mae_deg(): no pixel has both normals defined inside the mask")
-    cos = np.sum(p[valid] * g[valid], axis=1) / (lp[valid] * lg[valid])
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+    return float(a[valid].mean())
 
 
 # --------------------------------------------------------------------------
@@ -435,7 +443,7 @@ def chamfer_dtu(pred_mesh, gt_points: np.ndarray, *,
     return chamfer(pred, gt, max_dist=max_dist)
 
 
-__all__ = ["psnr", "ssim", "normal_mae_deg", "ChamferResult", "chamfer", "chamfer_nero",
+__all__ = ["psnr", "ssim", "normal_angles_deg", "normal_mae_deg", "ChamferResult", "chamfer", "chamfer_nero",
            "chamfer_dtu", "voxel_downsample", "nearest_distances",
            "nero_points", "mask_cull_fn", "sample_surface",
            "NERO_VOXEL", "DTU_DENSITY_MM", "DTU_MAX_DIST_MM"]

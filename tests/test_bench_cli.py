@@ -253,7 +253,9 @@ def test_the_normal_regions_split_a_mask_into_silhouette_edges_detail_and_smooth
     inner silhouette) and a tilted patch (detail), each region is where it should be, and the
     four are disjoint and cover the mask."""
     import numpy as np
-    from bench_normal_regions import REGIONS, angles, region_masks
+    from bench_normal_regions import REGIONS, region_masks
+
+    from mi_claygs.metrics import normal_angles_deg
 
     yy, xx = np.mgrid[:64, :64]
     mask = (xx - 32) ** 2 + (yy - 32) ** 2 < 28 ** 2
@@ -271,6 +273,6 @@ def test_the_normal_regions_split_a_mask_into_silhouette_edges_detail_and_smooth
     assert r["edges"][32, 18] and r["edges"][32, 17] and not r["edges"][32, 24]   # the square's border
     assert r["detail"][32, 38] and r["detail"][32, 46] and not r["detail"][10, 32]
     assert r["smooth"][45, 32] and r["smooth"][20, 32]
-    # The angle helper: 90 degrees for orthogonal normals, NaN where one is missing.
-    a = angles(np.array([[1.0, 0, 0], [0, 0, 0]]), np.array([[0, 1.0, 0], [0, 1.0, 0]]))
+    # The angle helper it scores with: 90 degrees for orthogonal normals, NaN where one is missing.
+    a = normal_angles_deg(np.array([[1.0, 0, 0], [0, 0, 0]]), np.array([[0, 1.0, 0], [0, 1.0, 0]]))
     assert a[0] == 90.0 and np.isnan(a[1])

@@ -204,12 +204,14 @@ def load_mesh(spec: str, *, asset_dirs: Sequence[str | os.PathLike] = (), up: st
     if subdivide:
         # Loop subdivision commutes with the similarity ``back``: it still maps the subdivided
         # surface onto the subdivided source (which lies a little inside the unit sphere).
-        mesh = mesh.subdivide_loop(iterations=int(subdivide))
+        mesh = mesh.subdivide_loop(iterations=subdivide)
     back = turn.T @ back[:3] if up != "+z" else back[:3]
     back = np.vstack([back, [0.0, 0.0, 0.0, 1.0]])
     info = {"source": source, "up": up, "world_from_source": back.tolist(),
             "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
-    return mesh, {**info, "subdivide": int(subdivide)} if subdivide else info
+    if subdivide:   # recorded only where it changes the mesh, as a record from before it
+        info["subdivide"] = subdivide
+    return mesh, info
 
 
 def write_ply(path: str | os.PathLike, mesh) -> Path:
