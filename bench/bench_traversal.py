@@ -7,11 +7,18 @@ same camera, resolution and 1 spp -- and are timed in the same run:
 * **step**: one optimisation step -- render with ``params``, L2 loss against
   a fixed grey target, ``dr.backward``, ``dr.sync_thread`` (see DESIGN.md,
   "Races"), ``mi.ad.Adam.step``, ``params.update(opt)`` (for ``surfels`` this
-  rebuilds the quad proxy; for both the scene rebuilds its BVH). The step is
+  rebuilds the proxy; for both the scene rebuilds its BVH). The step is
   split into render / backward / Adam / update, each closed by
-  ``dr.sync_thread``.
+  ``dr.sync_thread``. Each method renders as its optimisation does: ours
+  through :func:`mi_claygs.render.differentiable.render`, as the optimiser
+  (the adjoint replays the primal pass's recorded hits), volprim through
+  ``mi.render`` (the adjoint re-traces the primal pass). Ours through
+  ``mi.render`` is timed too (*ours via mi.render*: Mitsuba's adjoint traces
+  the rays again, with a second seed), the cost of a hand-written loop that
+  calls ``mi.render``.
 
-Ours renders 2D surfels (``surfels`` shape, quad proxy). ``volprim_rf_basic``
+Ours renders 2D surfels (``surfels`` shape; the proxy as the optimiser picks it
+for a training step, ``--proxy``). ``volprim_rf_basic``
 renders analytic ``ellipsoids`` with the same centres, rotations, in-plane
 scales and opacities, a third scale of ``--thickness`` times the smaller
 in-plane one (flatter ones miss hits, DESIGN.md "Proxy choice") and SH degree
@@ -37,6 +44,7 @@ Usage::
     python bench/bench_traversal.py [--counts 1000,10000,50000] [--res 64,128,256]
                                     [--reps 5] [--variant llvm_ad_rgb] [--quick]
                                     [--min-transmittance 0.01] [--aovs alpha,depth,normal]
+                                    [--proxy auto|quad|triangle]
 
 Writes ``bench/results/<out>.json`` and ``bench/results/<out>.md`` (``--out``,
 default ``traversal``).
@@ -56,7 +64,8 @@ from typing import Any, Callable
 
 import numpy as np
 from common import write_results
-from traversal_scenes import CAMERA_ORIGIN, BenchConfig, Method, make_surfels, ours_method, volprim_method
+from traversal_scenes import (CAMERA_ORIGIN, BenchConfig, Method, make_surfels, ours_method, ours_proxy,
+                              volprim_method)
 
 
 def parse_args(argv: list[str] | None = None) -> BenchConfig:
@@ -75,6 +84,8 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
                         "0.01 matches volprim_rf_basic)")
     p.add_argument("--out", default="traversal", help="results file stem in bench/results (default traversal)")
     p.add_argument("--volprim-shape", default="ellipsoids", choices=("ellipsoids", "ellipsoidsmesh"))
+    p.add_argument("--proxy", default="auto", choices=("auto", "quad", "triangle"),
+                   help="our surfels' proxy (default auto: as the optimiser picks it for a training step)")
     p.add_argument("--quick", action="store_true", help="1k/10k at 64^2/128^2, 3 reps")
     a = p.parse_args(argv)
 
@@ -97,7 +108,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     return BenchConfig(counts=counts, resolutions=res, reps=reps, big_reps=min(a.big_reps, reps),
                        variant=a.variant, thickness=a.thickness, aovs=a.aovs,
                        min_transmittance=a.min_transmittance, volprim_shape=a.volprim_shape,
-                       out=a.out)
+                       out=a.out, proxy=a.proxy)
 
 
 # ---------------------------------------------------------------------- timing
@@ -121,10 +132,14 @@ def forward_runner(scene: Any) -> Callable[[int], dict]:
     return once
 
 
-def step_runner(method: Method, lr: float) -> Callable[[int], dict]:
-    """One optimisation step (ms), in total and by phase, each closed by ``dr.sync_thread``."""
+def step_runner(method: Method, lr: float, render: Callable[..., Any] | None = None
+                ) -> Callable[[int], dict]:
+    """One optimisation step (ms), in total and by phase, each closed by ``dr.sync_thread``;
+    ``render`` (default the method's own) renders with the parameters."""
     import drjit as dr
     import mitsuba as mi
+
+    render = render or method.render or mi.render
 
     scene = method.scene
     params = mi.traverse(scene)
@@ -138,7 +153,7 @@ def step_runner(method: Method, lr: float) -> Callable[[int], dict]:
 
     def once(seed: int) -> dict:
         t0 = _now()
-        img = mi.render(scene, params, spp=1, seed=seed)
+        img = render(scene, params, spp=1, seed=seed)
         dr.eval(img)
         dr.sync_thread()
         t1 = _now()
@@ -233,6 +248,8 @@ class CaseResult:
     volprim: MethodResult
     ratios: dict = field(default_factory=dict)
     loadavg: float = 0.0
+    proxy: str = ""
+    ours_mi_step: dict = field(default_factory=dict)
 
 
 def probe(method: Method) -> MethodResult:
@@ -252,8 +269,12 @@ def run_case(cfg: BenchConfig, count: int, res: int) -> CaseResult:
     methods = [ours_method(cfg, surfels, res), volprim_method(cfg, surfels, res)]
     results = [probe(m) for m in methods]
     fwd = interleaved([forward_runner(m.scene) for m in methods], reps)
-    step = interleaved([step_runner(m, cfg.lr) for m in methods], reps)
+    import mitsuba as mi
+
+    step = interleaved([step_runner(m, cfg.lr) for m in methods]
+                       + [step_runner(methods[0], cfg.lr, mi.render)], reps)
     upd = interleaved([update_runner(m) for m in methods], reps)
+    ours_mi_step = step.pop()
     for r, f, st, u in zip(results, fwd, step, upd):
         work = rays * r.hits_per_ray / 1e6
         r.forward, r.step, r.update_only = f, st, u
@@ -265,12 +286,14 @@ def run_case(cfg: BenchConfig, count: int, res: int) -> CaseResult:
         "step_time": ours.step["total"] / vp.step["total"],
         "forward_per_hit": ours.mrh_forward / vp.mrh_forward,
         "step_per_hit": ours.mrh_step / vp.mrh_step,
+        "step_time_mi_render": ours_mi_step["total"] / vp.step["total"],
     }
     if ours.disk_hits_per_ray:
         scale = ours.disk_hits_per_ray / ours.hits_per_ray
         ratios["forward_per_disk_hit"] = ratios["forward_per_hit"] * scale
         ratios["step_per_disk_hit"] = ratios["step_per_hit"] * scale
-    return CaseResult(count, res, rays, reps, ours, vp, ratios, loadavg=os.getloadavg()[0])
+    return CaseResult(count, res, rays, reps, ours, vp, ratios, loadavg=os.getloadavg()[0],
+                      proxy=ours_proxy(cfg, count, res), ours_mi_step=ours_mi_step)
 
 
 def machine_info(cfg: BenchConfig) -> dict:
@@ -328,20 +351,27 @@ def markdown(cases: list[CaseResult], info: dict, cfg: BenchConfig) -> str:
         "",
         "## Forward + backward + Adam + update (one optimisation step)",
         "",
-        "| N | res | ms ours | ms vp | time ratio | Mrh/s ours | Mrh/s vp | per-hit ratio |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "Each renders as its optimisation does: ours through `mi_claygs.render.differentiable.render` "
+        "(the adjoint replays the recorded hits), volprim through `mi.render` (the adjoint re-traces "
+        "the primal). *ours via mi.render*: the same step of ours through `mi.render` (its adjoint "
+        "traces the rays again), as a hand-written loop calling `mi.render` pays. Proxy: ours, as "
+        "the optimiser picks it for a training step.",
+        "",
+        "| N | res | proxy | ms ours | ms vp | time ratio | Mrh/s ours | Mrh/s vp | per-hit ratio | ms ours via mi.render | its ratio |",
+        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for c in cases:
         o, v = c.ours, c.volprim
-        lines.append(f"| {c.count} | {c.res}² | {_f(o.step['total'])} | {_f(v.step['total'])} | "
+        lines.append(f"| {c.count} | {c.res}² | {c.proxy} | {_f(o.step['total'])} | {_f(v.step['total'])} | "
                      f"{_f(c.ratios['step_time'], 2)} | {_f(o.mrh_step)} | {_f(v.mrh_step)} | "
-                     f"**{_f(c.ratios['step_per_hit'], 2)}** |")
+                     f"**{_f(c.ratios['step_per_hit'], 2)}** | {_f(c.ours_mi_step['total'])} | "
+                     f"{_f(c.ratios['step_time_mi_render'], 2)} |")
     lines += [
         "",
         "## Where the step's time goes (ms; ours / volprim)",
         "",
-        "render = primal pass with AD bookkeeping; backward = `dr.backward` (re-traced primal + "
-        "adjoint pass); update = `params.update(opt)` (ours: proxy + BVH; volprim: bboxes + BVH); "
+        "render = primal pass with AD bookkeeping; backward = `dr.backward` (ours: the replayed "
+        "hits' adjoint; volprim: re-traced primal + adjoint pass); update = `params.update(opt)` (ours: proxy + BVH; volprim: bboxes + BVH); "
         "update-only = `params.update()` after touching the geometry; first = first step "
         "(JIT compile or kernel-cache load).",
         "",

@@ -32,6 +32,9 @@ class BenchConfig:
         volprim_shape: ``ellipsoids`` or ``ellipsoidsmesh``.
         seed: seed of the surfel placement.
         out: stem of the result files in ``bench/results``.
+        proxy: our surfels' proxy: ``"auto"`` picks it as the optimiser does for a training
+            step (:func:`mi_claygs.shape.cheaper_proxy` of the rays and the surfels), or
+            ``"quad"`` / ``"triangle"``.
     """
 
     counts: tuple[int, ...] = (1000, 10000, 50000)
@@ -49,6 +52,15 @@ class BenchConfig:
     volprim_shape: str = "ellipsoids"
     seed: int = 0
     out: str = "traversal"
+    proxy: str = "auto"
+
+
+def ours_proxy(cfg: BenchConfig, count: int, res: int) -> str:
+    """The proxy our surfels are traced through in a case (``cfg.proxy``; ``auto`` resolved as
+    the optimiser resolves it for a training step of ``res``² rays)."""
+    from mi_claygs.proxy import cheaper_proxy
+
+    return cheaper_proxy(res * res, count) if cfg.proxy == "auto" else cfg.proxy
 
 
 # ---------------------------------------------------------------------- scenes
@@ -78,11 +90,18 @@ def ours_scene(cfg: BenchConfig, surfels: Any, res: int) -> Any:
     integrator = {"type": "claygs_clay", "aovs": cfg.aovs}
     if cfg.min_transmittance is not None:
         integrator["min_transmittance"] = cfg.min_transmittance
+    import mitsuba as mi
+
     from mi_claygs.proxy import own_bvh_pays
     from mi_claygs.shape import find_surfels
 
     scene = surfel_scene(surfels, integrator=integrator, sensors=[sensor_dict(res)])
-    find_surfels(scene).set_own_bvh(own_bvh_pays())   # as the optimiser traces them
+    shape = find_surfels(scene)
+    shape.set_own_bvh(own_bvh_pays())   # as the optimiser traces them
+    shape.set_proxy(ours_proxy(cfg, len(surfels), res))
+    params = mi.traverse(scene)
+    params.set_dirty("surfels.centers")   # the scene's BVH over the chosen proxy
+    params.update()
     return scene
 
 
@@ -117,22 +136,32 @@ def volprim_scene(cfg: BenchConfig, surfels: Any, res: int) -> Any:
 
 @dataclass
 class Method:
-    """One integrator under test: its scene and the parameters it optimises."""
+    """One integrator under test: its scene, the parameters it optimises, and the
+    differentiable render its optimisation steps call (``render(scene, params, spp=, seed=)``):
+    ours :func:`mi_claygs.render.differentiable.render`, as the optimiser calls it (its adjoint
+    replays the hits of the primal pass), volprim ``mi.render`` (its adjoint re-traces the
+    primal pass, as Mitsuba's RB integrators do)."""
 
     name: str
     scene: Any
     keys: list[str]
     count_hits: Callable[[Any], dict]
+    render: Callable[..., Any] | None = None
 
 
 def ours_method(cfg: BenchConfig, surfels: Any, res: int) -> Method:
     keys = [f"surfels.{k}" for k in ("centers", "quaternions", "log_scales", "opacity_logits", "clay")]
-    return Method("claygs_clay", ours_scene(cfg, surfels, res), keys, count_hits_ours)
+    from mi_claygs.render.differentiable import render
+
+    return Method("claygs_clay", ours_scene(cfg, surfels, res), keys, count_hits_ours, render)
 
 
 def volprim_method(cfg: BenchConfig, surfels: Any, res: int) -> Method:
     keys = [f"primitives.{k}" for k in ("data", "opacities", "sh_coeffs")]
-    return Method("volprim_rf_basic", volprim_scene(cfg, surfels, res), keys, count_hits_volprim)
+    import mitsuba as mi
+
+    return Method("volprim_rf_basic", volprim_scene(cfg, surfels, res), keys, count_hits_volprim,
+                  mi.render)
 
 
 # ------------------------------------------------------------------- hit counts
