@@ -276,3 +276,24 @@ def test_the_normal_regions_split_a_mask_into_silhouette_edges_detail_and_smooth
     # The angle helper it scores with: 90 degrees for orthogonal normals, NaN where one is missing.
     a = normal_angles_deg(np.array([[1.0, 0, 0], [0, 0, 0]]), np.array([[0, 1.0, 0], [0, 1.0, 0]]))
     assert a[0] == 90.0 and np.isnan(a[1])
+
+
+def test_the_traversal_bench_times_our_step_as_the_optimiser_takes_it(variant):
+    """bench_traversal times ours through the package's render (the adjoint replays the recorded
+    hits) and through the proxy the optimiser would pick for the case's rays and surfels."""
+    import bench_traversal
+    from traversal_scenes import BenchConfig, make_surfels, ours_method, ours_proxy
+
+    from mi_claygs.render.differentiable import render
+    from mi_claygs.shape import cheaper_proxy, find_surfels
+
+    cfg = BenchConfig(counts=(300,), resolutions=(8,))
+    assert ours_proxy(cfg, 300, 8) == cheaper_proxy(64, 300) == "triangle"
+    assert ours_proxy(BenchConfig(proxy="quad"), 300, 8) == "quad"
+    method = ours_method(cfg, make_surfels(cfg, 300), 8)
+    assert method.render is render
+    assert find_surfels(method.scene).proxy == "triangle"
+    step = bench_traversal.step_runner(method, cfg.lr)
+    first, second = step(0), step(1)
+    assert all(first[k] >= 0 for k in ("render", "backward", "adam", "update"))
+    assert second["loss"] > 0
