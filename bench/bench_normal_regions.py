@@ -17,7 +17,10 @@ Per region: its share of the mask's pixels and the mean normal angle of the run'
 region's part of the whole mean (share x mean: the parts add up to the image's MAE).
 Also the true mesh seen through the same mesh renderer (``truth``: what the evaluator's
 rendering of a perfect mesh costs), and the true mesh's depth fused as the run's mesh was
-(``truth_fused``: what the mesh extraction alone costs). A Markdown table goes to stdout and ``--out``.
+(``truth_fused``: what the fusion alone costs), and the same refined onto surfels sampled on the
+true mesh, as many as the run's (``truth_surfels``: what the whole extraction, the refinement onto
+the surfels' planes included, leaves of a perfect surfel model). A Markdown table goes to stdout
+and ``--out``.
 
     python bench/bench_normal_regions.py runs/dev/default-s0 [more run roots] --out F.md
 """
@@ -67,17 +70,20 @@ def region_masks(mask: np.ndarray, normals: np.ndarray, depth: np.ndarray, *, ba
     return {"band": outer, "edges": edges, "detail": detail, "smooth": smooth}
 
 
-def fused_truth(run: Path, dataset):
+def truth_meshes(run: Path, dataset, count: int) -> dict:
     """The true mesh's own depth, rendered from the run's training views and fused as the
-    run's ``mesh.ply`` was (:func:`mi_claygs.train.outputs.fuse_mesh`, the run's
-    ``config.toml``): what the mesh extraction alone loses."""
-    from common import fused_truth_mesh
+    run's ``mesh.ply`` was (the run's ``config.toml``): ``truth_fused`` without the refinement
+    onto surfels (what the fusion alone loses), ``truth_surfels`` refined onto ``count`` surfels
+    sampled on the true mesh (what the whole extraction leaves of a perfect surfel model)."""
+    from common import fused_truth_mesh, perfect_surfel_mesh
     from mi_claygs.train import Trainer
     from mi_claygs.train.config_io import load_toml
 
     config = load_toml(run / "config.toml")
     config.data.clay, config.model.init_carve = "none", 0.0   # the views' cameras are all it needs
-    return fused_truth_mesh(Trainer(config, dataset, progress=False), dataset.mesh_path)
+    trainer = Trainer(config, dataset, progress=False)
+    return {"truth_fused": fused_truth_mesh(trainer, dataset.mesh_path),
+            "truth_surfels": perfect_surfel_mesh(trainer, dataset.mesh_path, count)}
 
 
 def scene_table(run: Path, args, cache: dict) -> list[dict]:
@@ -114,9 +120,14 @@ def scene_table(run: Path, args, cache: dict) -> list[dict]:
     sources = {name: (root, imgs) for name, imgs in floor.items()}
     setup = (root, (run / "config.toml").read_text())
     if ds.mesh_path is not None:
+        from mi_claygs.surfels import SurfelSet
+
+        count = len(SurfelSet.load_ply(run / "surfels.ply"))
+        setup = (*setup, count)
         if setup not in cache:
-            cache[setup] = mesh_normal_maps(fused_truth(run, ds), [v.camera for v in views])
-        sources["truth_fused"] = (setup, cache[setup])
+            cache[setup] = {name: mesh_normal_maps(m, [v.camera for v in views])
+                            for name, m in truth_meshes(run, ds, count).items()}
+        sources.update({name: (setup, imgs) for name, imgs in cache[setup].items()})
     sources["mesh"] = (run, mesh_normal_maps(trimesh.load(run / "mesh.ply", force="mesh"),
                                              [v.camera for v in views]))
     paths = [normal_render_path(run, i) for i in keep]

@@ -215,14 +215,11 @@ class Reference:
         return self.signed_from_truth(self._tree("hull")[0])
 
 
-def fused_truth_mesh(trainer, mesh_path):
-    """The true surface's own depth (``mesh_path``), rendered from the trainer's training views
-    and fused as a run's ``mesh.ply`` is (:func:`mi_claygs.train.outputs.fuse_mesh`): what the
-    mesh extraction alone leaves."""
+def truth_depth(mesh_path):
+    """``render(sensor) -> (depth, coverage)`` of the true surface ``mesh_path`` (its ray
+    distance, exact), as :func:`mi_claygs.train.outputs.fuse_mesh` takes it."""
     import mitsuba as mi
     import numpy as np
-
-    from mi_claygs.train import fuse_mesh
 
     scene = mi.load_dict({"type": "scene", "gt": {"type": "ply", "filename": str(mesh_path)}})
     integrator = mi.load_dict({"type": "aov", "aovs": "t:depth"})
@@ -231,7 +228,32 @@ def fused_truth_mesh(trainer, mesh_path):
         depth = np.array(mi.render(scene, sensor=sensor, integrator=integrator, spp=1))[..., -1]
         return depth, (depth > 0).astype(np.float32)
 
-    return fuse_mesh(trainer, render=render)
+    return render
+
+
+def fused_truth_mesh(trainer, mesh_path):
+    """The true surface's own depth (``mesh_path``), rendered from the trainer's training views
+    and fused as a run's ``mesh.ply`` is (:func:`mi_claygs.train.outputs.fuse_mesh`), without
+    the refinement onto surfels: what the fusion alone leaves."""
+    from mi_claygs.train import fuse_mesh
+
+    return fuse_mesh(trainer, render=truth_depth(mesh_path))
+
+
+def perfect_surfel_mesh(trainer, mesh_path, count: int):
+    """The true surface's own depth fused as :func:`fused_truth_mesh`, then refined onto the
+    planes of ``count`` surfels sampled on the true mesh (``SurfelSet.on_mesh``: tangent to its
+    interpolated normals, opacity 0.99), as a run's mesh is refined onto its own surfels: what the
+    whole extraction (fusion, refinement, marching cubes on the run's grid) leaves of a perfect
+    surfel model."""
+    import trimesh
+
+    from mi_claygs.surfels import SurfelSet
+    from mi_claygs.train import fuse_mesh
+
+    mesh = trimesh.load(mesh_path, force="mesh", process=False)
+    perfect = SurfelSet.on_mesh(mesh, int(count), seed=0, opacities=0.99)
+    return fuse_mesh(trainer, render=truth_depth(mesh_path), refine="surfels", refine_surfels=perfect)
 
 
 def floor_chamfer(trainer, ref: Reference) -> float:

@@ -1077,3 +1077,28 @@ def test_write_outputs_writes_every_result_file(tiny_dataset, tmp_path, branch):
     assert np.abs(looked_up - shaded).max() < 0.01, (looked_up, shaded)
     tr.update_params()   # back to the trained light
     assert np.ptp(light) > 1e-3   # trained: no longer the constant light it starts as
+
+
+def test_the_true_depth_refined_onto_surfels_on_the_true_mesh_beats_the_fusion_alone(tiny_dataset, tmp_path):
+    """fuse_mesh(refine_surfels=): the true surface's depth refined onto the planes of surfels
+    sampled on the true mesh (the bench's floor of the extraction) has better normals than the
+    same depth fused alone; without refine_surfels, rendered depth is never refined."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from common import fused_truth_mesh, perfect_surfel_mesh, truth_depth
+
+    from mi_claygs.evaluate import mesh_normal_mae
+    from mi_claygs.train.outputs import fuse_mesh
+    from mi_claygs.train.trainer import Trainer
+
+    cfg = tiny_config(tmp_path, init="mesh", surfels=3000, max_hits=64)
+    cfg.run.mesh_resolution = 64
+    tr = Trainer(cfg, tiny_dataset, progress=False)
+    fused = fused_truth_mesh(tr, tiny_dataset.mesh_path)
+    unrefined = fuse_mesh(tr, render=truth_depth(tiny_dataset.mesh_path), refine="surfels")
+    assert np.allclose(unrefined.vertices, fused.vertices)
+    perfect = perfect_surfel_mesh(tr, tiny_dataset.mesh_path, 3000)
+    got = mesh_normal_mae(fused, tiny_dataset), mesh_normal_mae(perfect, tiny_dataset)
+    print(f"\n(fused alone, refined onto true surfels) normal MAE: {got}")
+    assert got[1] < got[0]

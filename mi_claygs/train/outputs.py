@@ -72,7 +72,8 @@ def mesh_supersample(trainer: Any, resolution: int) -> int:
 
 def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int | None = None,
               depth: str | None = None, render: Callable[[Any], tuple[np.ndarray, np.ndarray]] | None = None,
-              refine: str | None = None, carve: bool | None = None, smooth: int | None = None):
+              refine: str | None = None, carve: bool | None = None, smooth: int | None = None,
+              refine_surfels: Any = None):
     """TSDF fusion of the surfels' depth seen from the trainer's training views
     (:func:`mi_claygs.geometry.fusion.fuse_rendered`).
 
@@ -87,7 +88,11 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
             on the same grid, e.g. the true surface's depth (never refined).
         refine: ``"surfels"`` moves the fused surface onto the surfels' own planes
             (:func:`mi_claygs.geometry.surfel_sdf.refine_volume`), ``"none"`` keeps it (default
-            ``run.mesh_refine``).
+            ``run.mesh_refine``); only for the surfels' own depth, unless ``refine_surfels``.
+        refine_surfels: a :class:`~mi_claygs.surfels.SurfelSet` whose planes refine the fused
+            volume instead of the trainer's surfels, whatever depth was fused (with ``refine``
+            ``"surfels"``): e.g. surfels sampled on the true surface, for the floor of the
+            extraction itself.
         carve: cut the fused volume back to the visual hull of the dataset's masks at their
             full resolution (:func:`mi_claygs.geometry.hull.carve_volume`; default
             ``run.mesh_carve``); like ``refine``, only for the surfels' own depth.
@@ -103,10 +108,10 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
     if refine not in known:
         raise ValueError(f"fuse_mesh(): refine={refine!r} is not one of {', '.join(known)}")
     refine_with = None
-    if render is None and refine == "surfels":
+    if refine == "surfels" and (render is None or refine_surfels is not None):
         from ..geometry.surfel_sdf import refine_volume
 
-        s = trainer.surfels()
+        s = trainer.surfels() if refine_surfels is None else refine_surfels
 
         def refine_with(volume):
             return refine_volume(volume, s.centers, s.normals, s.scales, s.opacities)[0]
