@@ -70,20 +70,15 @@ def region_masks(mask: np.ndarray, normals: np.ndarray, depth: np.ndarray, *, ba
     return {"band": outer, "edges": edges, "detail": detail, "smooth": smooth}
 
 
-def truth_meshes(run: Path, dataset, count: int) -> dict:
-    """The true mesh's own depth, rendered from the run's training views and fused as the
-    run's ``mesh.ply`` was (the run's ``config.toml``): ``truth_fused`` without the refinement
-    onto surfels (what the fusion alone loses), ``truth_surfels`` refined onto ``count`` surfels
-    sampled on the true mesh (what the whole extraction leaves of a perfect surfel model)."""
-    from common import fused_truth_mesh, perfect_surfel_mesh
+def truth_trainer(run: Path, dataset):
+    """A Trainer of the run's ``config.toml`` on ``dataset`` for the true mesh's fusions: its
+    training views' cameras, grid and fusion settings are all they take."""
     from mi_claygs.train import Trainer
     from mi_claygs.train.config_io import load_toml
 
     config = load_toml(run / "config.toml")
     config.data.clay, config.model.init_carve = "none", 0.0   # the views' cameras are all it needs
-    trainer = Trainer(config, dataset, progress=False)
-    return {"truth_fused": fused_truth_mesh(trainer, dataset.mesh_path),
-            "truth_surfels": perfect_surfel_mesh(trainer, dataset.mesh_path, count)}
+    return Trainer(config, dataset, progress=False)
 
 
 def scene_table(run: Path, args, cache: dict) -> list[dict]:
@@ -120,14 +115,23 @@ def scene_table(run: Path, args, cache: dict) -> list[dict]:
     sources = {name: (root, imgs) for name, imgs in floor.items()}
     setup = (root, (run / "config.toml").read_text())
     if ds.mesh_path is not None:
+        # The true depth fused alone (truth_fused) depends on the dataset and the run's settings;
+        # refined onto as many true surfels as the run has (truth_surfels), on its count too.
+        from common import fused_truth_mesh, perfect_surfel_mesh
+
         from mi_claygs.surfels import SurfelSet
 
-        count = len(SurfelSet.load_ply(run / "surfels.ply"))
-        setup = (*setup, count)
+        cams = [v.camera for v in views]
         if setup not in cache:
-            cache[setup] = {name: mesh_normal_maps(m, [v.camera for v in views])
-                            for name, m in truth_meshes(run, ds, count).items()}
-        sources.update({name: (setup, imgs) for name, imgs in cache[setup].items()})
+            trainer = truth_trainer(run, ds)
+            cache[setup] = trainer, mesh_normal_maps(fused_truth_mesh(trainer, ds.mesh_path), cams)
+        trainer, fused = cache[setup]
+        count = len(SurfelSet.load_ply(run / "surfels.ply"))
+        counted = (*setup, count)
+        if counted not in cache:
+            cache[counted] = mesh_normal_maps(perfect_surfel_mesh(trainer, ds.mesh_path, count), cams)
+        sources["truth_fused"] = (setup, fused)
+        sources["truth_surfels"] = (counted, cache[counted])
     sources["mesh"] = (run, mesh_normal_maps(trimesh.load(run / "mesh.ply", force="mesh"),
                                              [v.camera for v in views]))
     paths = [normal_render_path(run, i) for i in keep]

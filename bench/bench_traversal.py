@@ -29,10 +29,11 @@ Hits per ray are counted by each method's own loop: ours with
 ``volprim_rf_basic`` with a replica of its primal loop (same intersection,
 transmission, re-launch offset and stopping rule) that counts iterations.
 Throughput is ``rays * mean hits / time`` in Mrays-hits/s. Ours composites
-about twice the hits per ray for the same image (a surfel's alpha is lower
-than a thin ellipsoid's peak, and ours stops at T < 1e-3 against 1e-2; the
-proxy's hits outside the disk count for nothing and are not in the count),
-so per-ray-hit throughput, not time, is the comparison the target is stated in.
+more hits per ray for the same image (a surfel's alpha is lower than a thin
+ellipsoid's peak, and ours stops at T < 1e-3 against 1e-2; the proxy's hits
+outside the disk count for nothing and are not in the count), so the tables
+give both the time per image (the issue's target) and the per-ray-hit
+throughput.
 
 Times are medians over ``--reps`` repetitions after two warm-up calls (the
 first one JIT-compiles or loads kernels from Dr.Jit's disk cache; its time
@@ -139,7 +140,7 @@ def step_runner(method: Method, lr: float, render: Callable[..., Any] | None = N
     import drjit as dr
     import mitsuba as mi
 
-    render = render or method.render or mi.render
+    render = render or method.render
 
     scene = method.scene
     params = mi.traverse(scene)

@@ -146,7 +146,7 @@ class Method:
     scene: Any
     keys: list[str]
     count_hits: Callable[[Any], dict]
-    render: Callable[..., Any] | None = None
+    render: Callable[..., Any]
 
 
 def ours_method(cfg: BenchConfig, surfels: Any, res: int) -> Method:

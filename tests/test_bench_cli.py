@@ -293,7 +293,15 @@ def test_the_traversal_bench_times_our_step_as_the_optimiser_takes_it(variant):
     method = ours_method(cfg, make_surfels(cfg, 300), 8)
     assert method.render is render
     assert find_surfels(method.scene).proxy == "triangle"
+    calls = []
+
+    def spy(*args, **kwargs):   # the package's render itself, counted
+        calls.append(kwargs.get("seed"))
+        return render(*args, **kwargs)
+
+    method.render = spy
     step = bench_traversal.step_runner(method, cfg.lr)
     first, second = step(0), step(1)
+    assert calls == [0, 1]   # the step renders through the method's own render
     assert all(first[k] >= 0 for k in ("render", "backward", "adam", "update"))
     assert second["loss"] > 0

@@ -85,7 +85,7 @@ def fuse_mesh(trainer: Any, *, resolution: int | None = None, supersample: int |
         depth: ``"median"`` or ``"mean"`` (default ``run.mesh_depth``).
         render: instead of the surfels, fuse what ``render(sensor) -> (depth, alpha)`` gives
             (each [H, W]: ray distance from the near plane, 0 where nothing is hit; coverage)
-            on the same grid, e.g. the true surface's depth (never refined).
+            on the same grid, e.g. the true surface's depth (refined only onto ``refine_surfels``).
         refine: ``"surfels"`` moves the fused surface onto the surfels' own planes
             (:func:`mi_claygs.geometry.surfel_sdf.refine_volume`), ``"none"`` keeps it (default
             ``run.mesh_refine``); only for the surfels' own depth, unless ``refine_surfels``.
